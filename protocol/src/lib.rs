@@ -1,0 +1,11 @@
+//! Wire messages between a robot's onboard agent, its offboard planner and the simulator.
+//! No I/O here: message types, the key-expression scheme and the versioned codec.
+#![warn(missing_docs)]
+
+pub mod codec;
+pub mod keys;
+pub mod messages;
+
+pub use codec::{decode, encode, DecodeError, DecodeLimits, WireMessage, WIRE_VERSION};
+pub use keys::{KeyScheme, RobotId, RobotIdError, Topic};
+pub use messages::*;

@@ -1,0 +1,272 @@
+//! The messages on the wire. Units are SI, angles radians; every pose names its frames
+//! (`odom_from_base` maps base-frame coordinates into the odometry frame).
+
+use serde::{Deserialize, Serialize};
+
+/// A planar pose: position in metres and heading in radians.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose2 {
+    /// x of the child frame's origin in the parent frame, metres.
+    pub x_m: f64,
+    /// y of the child frame's origin in the parent frame, metres.
+    pub y_m: f64,
+    /// Rotation of the child frame about z, radians.
+    pub yaw_rad: f64,
+}
+
+/// A 3-D pose: translation in metres, then roll, pitch, yaw (applied as Rz Ry Rx) in radians.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pose3 {
+    /// Translation of the child frame's origin in the parent frame, metres.
+    pub translation_m: [f64; 3],
+    /// Roll, pitch, yaw of the child frame, radians.
+    pub rpy_rad: [f64; 3],
+}
+
+/// A planar velocity in the robot's base frame (x forward, y left).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Twist2 {
+    /// Forward velocity, m/s.
+    pub vx_mps: f64,
+    /// Leftward velocity, m/s (zero for non-holonomic robots).
+    pub vy_mps: f64,
+    /// Yaw rate, rad/s.
+    pub omega_radps: f64,
+}
+
+/// One lidar sweep: 3-D points in the lidar frame and where the lidar sits on the robot.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LidarFrame {
+    /// Robot that produced the frame.
+    pub robot_id: String,
+    /// Sequence number, increasing by one per frame.
+    pub seq: u64,
+    /// Robot monotonic clock at acquisition, nanoseconds.
+    pub stamp_robot_ns: u64,
+    /// Mount pose of the lidar on the robot.
+    pub base_from_lidar: Pose3,
+    /// Returns in the lidar frame, metres.
+    pub points_lidar_m: Vec<[f32; 3]>,
+}
+
+/// Odometry: the base pose in the odometry frame and the body velocity.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Odometry {
+    /// Robot that produced the sample.
+    pub robot_id: String,
+    /// Sequence number.
+    pub seq: u64,
+    /// Robot monotonic clock, nanoseconds.
+    pub stamp_robot_ns: u64,
+    /// Base pose in the odometry frame.
+    pub odom_from_base: Pose2,
+    /// Measured velocity in the base frame.
+    pub velocity_base: Twist2,
+}
+
+/// What the planner's safety filter did for a command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FilterReport {
+    /// The nominal command satisfied every barrier; passed through.
+    Unconstrained,
+    /// The QP changed the nominal command.
+    Filtered,
+    /// The QP had no solution; the planner sent its documented safe command (brake).
+    InfeasibleBraked,
+    /// No goal is known yet; the planner holds the robot still.
+    NoGoal,
+    /// The goal is reached; the planner holds the robot still.
+    GoalReached,
+}
+
+/// Planner-side figures carried by each command, for diagnosis.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandDiagnostics {
+    /// Perception time for the frame, microseconds.
+    pub perception_us: f32,
+    /// Safety-filter time, microseconds.
+    pub qp_us: f32,
+    /// Number of obstacles given to the filter.
+    pub obstacles: u32,
+    /// What the filter did.
+    pub filter: FilterReport,
+    /// Smallest barrier value h over the obstacles at the frame's pose (m^2; +inf if none).
+    pub min_barrier: f64,
+}
+
+/// A velocity command answering one sensor frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VelocityCommand {
+    /// Robot the command is for.
+    pub robot_id: String,
+    /// Random id of the planner session that sent it; sequence numbers are per session.
+    pub planner_session: u64,
+    /// Sequence number within the planner session.
+    pub seq: u64,
+    /// Robot-clock stamp of the sensor frame this command was computed from, echoed.
+    pub answers_stamp_robot_ns: u64,
+    /// Sequence number of the lidar frame this command was computed from, echoed.
+    pub answers_lidar_seq: u64,
+    /// Commanded velocity in the base frame.
+    pub velocity_base: Twist2,
+    /// Planner figures.
+    pub diagnostics: CommandDiagnostics,
+}
+
+/// Who drives the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DriveMode {
+    /// Offboard commands, validated.
+    Nominal,
+    /// No fresh command: the robot holds still (the fallback guard later drives here).
+    Fallback,
+}
+
+/// Latency summary, milliseconds on the monotonic wall clock.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummaryMs {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+    /// Number of samples.
+    pub count: u64,
+}
+
+/// Counters of the onboard agent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentCounters {
+    /// Lidar frames published.
+    pub lidar_published: u64,
+    /// Odometry samples published.
+    pub odom_published: u64,
+    /// Distinct valid commands put into effect.
+    pub commands_applied: u64,
+    /// Control ticks that applied a command computed from a published lidar frame.
+    pub ticks_driven_by_planner: u64,
+    /// Control ticks with no fresh command (the robot held still).
+    pub ticks_without_command: u64,
+    /// Rejected: bytes that failed to decode (truncated, oversize, bad version, NaN...).
+    pub rejected_decode: u64,
+    /// Rejected: addressed to another robot.
+    pub rejected_wrong_robot: u64,
+    /// Rejected: older than a command already accepted, or answering a frame never sent.
+    pub rejected_out_of_order: u64,
+    /// Rejected: velocity outside the robot's limits.
+    pub rejected_out_of_limits: u64,
+    /// Lock-step waits for a command that ended by the wall-clock timeout.
+    pub lockstep_timeouts: u64,
+    /// Transitions into FALLBACK.
+    pub fallback_engagements: u64,
+    /// Control ticks spent in FALLBACK after the first command arrived.
+    pub fallback_ticks: u64,
+}
+
+impl AgentCounters {
+    /// All rejected messages.
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected_decode
+            + self.rejected_wrong_robot
+            + self.rejected_out_of_order
+            + self.rejected_out_of_limits
+    }
+}
+
+/// The agent's status, published periodically and answered on its stats queryable.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotStatus {
+    /// Robot.
+    pub robot_id: String,
+    /// Sequence number.
+    pub seq: u64,
+    /// Robot clock, nanoseconds.
+    pub stamp_robot_ns: u64,
+    /// Last control tick handled.
+    pub last_tick: u64,
+    /// Current mode.
+    pub mode: DriveMode,
+    /// Counters.
+    pub counters: AgentCounters,
+    /// Sensor published -> its command received, wall clock.
+    pub latency_ms: LatencySummaryMs,
+}
+
+/// A goal for the planner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Goal {
+    /// Robot.
+    pub robot_id: String,
+    /// Sequence number; a newer goal replaces an older one.
+    pub seq: u64,
+    /// Goal position in the odometry frame, metres.
+    pub goal_odom_m: [f64; 2],
+    /// Distance at which the goal counts as reached, metres.
+    pub tolerance_m: f64,
+}
+
+/// Percentile summary in microseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimingSummaryUs {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Number of samples.
+    pub count: u64,
+}
+
+/// The planner's figures for one robot, answered on its stats queryable.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannerStats {
+    /// Robot.
+    pub robot_id: String,
+    /// Lidar frames processed.
+    pub frames: u64,
+    /// Commands published.
+    pub commands: u64,
+    /// Frames that failed to decode or validate.
+    pub rejected_frames: u64,
+    /// Perception time per frame.
+    pub perception_us: TimingSummaryUs,
+    /// Safety-filter time per frame.
+    pub qp_us: TimingSummaryUs,
+    /// Frames whose QP was infeasible.
+    pub qp_infeasible: u64,
+}
+
+/// The simulated robot's hardware state for one control tick, simulator -> agent.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HwState {
+    /// Robot.
+    pub robot_id: String,
+    /// Control tick index, increasing by one.
+    pub tick: u64,
+    /// Robot clock, nanoseconds.
+    pub stamp_robot_ns: u64,
+    /// Odometry at this tick.
+    pub odometry: Odometry,
+    /// A new lidar frame, when one was acquired at this tick.
+    pub lidar: Option<LidarFrame>,
+    /// Simulated clock: the agent waits (wall-clock bounded) for the planner's answer to
+    /// this tick's lidar frame before answering, which makes runs deterministic.
+    pub lockstep: bool,
+    /// The last tick of the run.
+    pub final_tick: bool,
+}
+
+/// What the agent puts into effect for one tick, agent -> simulator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HwActuation {
+    /// Robot.
+    pub robot_id: String,
+    /// The tick this answers.
+    pub tick: u64,
+    /// Velocity to apply until the next tick, base frame.
+    pub velocity_base: Twist2,
+    /// Drive mode during this tick.
+    pub mode: DriveMode,
+    /// Lidar sequence number the applied command answers, if a command is applied.
+    pub answers_lidar_seq: Option<u64>,
+}

@@ -1,0 +1,129 @@
+//! Shared Zenoh connection flags (`--listen`, `--connect`, `--config`, `--mode`) for the
+//! three binaries, and the one function that turns them into a `zenoh::Config`.
+#![warn(missing_docs)]
+
+use std::path::PathBuf;
+
+/// Zenoh connection flags shared by `onboard`, `offboard` and `sim-bridge`.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct ZenohArgs {
+    /// Zenoh config file (JSON5); the flags below override its values.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh mode: peer or client.
+    #[arg(long, default_value = "peer")]
+    pub mode: String,
+    /// Turn multicast scouting on (off by default: endpoints are explicit).
+    #[arg(long)]
+    pub multicast_scouting: bool,
+}
+
+/// Why a Zenoh configuration could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The config file could not be read or parsed.
+    #[error("zenoh config file {path}: {message}")]
+    File {
+        /// File.
+        path: PathBuf,
+        /// Zenoh's message.
+        message: String,
+    },
+    /// A value was refused.
+    #[error("zenoh config key {key}: {message}")]
+    Key {
+        /// Key.
+        key: &'static str,
+        /// Zenoh's message.
+        message: String,
+    },
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|e| format!("{e:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+impl ZenohArgs {
+    /// Flags for a session that listens on `listen` and connects to `connect`.
+    pub fn endpoints(listen: &[String], connect: &[String]) -> Self {
+        Self {
+            listen: listen.to_vec(),
+            connect: connect.to_vec(),
+            mode: "peer".into(),
+            ..Self::default()
+        }
+    }
+
+    /// The Zenoh config: the file if given, then the flags. A session given only
+    /// `--connect` listens nowhere (a peer would otherwise listen on tcp/[::]:0).
+    pub fn to_config(&self) -> Result<zenoh::Config, ConfigError> {
+        let mut config = match &self.config {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| ConfigError::File {
+                path: path.clone(),
+                message: e.to_string(),
+            })?,
+            None => zenoh::Config::default(),
+        };
+        let mut set = |key: &'static str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| ConfigError::Key { key, message: e.to_string() })
+        };
+        set("mode", format!("{:?}", self.mode))?;
+        if self.config.is_none() || self.multicast_scouting {
+            set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        }
+        if !self.listen.is_empty() || (self.config.is_none() && !self.connect.is_empty()) {
+            set("listen/endpoints", json_list(&self.listen))?;
+        }
+        if !self.connect.is_empty() {
+            set("connect/endpoints", json_list(&self.connect))?;
+            // Come back fast when the other side restarts (default retry is ~1 s).
+            set(
+                "connect/retry",
+                "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}".into(),
+            )?;
+        }
+        Ok(config)
+    }
+}
+
+/// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago.
+pub fn free_local_endpoint() -> std::io::Result<String> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_become_config_values() {
+        let args = ZenohArgs::endpoints(&[], &["tcp/127.0.0.1:7447".into()]);
+        let config = args.to_config().unwrap();
+        let text = format!("{config}");
+        assert!(text.contains("127.0.0.1:7447"), "{text}");
+    }
+
+    #[test]
+    fn bad_endpoint_is_a_clear_error() {
+        let args = ZenohArgs::endpoints(&["not-an-endpoint".into()], &[]);
+        let err = args.to_config().unwrap_err().to_string();
+        assert!(err.contains("listen/endpoints"), "{err}");
+    }
+
+    #[test]
+    fn missing_file_names_the_file() {
+        let args = ZenohArgs { config: Some("/nonexistent/z.json5".into()), ..ZenohArgs::default() };
+        let err = args.to_config().unwrap_err().to_string();
+        assert!(err.contains("/nonexistent/z.json5"), "{err}");
+    }
+}
