@@ -1,1 +1,14 @@
-//! stub
+//! The thin robot agent: publishes the robot's lidar and odometry on Zenoh, validates the
+//! planner's commands and applies them at the control rate, behind the `RobotIo` trait.
+#![warn(missing_docs)]
+
+pub mod agent;
+pub mod hw_link;
+pub mod io;
+pub mod latency;
+pub mod validate;
+
+pub use agent::{Agent, AgentConfig, AgentError, VelocityLimits};
+pub use hw_link::ZenohHwLink;
+pub use io::{Actuation, RobotIo, RobotIoError, RobotTick};
+pub use latency::LatencyWindow;

@@ -1,0 +1,229 @@
+//! The planner's Zenoh edge for one robot: subscribes to its lidar, odometry and goal,
+//! runs `RobotPlanner` on each frame in its own thread, publishes commands and answers stats.
+
+use crate::config::PlannerConfig;
+use crate::odom_history::OdomHistory;
+use crate::planner::RobotPlanner;
+use crate::stats::TimingWindow;
+use protocol::{decode, encode, DecodeLimits, Goal, KeyScheme, LidarFrame, Odometry, PlannerStats, RobotId, Topic};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use zenoh::handlers::RingChannel;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+/// Planner node failures.
+#[derive(Debug, thiserror::Error)]
+pub enum PlannerNodeError {
+    /// A Zenoh declaration failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> PlannerNodeError {
+    PlannerNodeError::Zenoh(e.to_string())
+}
+
+struct StatsState {
+    frames: u64,
+    commands: u64,
+    rejected: u64,
+    infeasible: u64,
+    perception_us: TimingWindow,
+    qp_us: TimingWindow,
+}
+
+impl StatsState {
+    fn snapshot(&self, robot_id: &str) -> PlannerStats {
+        PlannerStats {
+            robot_id: robot_id.to_owned(),
+            frames: self.frames,
+            commands: self.commands,
+            rejected_frames: self.rejected,
+            perception_us: self.perception_us.summary(),
+            qp_us: self.qp_us.summary(),
+            qp_infeasible: self.infeasible,
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A running planner for one robot; stops when dropped.
+pub struct PlannerNode {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    stats: Arc<Mutex<StatsState>>,
+    robot_id: RobotId,
+}
+
+/// A session id that differs between planner instances (time, process id, address).
+pub fn new_session_id() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos()));
+    h.write_u32(std::process::id());
+    h.finish()
+}
+
+impl PlannerNode {
+    /// Declares the node's Zenoh entities on `session` and starts its thread.
+    pub fn spawn(
+        session: &zenoh::Session,
+        keys: &KeyScheme,
+        robot_id: &RobotId,
+        config: PlannerConfig,
+    ) -> Result<Self, PlannerNodeError> {
+        let limits = DecodeLimits::default();
+        let stats = Arc::new(Mutex::new(StatsState {
+            frames: 0,
+            commands: 0,
+            rejected: 0,
+            infeasible: 0,
+            perception_us: TimingWindow::new(100_000),
+            qp_us: TimingWindow::new(100_000),
+        }));
+        let odom = Arc::new(Mutex::new(OdomHistory::default()));
+        let goal: Arc<Mutex<Option<Goal>>> = Arc::new(Mutex::new(None));
+        let id = robot_id.to_string();
+
+        // Odometry and goal land in shared cells from Zenoh's thread, in arrival order, so a
+        // lidar frame published after its odometry always finds it.
+        let (cell, stats_c, rid) = (odom.clone(), stats.clone(), id.clone());
+        let odom_sub = session
+            .declare_subscriber(keys.key(robot_id, Topic::Odom))
+            .callback(move |sample| match decode::<Odometry>(&sample.payload().to_bytes(), &limits) {
+                Ok(o) if o.robot_id == rid => lock(&cell).push(o.stamp_robot_ns, o.odom_from_base),
+                Ok(_) => lock(&stats_c).rejected += 1,
+                Err(e) => {
+                    lock(&stats_c).rejected += 1;
+                    tracing::warn!(error = %e, "odometry rejected");
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let (cell, stats_c, rid) = (goal.clone(), stats.clone(), id.clone());
+        let goal_sub = session
+            .declare_subscriber(keys.key(robot_id, Topic::Goal))
+            .callback(move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
+                Ok(g) if g.robot_id == rid => {
+                    let mut current = lock(&cell);
+                    if current.as_ref().is_none_or(|c| g.seq >= c.seq) {
+                        *current = Some(g);
+                    }
+                }
+                Ok(_) => lock(&stats_c).rejected += 1,
+                Err(e) => {
+                    lock(&stats_c).rejected += 1;
+                    tracing::warn!(error = %e, "goal rejected");
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        // Only the newest frame matters: a planner that falls behind skips, never queues.
+        let lidar_sub = session
+            .declare_subscriber(keys.key(robot_id, Topic::Lidar))
+            .with(RingChannel::new(1))
+            .wait()
+            .map_err(zerr)?;
+        let cmd_pub = session
+            .declare_publisher(keys.key(robot_id, Topic::Cmd))
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+            .wait()
+            .map_err(zerr)?;
+        let (stats_c, rid) = (stats.clone(), id.clone());
+        let queryable = session
+            .declare_queryable(keys.key(robot_id, Topic::PlannerStats))
+            .callback(move |query| {
+                let snapshot = lock(&stats_c).snapshot(&rid);
+                if let Err(e) = query.reply(query.key_expr().clone(), encode(&snapshot)).wait() {
+                    tracing::warn!(error = %e, "stats reply failed");
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let token = session
+            .liveliness()
+            .declare_token(keys.key(robot_id, Topic::AlivePlanner))
+            .wait()
+            .map_err(zerr)?;
+
+        let stop = Arc::new(AtomicBool::new(false));
+        let (stop_c, stats_c) = (stop.clone(), stats.clone());
+        let mut planner = RobotPlanner::new(&id, config, new_session_id());
+        let thread = std::thread::Builder::new()
+            .name(format!("planner-{id}"))
+            .spawn(move || {
+                let _keep = (odom_sub, goal_sub, queryable, token);
+                let mut logged_bad_frame = false;
+                while !stop_c.load(Ordering::Relaxed) {
+                    let sample = match lidar_sub.recv_timeout(Duration::from_millis(100)) {
+                        Ok(Some(s)) => s,
+                        Ok(None) => continue,
+                        Err(e) => {
+                            tracing::error!(error = %e, "lidar subscriber closed");
+                            break;
+                        }
+                    };
+                    let frame: LidarFrame = match decode::<LidarFrame>(&sample.payload().to_bytes(), &limits) {
+                        Ok(f) if f.robot_id == id => f,
+                        other => {
+                            lock(&stats_c).rejected += 1;
+                            if !logged_bad_frame {
+                                logged_bad_frame = true;
+                                tracing::warn!(result = ?other.err(), "lidar frame rejected (further ones counted only)");
+                            }
+                            continue;
+                        }
+                    };
+                    let Some(pose) = lock(&odom).at(frame.stamp_robot_ns) else {
+                        lock(&stats_c).rejected += 1;
+                        tracing::debug!(seq = frame.seq, "no odometry yet: frame skipped");
+                        continue;
+                    };
+                    let current_goal = lock(&goal).clone();
+                    let out = planner.plan(&frame, &pose, current_goal.as_ref());
+                    if let Err(e) = cmd_pub.put(encode(&out.command)).wait() {
+                        tracing::warn!(error = %e, "command publish failed");
+                    }
+                    let mut s = lock(&stats_c);
+                    s.frames += 1;
+                    s.commands += 1;
+                    s.infeasible += u64::from(out.infeasible);
+                    s.perception_us.push(f64::from(out.command.diagnostics.perception_us));
+                    s.qp_us.push(f64::from(out.command.diagnostics.qp_us));
+                }
+            })
+            .map_err(zerr)?;
+        Ok(Self { stop, thread: Some(thread), stats, robot_id: robot_id.clone() })
+    }
+
+    /// Current figures.
+    pub fn stats(&self) -> PlannerStats {
+        lock(&self.stats).snapshot(self.robot_id.as_str())
+    }
+
+    /// Stops the thread and waits for it.
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for PlannerNode {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
