@@ -37,7 +37,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()))
         .with_writer(std::io::stderr)
         .init();
     let Command::Run { robot, prefix, config, duration_s, zenoh } = Cli::parse().command;

@@ -141,6 +141,7 @@ pub struct Agent {
     next_status_ns: u64,
     applied: Option<(u64, u64)>,
     ever_commanded: bool,
+    planner_matched: bool,
 }
 
 impl Agent {
@@ -215,6 +216,7 @@ impl Agent {
             next_status_ns: 0,
             applied: None,
             ever_commanded: false,
+            planner_matched: false,
         })
     }
 
@@ -243,6 +245,11 @@ impl Agent {
         let now_ns = tick.stamp_robot_ns;
         self.odom_pub.put(encode(&tick.odometry)).wait().map_err(zerr)?;
         if let Some(frame) = &tick.lidar {
+            if tick.lockstep && !self.planner_matched {
+                // In lock-step a frame sent before the planner subscribed would only cost a
+                // timeout; wait (bounded) for the planner's subscription once.
+                self.planner_matched = self.wait_for_planner()?;
+            }
             lock(&self.shared)
                 .validator
                 .note_published(frame.seq, frame.stamp_robot_ns, Instant::now());
@@ -296,6 +303,22 @@ impl Agent {
             self.status_pub.put(encode(&status)).wait().map_err(zerr)?;
         }
         Ok(actuation)
+    }
+
+    fn wait_for_planner(&self) -> Result<bool, AgentError> {
+        let deadline = Instant::now() + self.config.lockstep_wait;
+        let listener = self.lidar_pub.matching_listener().wait().map_err(zerr)?;
+        if self.lidar_pub.matching_status().wait().map_err(zerr)?.matching() {
+            return Ok(true);
+        }
+        loop {
+            match listener.recv_deadline(deadline) {
+                Ok(Some(status)) if status.matching() => return Ok(true),
+                Ok(Some(_)) => continue,
+                Ok(None) => return Ok(false),
+                Err(e) => return Err(zerr(e)),
+            }
+        }
     }
 
     fn wait_for_answer(&self, lidar_seq: u64) {

@@ -1,1 +1,15 @@
-//! stub
+//! The simulator that stands in for the robots: a 2-D world with a 3-D lidar, scenario
+//! files, and the runner that drives agents and planner over Zenoh and summarises the run.
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod lidar;
+pub mod runner;
+pub mod scenario;
+pub mod summary;
+pub mod world;
+
+pub use clock::ClockMode;
+pub use runner::{run, RunError, RunOptions, Roles};
+pub use scenario::{Scenario, ScenarioError};
+pub use summary::Summary;

@@ -1,1 +1,85 @@
-//! stub
+//! Helpers for the end-to-end tests: repository paths, the workspace's built binaries,
+//! child processes that are killed when a test ends, and bounded waits.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A scenario file under `scenarios/`.
+pub fn scenario_path(relative: &str) -> PathBuf {
+    repo_root().join("scenarios").join(relative)
+}
+
+/// A workspace binary built next to this test (`cargo test --workspace` builds the bins of
+/// every package with integration tests: onboard, offboard and sim-bridge have some).
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe.parent().and_then(|deps| deps.parent()).expect("target directory");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace` (it builds the binaries)",
+        path.display()
+    );
+    path
+}
+
+/// A child process killed (and reaped) when dropped.
+pub struct ChildGuard(pub Option<Child>);
+
+impl ChildGuard {
+    /// Starts `command` with piped output.
+    pub fn spawn(mut command: Command) -> Self {
+        let child = command
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawning a workspace binary");
+        Self(Some(child))
+    }
+
+    /// Waits at most `timeout` for the process to end and returns its output.
+    pub fn wait_output(mut self, timeout: Duration) -> Output {
+        let child = self.0.take().expect("child");
+        let pid = child.id();
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(child.wait_with_output());
+        });
+        match rx.recv_timeout(timeout) {
+            Ok(output) => output.expect("waiting for the child"),
+            Err(_) => {
+                let _ = Command::new("kill").arg("-9").arg(pid.to_string()).status();
+                panic!("process {pid} did not finish within {timeout:?}");
+            }
+        }
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Runs `f` on a thread and fails if it does not return within `timeout`.
+pub fn within<T: Send + 'static>(timeout: Duration, f: impl FnOnce() -> T + Send + 'static) -> T {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(f());
+    });
+    match rx.recv_timeout(timeout) {
+        Ok(v) => v,
+        Err(mpsc::RecvTimeoutError::Timeout) => panic!("did not finish within {timeout:?}"),
+        Err(mpsc::RecvTimeoutError::Disconnected) => panic!("the test body panicked (see above)"),
+    }
+}

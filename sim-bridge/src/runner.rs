@@ -1,0 +1,539 @@
+//! Runs a scenario: the simulator loop, and (in-process form) an onboard agent per robot and
+//! the planner, each with its own Zenoh session over TCP on 127.0.0.1, multicast off.
+
+use crate::clock::{ClockMode, RunClock};
+use crate::lidar::LidarModel;
+use crate::scenario::{LidarPreset, RobotSpec, Scenario};
+use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
+use crate::world::World;
+use offboard::{PlannerConfig, PlannerNode, RobotModel};
+use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
+use protocol::{
+    decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry, PlannerStats,
+    Pose2, RobotStatus, Topic, Twist2,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+use zenoh::Wait;
+use zconfig::ZenohArgs;
+
+/// Which roles this process runs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Roles {
+    /// Simulator, one agent per robot and the planner, each with its own session.
+    InProcess,
+    /// Only the simulator; agents and planner run elsewhere (reached with `zenoh`).
+    SimOnly,
+}
+
+/// How to run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Clock.
+    pub clock: ClockMode,
+    /// Roles in this process.
+    pub roles: Roles,
+    /// The simulator session's endpoints (SimOnly), ignored in-process.
+    pub zenoh: ZenohArgs,
+    /// In-process: endpoints the agents listen on, one per robot (free ports if empty).
+    pub agent_listen: Vec<String>,
+    /// Key scheme.
+    pub keys: KeyScheme,
+    /// How long to wait for the agents and planner to appear.
+    pub peer_wait: Duration,
+    /// Replaces the scenario's seed.
+    pub seed: Option<u64>,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            clock: ClockMode::Simulated,
+            roles: Roles::InProcess,
+            zenoh: ZenohArgs::default(),
+            agent_listen: Vec::new(),
+            keys: KeyScheme::default(),
+            peer_wait: Duration::from_secs(20),
+            seed: None,
+        }
+    }
+}
+
+/// Why a run could not be carried out (as opposed to a run whose expectations failed).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// A peer never appeared.
+    #[error("{0}")]
+    MissingPeer(String),
+    /// Setting up a role failed.
+    #[error("{0}")]
+    Setup(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> RunError {
+    RunError::Zenoh(e.to_string())
+}
+
+/// The planner configuration for one robot of a scenario.
+pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConfig {
+    PlannerConfig {
+        robot: RobotModel { radius_m: robot.radius_m, max_speed_mps: robot.max_speed_mps },
+        controller: scenario.planner.controller.clone(),
+        perception: scenario.planner.perception.clone(),
+    }
+}
+
+/// The agent configuration for one robot of a scenario.
+pub fn agent_config_for(keys: &KeyScheme, robot: &RobotSpec) -> AgentConfig {
+    let mut c = AgentConfig::new(robot.id.clone());
+    c.keys = keys.clone();
+    c.limits = VelocityLimits { vx_mps: robot.max_speed_mps[0], vy_mps: robot.max_speed_mps[1], omega_radps: 1.0 };
+    c
+}
+
+fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
+    let config = args.to_config().map_err(|e| RunError::Setup(e.to_string()))?;
+    zenoh::open(config).wait().map_err(zerr)
+}
+
+/// The in-process agents and planner, stopped on drop.
+struct LocalRoles {
+    stop: Arc<AtomicBool>,
+    agents: Vec<JoinHandle<()>>,
+    planners: Vec<PlannerNode>,
+    sessions: Vec<zenoh::Session>,
+}
+
+impl LocalRoles {
+    fn start(scenario: &Scenario, options: &RunOptions) -> Result<(Self, ZenohArgs), RunError> {
+        let mut agent_eps = options.agent_listen.clone();
+        while agent_eps.len() < scenario.robots.len() {
+            agent_eps.push(zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?);
+        }
+        let planner_ep = zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut roles = LocalRoles { stop: stop.clone(), agents: Vec::new(), planners: Vec::new(), sessions: Vec::new() };
+        for (robot, ep) in scenario.robots.iter().zip(&agent_eps) {
+            let session = open(&ZenohArgs::endpoints(std::slice::from_ref(ep), &[]))?;
+            let config = agent_config_for(&options.keys, robot);
+            let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id).map_err(|e| RunError::Setup(e.to_string()))?;
+            let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
+            let stop = stop.clone();
+            let handle = std::thread::Builder::new()
+                .name(format!("agent-{}", robot.id))
+                .spawn(move || {
+                    if let Err(e) = agent.run(&mut link, &stop) {
+                        tracing::error!(error = %e, "agent stopped");
+                    }
+                })
+                .map_err(|e| RunError::Setup(e.to_string()))?;
+            roles.agents.push(handle);
+            roles.sessions.push(session);
+        }
+        let planner_session = open(&ZenohArgs::endpoints(std::slice::from_ref(&planner_ep), &agent_eps))?;
+        for robot in &scenario.robots {
+            let node = PlannerNode::spawn(&planner_session, &options.keys, &robot.id, planner_config_for(scenario, robot))
+                .map_err(|e| RunError::Setup(e.to_string()))?;
+            roles.planners.push(node);
+        }
+        roles.sessions.push(planner_session);
+        let mut connect = agent_eps;
+        connect.push(planner_ep);
+        Ok((roles, ZenohArgs::endpoints(&[], &connect)))
+    }
+}
+
+impl Drop for LocalRoles {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for a in self.agents.drain(..) {
+            let _ = a.join();
+        }
+        for p in self.planners.drain(..) {
+            p.stop();
+        }
+        for s in self.sessions.drain(..) {
+            let _ = s.close().wait();
+        }
+    }
+}
+
+/// One simulated robot.
+struct SimRobot {
+    spec: RobotSpec,
+    lidar: LidarModel,
+    rng: ChaCha8Rng,
+    position: [f64; 2],
+    yaw_rad: f64,
+    velocity_base: Twist2,
+    last_actuation_ns: u64,
+    lidar_seq: u64,
+    min_clearance_m: f64,
+    collision_ticks: u64,
+    time_to_goal_s: Option<f64>,
+    missing_actuations: u64,
+    state_pub: zenoh::pubsub::Publisher<'static>,
+    goal_pub: zenoh::pubsub::Publisher<'static>,
+}
+
+impl SimRobot {
+    fn distance_to_goal(&self) -> f64 {
+        let (dx, dy) = (self.position[0] - self.spec.goal[0], self.position[1] - self.spec.goal[1]);
+        dx.hypot(dy)
+    }
+
+    fn observe(&mut self, world: &World, t_s: f64) {
+        let c = world.clearance(self.position, self.spec.radius_m);
+        self.min_clearance_m = self.min_clearance_m.min(c);
+        if c < 0.0 {
+            self.collision_ticks += 1;
+        }
+        if self.time_to_goal_s.is_none() && self.distance_to_goal() <= self.spec.goal_tolerance_m {
+            self.time_to_goal_s = Some(t_s);
+        }
+    }
+
+    /// The hardware clamps what it is told to its limits; non-finite means stop.
+    fn set_velocity(&mut self, v: Twist2, now_ns: u64) {
+        let ok = v.vx_mps.is_finite() && v.vy_mps.is_finite();
+        let [lx, ly] = self.spec.max_speed_mps;
+        self.velocity_base = if ok {
+            Twist2 { vx_mps: v.vx_mps.clamp(-lx, lx), vy_mps: v.vy_mps.clamp(-ly, ly), omega_radps: 0.0 }
+        } else {
+            Twist2::default()
+        };
+        self.last_actuation_ns = now_ns;
+    }
+
+    fn integrate(&mut self, dt_s: f64) {
+        let (s, c) = self.yaw_rad.sin_cos();
+        let v = self.velocity_base;
+        self.position[0] += (c * v.vx_mps - s * v.vy_mps) * dt_s;
+        self.position[1] += (s * v.vx_mps + c * v.vy_mps) * dt_s;
+    }
+
+    fn goal_message(&self, seq: u64) -> Goal {
+        Goal { robot_id: self.spec.id.to_string(), seq, goal_odom_m: self.spec.goal, tolerance_m: self.spec.goal_tolerance_m }
+    }
+}
+
+/// Waits until every key in `needed` has a live token.
+fn wait_for_tokens(session: &zenoh::Session, keys: &KeyScheme, needed: &[(String, String)], wait: Duration) -> Result<(), RunError> {
+    let sub = session
+        .liveliness()
+        .declare_subscriber(format!("{}/**", keys.prefix()))
+        .history(true)
+        .wait()
+        .map_err(zerr)?;
+    let deadline = Instant::now() + wait;
+    let mut alive: HashSet<String> = HashSet::new();
+    loop {
+        if let Some((_, what)) = needed.iter().find(|(k, _)| !alive.contains(k)) {
+            match sub.recv_deadline(deadline) {
+                Ok(Some(sample)) => {
+                    let key = sample.key_expr().as_str().to_owned();
+                    if sample.kind() == SampleKind::Put {
+                        alive.insert(key);
+                    } else {
+                        alive.remove(&key);
+                    }
+                }
+                Ok(None) => {
+                    return Err(RunError::MissingPeer(format!("{what} did not appear within {:.0} s", wait.as_secs_f64())))
+                }
+                Err(e) => return Err(zerr(e)),
+            }
+        } else {
+            return Ok(());
+        }
+    }
+}
+
+/// Waits (bounded) until `publisher` has a matching subscriber.
+fn wait_matching(publisher: &zenoh::pubsub::Publisher<'_>, deadline: Instant) -> Result<bool, RunError> {
+    let listener = publisher.matching_listener().wait().map_err(zerr)?;
+    if publisher.matching_status().wait().map_err(zerr)?.matching() {
+        return Ok(true);
+    }
+    loop {
+        match listener.recv_deadline(deadline) {
+            Ok(Some(status)) if status.matching() => return Ok(true),
+            Ok(Some(_)) => continue,
+            Ok(None) => return Ok(false),
+            Err(e) => return Err(zerr(e)),
+        }
+    }
+}
+
+fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) -> Option<M> {
+    let replies = session.get(key.as_str()).timeout(Duration::from_secs(3)).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            match decode::<M>(&sample.payload().to_bytes(), &DecodeLimits::default()) {
+                Ok(m) => return Some(m),
+                Err(e) => tracing::warn!(%key, error = %e, "stats reply rejected"),
+            }
+        }
+    }
+    None
+}
+
+/// Runs a scenario to its end and summarises it.
+pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunError> {
+    let wall_start = Instant::now();
+    let (local, sim_args) = match options.roles {
+        Roles::InProcess => {
+            let (roles, args) = LocalRoles::start(scenario, options)?;
+            (Some(roles), args)
+        }
+        Roles::SimOnly => (None, options.zenoh.clone()),
+    };
+    let session = open(&sim_args)?;
+    let result = simulate(&session, scenario, options, wall_start);
+    drop(local);
+    let _ = session.close().wait();
+    result
+}
+
+fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions, wall_start: Instant) -> Result<Summary, RunError> {
+    let keys = &options.keys;
+    let needed: Vec<(String, String)> = scenario
+        .robots
+        .iter()
+        .flat_map(|r| {
+            [
+                (keys.key(&r.id, Topic::AliveAgent), format!("the onboard agent of robot {}", r.id)),
+                (keys.key(&r.id, Topic::AlivePlanner), format!("the planner of robot {}", r.id)),
+            ]
+        })
+        .collect();
+    wait_for_tokens(session, keys, &needed, options.peer_wait)?;
+
+    let world = World::from_specs(&scenario.world.obstacles);
+    let seed = options.seed.unwrap_or(scenario.seed);
+    let actuations = session
+        .declare_subscriber(keys.key_all_robots(Topic::HwActuation))
+        .wait()
+        .map_err(zerr)?;
+    let mut robots = Vec::new();
+    for (i, spec) in scenario.robots.iter().enumerate() {
+        let state_pub = session
+            .declare_publisher(keys.key(&spec.id, Topic::HwState))
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+            .wait()
+            .map_err(zerr)?;
+        let goal_pub = session.declare_publisher(keys.key(&spec.id, Topic::Goal)).wait().map_err(zerr)?;
+        let deadline = Instant::now() + options.peer_wait;
+        if !wait_matching(&state_pub, deadline)? {
+            return Err(RunError::MissingPeer(format!("no agent subscribes to {}", keys.key(&spec.id, Topic::HwState))));
+        }
+        if !wait_matching(&goal_pub, deadline)? {
+            return Err(RunError::MissingPeer(format!("no planner subscribes to {}", keys.key(&spec.id, Topic::Goal))));
+        }
+        let lidar = match spec.lidar {
+            LidarPreset::Humanoid => LidarModel::humanoid(),
+        };
+        robots.push(SimRobot {
+            spec: spec.clone(),
+            lidar,
+            rng: ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64)),
+            position: spec.start,
+            yaw_rad: spec.start_yaw_deg.to_radians(),
+            velocity_base: Twist2::default(),
+            last_actuation_ns: 0,
+            lidar_seq: 0,
+            min_clearance_m: f64::INFINITY,
+            collision_ticks: 0,
+            time_to_goal_s: None,
+            missing_actuations: 0,
+            state_pub,
+            goal_pub,
+        });
+    }
+
+    let dt_ns = (1e9 / scenario.control_rate_hz).round() as u64;
+    let dt_s = dt_ns as f64 * 1e-9;
+    // A frame is due at the first tick at or after each lidar period (20 Hz on 50 Hz ticks:
+    // ticks 0, 3, 5, 8, 10...), so the average rate is exact.
+    let frames_by = |tick: u64| (tick as f64 * scenario.lidar_rate_hz / scenario.control_rate_hz + 1e-9).floor() as u64;
+    let goal_every = (scenario.control_rate_hz).round().max(1.0) as u64;
+    let last_tick = (scenario.duration_s / dt_s).ceil() as u64;
+    let lockstep = options.clock == ClockMode::Simulated;
+    let mut clock = RunClock::new(options.clock);
+    let index: HashMap<String, usize> = robots.iter().enumerate().map(|(i, r)| (r.spec.id.to_string(), i)).collect();
+    let mut goal_seq = 0;
+    let mut tick = 0;
+    let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
+    let watchdog_ns = 100_000_000;
+    loop {
+        let now_ns = clock.now_ns();
+        let t_s = now_ns as f64 * 1e-9;
+        for r in robots.iter_mut() {
+            r.observe(&world, t_s);
+        }
+        let all_reached = robots.iter().all(|r| r.time_to_goal_s.is_some());
+        let final_tick = tick >= last_tick || (scenario.stop_when_all_reached && all_reached);
+        if tick % goal_every == 0 {
+            goal_seq += 1;
+            for r in &robots {
+                r.goal_pub.put(encode(&r.goal_message(goal_seq))).wait().map_err(zerr)?;
+            }
+        }
+        for r in robots.iter_mut() {
+            let odometry = Odometry {
+                robot_id: r.spec.id.to_string(),
+                seq: tick,
+                stamp_robot_ns: now_ns,
+                odom_from_base: Pose2 { x_m: r.position[0], y_m: r.position[1], yaw_rad: r.yaw_rad },
+                velocity_base: r.velocity_base,
+            };
+            let lidar = (tick == 0 || frames_by(tick) > frames_by(tick - 1)).then(|| {
+                r.lidar_seq += 1;
+                protocol::LidarFrame {
+                    robot_id: r.spec.id.to_string(),
+                    seq: r.lidar_seq,
+                    stamp_robot_ns: now_ns,
+                    base_from_lidar: r.lidar.base_from_lidar,
+                    points_lidar_m: r.lidar.scan(&world, [r.position[0], r.position[1], r.yaw_rad], t_s, &mut r.rng),
+                }
+            });
+            let state = HwState { robot_id: r.spec.id.to_string(), tick, stamp_robot_ns: now_ns, odometry, lidar, lockstep, final_tick };
+            r.state_pub.put(encode(&state)).wait().map_err(zerr)?;
+        }
+        // Collect this tick's actuations: simulated clock waits (the agent bounds its own
+        // lock-step wait), real time waits until the next tick is due.
+        let deadline = clock.wall_deadline(now_ns + dt_ns, Duration::from_secs(10));
+        let mut answered = vec![false; robots.len()];
+        while answered.iter().any(|a| !a) {
+            let sample = match actuations.recv_deadline(deadline) {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => return Err(zerr(e)),
+            };
+            let Ok(act) = decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default()) else {
+                tracing::warn!("malformed actuation ignored");
+                continue;
+            };
+            let Some(&i) = index.get(&act.robot_id) else { continue };
+            if act.tick == tick || (!lockstep && act.tick + 1 == tick) {
+                robots[i].set_velocity(act.velocity_base, now_ns);
+                modes[i] = act.mode;
+                answered[i] |= act.tick == tick;
+            }
+        }
+        for (i, r) in robots.iter_mut().enumerate() {
+            if !answered[i] {
+                r.missing_actuations += 1;
+                if now_ns.saturating_sub(r.last_actuation_ns) > watchdog_ns {
+                    // The motor controller's own watchdog: no word from the agent, stop.
+                    r.velocity_base = Twist2::default();
+                }
+            }
+        }
+        if final_tick {
+            break;
+        }
+        for r in robots.iter_mut() {
+            r.integrate(dt_s);
+        }
+        tick += 1;
+        clock.advance_to(tick * dt_ns);
+    }
+    let sim_time_s = tick as f64 * dt_s;
+
+    let mut summaries = Vec::new();
+    let mut failures = Vec::new();
+    let (mut perception, mut qp, mut infeasible) = (Percentiles::default(), Percentiles::default(), 0);
+    for r in &robots {
+        let status: Option<RobotStatus> = query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
+        let planner: Option<PlannerStats> = query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+        if status.is_none() {
+            failures.push(format!("robot {}: the onboard agent did not answer its stats query", r.spec.id));
+        }
+        let c = status.as_ref().map(|s| s.counters).unwrap_or_default();
+        let l = status.as_ref().map(|s| s.latency_ms).unwrap_or_default();
+        if let Some(p) = &planner {
+            perception.p50 = perception.p50.max(p.perception_us.p50);
+            perception.p99 = perception.p99.max(p.perception_us.p99);
+            qp.p50 = qp.p50.max(p.qp_us.p50);
+            qp.p99 = qp.p99.max(p.qp_us.p99);
+            infeasible += p.qp_infeasible;
+        }
+        summaries.push(RobotSummary {
+            id: r.spec.id.to_string(),
+            reached_goal: r.time_to_goal_s.is_some(),
+            time_to_goal_s: r.time_to_goal_s,
+            min_clearance_m: if r.min_clearance_m.is_finite() { r.min_clearance_m } else { 1e9 },
+            collision_ticks: r.collision_ticks,
+            commands_applied: c.commands_applied,
+            fallback_engagements: c.fallback_engagements,
+            fallback_time_s: c.fallback_ticks as f64 * dt_s,
+            latency_ms: LatencyMs { p50: l.p50, p99: l.p99, max: l.max },
+            rejected_messages: c.rejected_total(),
+            rejected: Rejections {
+                decode: c.rejected_decode,
+                wrong_robot: c.rejected_wrong_robot,
+                out_of_order: c.rejected_out_of_order,
+                out_of_limits: c.rejected_out_of_limits,
+            },
+            final_distance_to_goal_m: r.distance_to_goal(),
+            lidar_frames_published: c.lidar_published,
+            ticks_driven_by_planner: c.ticks_driven_by_planner,
+            ticks: tick + 1,
+            lockstep_timeouts: c.lockstep_timeouts,
+            missing_actuations: r.missing_actuations,
+        });
+    }
+    for (r, s) in robots.iter().zip(&summaries) {
+        if let Some(limit) = scenario.expect.reach_goal_within_s {
+            match s.time_to_goal_s {
+                Some(t) if t <= limit => {}
+                Some(t) => failures.push(format!("robot {}: reached its goal at {t:.2} s, later than {limit} s", s.id)),
+                None => failures.push(format!(
+                    "robot {}: did not reach its goal within {limit} s (ended {:.2} m from it)",
+                    s.id, s.final_distance_to_goal_m
+                )),
+            }
+        }
+        if s.min_clearance_m < scenario.expect.min_clearance_m {
+            failures.push(format!(
+                "robot {}: min clearance {:.3} m is below the expected {:.3} m",
+                s.id, s.min_clearance_m, scenario.expect.min_clearance_m
+            ));
+        }
+        if s.collision_ticks > scenario.expect.max_collision_ticks {
+            failures.push(format!(
+                "robot {}: {} collision ticks (at most {} expected)",
+                s.id, s.collision_ticks, scenario.expect.max_collision_ticks
+            ));
+        }
+        let _ = r;
+    }
+    Ok(Summary {
+        scenario: scenario.name.clone(),
+        sim_time_s,
+        passed: failures.is_empty(),
+        failures,
+        robots: summaries,
+        perception_us: perception,
+        qp_us: qp,
+        qp_infeasible: infeasible,
+        clock: match options.clock {
+            ClockMode::Simulated => "simulated".into(),
+            ClockMode::Realtime => "realtime".into(),
+        },
+        wall_time_s: wall_start.elapsed().as_secs_f64(),
+    })
+}

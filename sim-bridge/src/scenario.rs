@@ -1,0 +1,418 @@
+//! Scenario files (TOML): the world, the robots, the run and what it must achieve.
+//! The format is documented in `scenarios/README.md`; errors name the file, line and field.
+
+use offboard::{ControllerConfig, PerceptionConfig};
+use serde::{Deserialize, Deserializer};
+use std::path::Path;
+
+/// A whole scenario.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name shown in summaries.
+    pub name: String,
+    /// One sentence on what it reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// Longest simulated time, seconds.
+    #[serde(deserialize_with = "positive")]
+    pub duration_s: f64,
+    /// Control rate, Hz.
+    #[serde(default = "default_control_rate", deserialize_with = "positive")]
+    pub control_rate_hz: f64,
+    /// Lidar rate, Hz (at most the control rate).
+    #[serde(default = "default_lidar_rate", deserialize_with = "positive")]
+    pub lidar_rate_hz: f64,
+    /// Seed of every random draw (sensor noise).
+    #[serde(default)]
+    pub seed: u64,
+    /// End the run once every robot has reached its goal.
+    #[serde(default = "yes")]
+    pub stop_when_all_reached: bool,
+    /// The world.
+    #[serde(default)]
+    pub world: World,
+    /// The robots.
+    pub robots: Vec<RobotSpec>,
+    /// Planner settings for every robot (robot limits come from the robot entries).
+    #[serde(default)]
+    pub planner: PlannerOverrides,
+    /// What must hold.
+    #[serde(default)]
+    pub expect: Expect,
+}
+
+fn default_control_rate() -> f64 {
+    50.0
+}
+fn default_lidar_rate() -> f64 {
+    20.0
+}
+fn yes() -> bool {
+    true
+}
+
+/// Planner sections a scenario may set.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerOverrides {
+    /// Controller settings.
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    /// Perception settings.
+    #[serde(default)]
+    pub perception: PerceptionConfig,
+}
+
+/// Static obstacles.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct World {
+    /// Obstacles.
+    #[serde(default)]
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+/// An obstacle: a vertical prism over a circle or a rectangle.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Name for reports.
+    #[serde(default)]
+    pub name: String,
+    /// Footprint.
+    pub shape: ShapeKind,
+    /// Centre in the world frame, metres.
+    #[serde(deserialize_with = "finite_pair")]
+    pub centre: [f64; 2],
+    /// Circle radius, metres (circles).
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub radius: Option<f64>,
+    /// Box size along its own x and y, metres (boxes).
+    #[serde(default, deserialize_with = "positive_pair_opt")]
+    pub size: Option<[f64; 2]>,
+    /// Box rotation, degrees.
+    #[serde(default, deserialize_with = "finite")]
+    pub yaw_deg: f64,
+    /// Height, metres.
+    #[serde(default = "default_height", deserialize_with = "positive")]
+    pub height: f64,
+}
+
+fn default_height() -> f64 {
+    1.0
+}
+
+/// Obstacle footprint kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeKind {
+    /// A disc of `radius`.
+    Circle,
+    /// A rectangle of `size`, rotated by `yaw_deg`.
+    Box,
+}
+
+/// Robot dynamics the simulator integrates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DynamicsKind {
+    /// x = [px, py], u = [vx, vy]: the humanoid.
+    SingleIntegrator,
+}
+
+/// Lidar presets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LidarPreset {
+    /// Head lidar 1.2 m up, 16 layers from -31 to -1 deg, 3 deg azimuth steps, 12 m range.
+    Humanoid,
+}
+
+/// One robot.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    /// Robot id ([A-Za-z0-9_-]).
+    #[serde(deserialize_with = "robot_id")]
+    pub id: protocol::RobotId,
+    /// Dynamics.
+    pub dynamics: DynamicsKind,
+    /// Start position, world frame, metres.
+    #[serde(deserialize_with = "finite_pair")]
+    pub start: [f64; 2],
+    /// Start heading, degrees.
+    #[serde(default, deserialize_with = "finite")]
+    pub start_yaw_deg: f64,
+    /// Goal position, world frame, metres.
+    #[serde(deserialize_with = "finite_pair")]
+    pub goal: [f64; 2],
+    /// Goal reached within this distance, metres.
+    #[serde(default = "default_goal_tolerance", deserialize_with = "positive")]
+    pub goal_tolerance_m: f64,
+    /// Footprint radius, metres.
+    #[serde(default = "default_radius", deserialize_with = "positive")]
+    pub radius_m: f64,
+    /// Per-axis speed limit (base vx, vy), m/s.
+    #[serde(default = "default_speed", deserialize_with = "positive_pair")]
+    pub max_speed_mps: [f64; 2],
+    /// Lidar preset.
+    #[serde(default = "default_lidar")]
+    pub lidar: LidarPreset,
+}
+
+fn default_goal_tolerance() -> f64 {
+    0.1
+}
+fn default_radius() -> f64 {
+    0.25
+}
+fn default_speed() -> [f64; 2] {
+    [0.5, 0.5]
+}
+fn default_lidar() -> LidarPreset {
+    LidarPreset::Humanoid
+}
+
+/// What the run must achieve; `[expect]` in the file.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Expect {
+    /// Every robot reaches its goal within this simulated time, seconds.
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub reach_goal_within_s: Option<f64>,
+    /// The smallest footprint-to-obstacle distance over the run is at least this, metres.
+    #[serde(default, deserialize_with = "finite")]
+    pub min_clearance_m: f64,
+    /// At most this many control ticks in contact (clearance < 0).
+    #[serde(default)]
+    pub max_collision_ticks: u64,
+}
+
+impl Default for Expect {
+    fn default() -> Self {
+        Self { reach_goal_within_s: None, min_clearance_m: 0.0, max_collision_ticks: 0 }
+    }
+}
+
+fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(serde::de::Error::custom(format!("must be a number > 0, got {v}")))
+    }
+}
+
+fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(serde::de::Error::custom(format!("must be a finite number, got {v}")))
+    }
+}
+
+fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    positive(d).map(Some)
+}
+
+fn finite_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v = <[f64; 2]>::deserialize(d)?;
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(v)
+    } else {
+        Err(serde::de::Error::custom(format!("must be two finite numbers, got {v:?}")))
+    }
+}
+
+fn positive_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v = <[f64; 2]>::deserialize(d)?;
+    if v.iter().all(|x| x.is_finite() && *x > 0.0) {
+        Ok(v)
+    } else {
+        Err(serde::de::Error::custom(format!("must be two numbers > 0, got {v:?}")))
+    }
+}
+
+fn positive_pair_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 2]>, D::Error> {
+    positive_pair(d).map(Some)
+}
+
+fn robot_id<'de, D: Deserializer<'de>>(d: D) -> Result<protocol::RobotId, D::Error> {
+    let s = String::deserialize(d)?;
+    protocol::RobotId::new(&s).map_err(serde::de::Error::custom)
+}
+
+/// A scenario file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// Unreadable.
+    #[error("{path}: {source}")]
+    Read {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Malformed: names the file, line, column and field.
+    #[error("{path}:{line}:{column}: field `{field}`: {message}")]
+    Malformed {
+        /// File.
+        path: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// Field (key) at that place, or the table when the key is missing.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Line and column (1-based) of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
+    (line, column)
+}
+
+/// The key written on a line (`key = value`), or the table header (`[[robots]]`).
+fn key_on_line(line: &str) -> String {
+    let t = line.trim();
+    if t.starts_with('[') {
+        return t.trim_matches(|c| c == '[' || c == ']').to_owned();
+    }
+    t.split('=').next().unwrap_or("").trim().trim_matches('"').to_owned()
+}
+
+fn malformed(path: &str, text: &str, offset: usize, field: Option<String>, message: String) -> ScenarioError {
+    let (line, column) = line_col(text, offset);
+    let field = field.unwrap_or_else(|| key_on_line(text.lines().nth(line - 1).unwrap_or("")));
+    ScenarioError::Malformed { path: path.to_owned(), line, column, field, message }
+}
+
+impl Scenario {
+    /// Reads and checks a scenario file.
+    pub fn from_file(path: &Path) -> Result<Self, ScenarioError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: name.clone(), source })?;
+        Self::from_toml(&name, &text)
+    }
+
+    /// Parses and checks scenario text; `path` is used in errors.
+    pub fn from_toml(path: &str, text: &str) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+            let offset = e.span().map_or(0, |s| s.start);
+            let message = e.message().trim().to_owned();
+            // "missing field `x`" and "unknown field `x`" name the field themselves.
+            let named = message.split('`').nth(1).filter(|_| message.contains("field `")).map(str::to_owned);
+            malformed(path, text, offset, named, message)
+        })?;
+        scenario.check(path, text)?;
+        Ok(scenario)
+    }
+
+    /// Cross-field checks, located at the first line that mentions the offending table.
+    fn check(&self, path: &str, text: &str) -> Result<(), ScenarioError> {
+        let at = |needle: &str, nth: usize| {
+            text.match_indices(needle).nth(nth).map_or(0, |(i, _)| i)
+        };
+        if self.robots.is_empty() {
+            return Err(malformed(path, text, 0, Some("robots".into()), "at least one [[robots]] entry is needed".into()));
+        }
+        if self.lidar_rate_hz > self.control_rate_hz {
+            return Err(malformed(path, text, at("lidar_rate_hz", 0), Some("lidar_rate_hz".into()), "must not exceed control_rate_hz".into()));
+        }
+        for (i, o) in self.world.obstacles.iter().enumerate() {
+            let (field, ok) = match o.shape {
+                ShapeKind::Circle => ("radius", o.radius.is_some()),
+                ShapeKind::Box => ("size", o.size.is_some()),
+            };
+            if !ok {
+                return Err(malformed(
+                    path,
+                    text,
+                    at("[[world.obstacles]]", i),
+                    Some(format!("world.obstacles[{i}].{field}")),
+                    format!("a {:?} obstacle needs `{field}`", o.shape).to_lowercase(),
+                ));
+            }
+        }
+        for (i, r) in self.robots.iter().enumerate() {
+            if self.robots[..i].iter().any(|other| other.id == r.id) {
+                return Err(malformed(path, text, at("[[robots]]", i), Some(format!("robots[{i}].id")), format!("duplicate robot id {}", r.id)));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "t"
+duration_s = 10.0
+
+[[world.obstacles]]
+shape = "circle"
+centre = [1.0, 0.0]
+radius = 0.3
+
+[[robots]]
+id = "g1"
+dynamics = "single_integrator"
+start = [0.0, 0.0]
+goal = [2.0, 0.0]
+
+[expect]
+reach_goal_within_s = 8.0
+"#;
+
+    #[test]
+    fn parses_a_good_file_with_defaults() {
+        let s = Scenario::from_toml("good.toml", GOOD).unwrap();
+        assert_eq!(s.robots[0].radius_m, 0.25);
+        assert_eq!(s.control_rate_hz, 50.0);
+        assert_eq!(s.expect.reach_goal_within_s, Some(8.0));
+    }
+
+    fn error_of(text: &str) -> String {
+        Scenario::from_toml("bad.toml", text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let e = error_of(&GOOD.replace("radius = 0.3", "radius = -0.3"));
+        assert!(e.starts_with("bad.toml:9:"), "{e}");
+        assert!(e.contains("field `radius`") && e.contains("> 0"), "{e}");
+
+        let e = error_of(&GOOD.replace("radius = 0.3", "radiuss = 0.3"));
+        assert!(e.starts_with("bad.toml:9:") && e.contains("`radiuss`"), "{e}");
+
+        let e = error_of(&GOOD.replace("goal = [2.0, 0.0]", "goal = [2.0]"));
+        assert!(e.starts_with("bad.toml:15:") && e.contains("field `goal`"), "{e}");
+
+        let e = error_of(&GOOD.replace("\"single_integrator\"", "\"hovercraft\""));
+        assert!(e.contains(":13:") && e.contains("field `dynamics`"), "{e}");
+
+        let e = error_of(&GOOD.replace("goal = [2.0, 0.0]\n", ""));
+        assert!(e.contains("field `goal`") && e.contains("missing"), "{e}");
+
+        let e = error_of(&GOOD.replace("id = \"g1\"", "id = \"g/1\""));
+        assert!(e.contains(":12:") && e.contains("field `id`"), "{e}");
+
+        let e = error_of("name = \"x\"\nduration_s = 3\n[[robots]\n");
+        assert!(e.starts_with("bad.toml:3:"), "{e}");
+    }
+
+    #[test]
+    fn cross_field_errors_are_located() {
+        let e = error_of(&GOOD.replace("radius = 0.3", ""));
+        assert!(e.contains("world.obstacles[0].radius") && e.starts_with("bad.toml:4:"), "{e}");
+    }
+}

@@ -1,0 +1,147 @@
+//! The run summary: stable JSON field names that other scripts read, and a human form.
+
+use serde::Serialize;
+
+/// p50 / p99 in microseconds.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+}
+
+/// Latency in milliseconds, wall clock, sensor data published -> its command received.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct LatencyMs {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+/// Rejected messages by reason.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Rejections {
+    /// Failed to decode (garbage, truncated, oversize, unknown version, NaN).
+    pub decode: u64,
+    /// For another robot.
+    pub wrong_robot: u64,
+    /// Stale, replayed or answering a frame never published.
+    pub out_of_order: u64,
+    /// Beyond the velocity limits.
+    pub out_of_limits: u64,
+}
+
+/// One robot's figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct RobotSummary {
+    /// Robot id.
+    pub id: String,
+    /// Came within the goal tolerance.
+    pub reached_goal: bool,
+    /// First time within the goal tolerance, simulated seconds.
+    pub time_to_goal_s: Option<f64>,
+    /// Smallest footprint-to-obstacle distance over the run, metres (< 0: collision;
+    /// 1e9 when the world has no obstacles).
+    pub min_clearance_m: f64,
+    /// Control ticks with the footprint overlapping an obstacle.
+    pub collision_ticks: u64,
+    /// Distinct valid commands the agent applied.
+    pub commands_applied: u64,
+    /// Transitions into FALLBACK.
+    pub fallback_engagements: u64,
+    /// Time in FALLBACK after the first command, seconds.
+    pub fallback_time_s: f64,
+    /// Sensor data published -> its command received, wall clock.
+    pub latency_ms: LatencyMs,
+    /// Messages the agent rejected.
+    pub rejected_messages: u64,
+    /// The same by reason.
+    pub rejected: Rejections,
+    /// Distance to the goal at the end, metres.
+    pub final_distance_to_goal_m: f64,
+    /// Lidar frames the agent published over Zenoh.
+    pub lidar_frames_published: u64,
+    /// Control ticks driven by a planner command computed from a published lidar frame.
+    pub ticks_driven_by_planner: u64,
+    /// Control ticks in the run.
+    pub ticks: u64,
+    /// Lock-step waits that ended by timeout (simulated clock).
+    pub lockstep_timeouts: u64,
+    /// Ticks for which no actuation came back from the agent in time.
+    pub missing_actuations: u64,
+}
+
+/// The whole run.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Simulated time covered, seconds.
+    pub sim_time_s: f64,
+    /// Every `[expect]` holds.
+    pub passed: bool,
+    /// One sentence per unmet expectation.
+    pub failures: Vec<String>,
+    /// Per robot.
+    pub robots: Vec<RobotSummary>,
+    /// Planner perception time per frame (worst robot).
+    pub perception_us: Percentiles,
+    /// Planner safety-filter time per frame (worst robot).
+    pub qp_us: Percentiles,
+    /// Frames whose QP was infeasible, all robots.
+    pub qp_infeasible: u64,
+    /// "simulated" or "realtime".
+    pub clock: String,
+    /// Wall-clock duration of the run, seconds.
+    pub wall_time_s: f64,
+}
+
+impl Summary {
+    /// A few lines for people.
+    pub fn human(&self) -> String {
+        let mut s = format!(
+            "scenario {}: {}  (sim {:.2} s, wall {:.2} s, {} clock)\n",
+            self.scenario,
+            if self.passed { "PASSED" } else { "FAILED" },
+            self.sim_time_s,
+            self.wall_time_s,
+            self.clock
+        );
+        for r in &self.robots {
+            let goal = match r.time_to_goal_s {
+                Some(t) => format!("reached goal at {t:.2} s"),
+                None => format!("did not reach goal ({:.2} m away)", r.final_distance_to_goal_m),
+            };
+            let clearance = if r.min_clearance_m >= 1e9 {
+                "no obstacles".to_owned()
+            } else {
+                format!("min clearance {:.3} m", r.min_clearance_m)
+            };
+            s += &format!(
+                "  robot {}: {goal}; {clearance}; collision ticks {}; commands applied {}; rejected {}; \
+                 latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; fallback {} ({:.2} s)\n",
+                r.id,
+                r.collision_ticks,
+                r.commands_applied,
+                r.rejected_messages,
+                r.latency_ms.p50,
+                r.latency_ms.p99,
+                r.latency_ms.max,
+                r.fallback_engagements,
+                r.fallback_time_s
+            );
+        }
+        s += &format!(
+            "  planner: perception p50 {:.1} us p99 {:.1} us; qp p50 {:.1} us p99 {:.1} us; qp infeasible {}\n",
+            self.perception_us.p50, self.perception_us.p99, self.qp_us.p50, self.qp_us.p99, self.qp_infeasible
+        );
+        for f in &self.failures {
+            s += &format!("  FAILURE: {f}\n");
+        }
+        s
+    }
+}

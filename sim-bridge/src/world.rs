@@ -1,0 +1,197 @@
+//! The 2-D world: obstacles as parry2d shapes extruded to a height, ground-truth clearance
+//! from a robot footprint, and 3-D ray casting for the simulated lidar.
+
+use crate::scenario::{ObstacleSpec, ShapeKind};
+use parry2d::math::{Pose, Vector};
+use parry2d::query::Ray;
+use parry2d::shape::{Ball, Cuboid, SharedShape};
+
+/// One obstacle: a vertical prism over a parry2d shape, world frame.
+#[derive(Clone)]
+pub struct Obstacle {
+    /// Name for reports.
+    pub name: String,
+    /// Footprint.
+    pub shape: SharedShape,
+    /// Footprint pose, world frame.
+    pub pose: Pose,
+    /// Height above the floor, metres.
+    pub height_m: f64,
+    /// Radius of a circle about `pose` containing the footprint (ray pre-filter).
+    pub bounding_radius_m: f64,
+    /// Centre, world frame.
+    pub centre: [f64; 2],
+}
+
+impl Obstacle {
+    /// Builds an obstacle from its scenario entry (already validated).
+    pub fn from_spec(spec: &ObstacleSpec) -> Self {
+        let pose = Pose::new(
+            Vector::new(spec.centre[0] as f32, spec.centre[1] as f32),
+            spec.yaw_deg.to_radians() as f32,
+        );
+        let (shape, bounding) = match spec.shape {
+            ShapeKind::Circle => {
+                let r = spec.radius.unwrap_or(0.1);
+                (SharedShape::new(Ball::new(r as f32)), r)
+            }
+            ShapeKind::Box => {
+                let [l, w] = spec.size.unwrap_or([0.1, 0.1]);
+                let half = Vector::new((l / 2.0) as f32, (w / 2.0) as f32);
+                (SharedShape::new(Cuboid::new(half)), (l * l + w * w).sqrt() / 2.0)
+            }
+        };
+        Self {
+            name: spec.name.clone(),
+            shape,
+            pose,
+            height_m: spec.height,
+            bounding_radius_m: bounding,
+            centre: spec.centre,
+        }
+    }
+
+    /// Signed distance from `p` to the footprint's boundary: negative inside.
+    pub fn signed_distance(&self, p: [f64; 2]) -> f64 {
+        let pt = Vector::new(p[0] as f32, p[1] as f32);
+        let proj = self.shape.project_point(&self.pose, pt, false);
+        let d = f64::from((pt - proj.point).length());
+        if proj.is_inside {
+            -d
+        } else {
+            d
+        }
+    }
+}
+
+/// All static obstacles.
+#[derive(Clone, Default)]
+pub struct World {
+    /// Obstacles.
+    pub obstacles: Vec<Obstacle>,
+}
+
+impl World {
+    /// Builds the world from the scenario's obstacles.
+    pub fn from_specs(specs: &[ObstacleSpec]) -> Self {
+        Self { obstacles: specs.iter().map(Obstacle::from_spec).collect() }
+    }
+
+    /// Smallest distance from a disc footprint (centre `p`, `radius_m`) to any obstacle
+    /// surface; negative means overlap. +inf without obstacles.
+    pub fn clearance(&self, p: [f64; 2], radius_m: f64) -> f64 {
+        self.obstacles
+            .iter()
+            .map(|o| o.signed_distance(p) - radius_m)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Distance along a 3-D ray (unit `dir`) from `origin` to the first surface (floor z = 0,
+    /// obstacle sides or tops) within `max_range_m`.
+    pub fn cast(&self, origin: [f64; 3], dir: [f64; 3], max_range_m: f64) -> Option<f64> {
+        let mut best = max_range_m;
+        let mut hit = false;
+        if dir[2] < -1e-9 {
+            let t = -origin[2] / dir[2];
+            if t >= 0.0 && t < best {
+                best = t;
+                hit = true;
+            }
+        }
+        let horiz = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt();
+        for o in &self.obstacles {
+            if let Some(t) = self.cast_prism(o, origin, dir, horiz, best) {
+                if t < best {
+                    best = t;
+                    hit = true;
+                }
+            }
+        }
+        hit.then_some(best)
+    }
+
+    fn cast_prism(&self, o: &Obstacle, origin: [f64; 3], dir: [f64; 3], horiz: f64, max_t: f64) -> Option<f64> {
+        // Side: a 2-D ray in the x-y plane, parametrised by horizontal distance.
+        let mut best: Option<f64> = None;
+        if horiz > 1e-9 {
+            let (ux, uy) = (dir[0] / horiz, dir[1] / horiz);
+            // Pre-filter: the ray's closest approach to the bounding circle.
+            let (rx, ry) = (o.centre[0] - origin[0], o.centre[1] - origin[1]);
+            let along = rx * ux + ry * uy;
+            let perp2 = rx * rx + ry * ry - along * along;
+            let br = o.bounding_radius_m + 1e-3;
+            if perp2 <= br * br && along + br >= 0.0 && (along - br) / horiz <= max_t {
+                let ray = Ray::new(
+                    Vector::new(origin[0] as f32, origin[1] as f32),
+                    Vector::new(ux as f32, uy as f32),
+                );
+                if let Some(s) = o.shape.cast_ray(&o.pose, &ray, (max_t * horiz) as f32 + 1.0, true) {
+                    let t = f64::from(s) / horiz;
+                    let z = origin[2] + t * dir[2];
+                    if (0.0..=o.height_m).contains(&z) && t <= max_t {
+                        best = Some(t);
+                    }
+                }
+            }
+        }
+        // Top: a descending ray from above the obstacle.
+        if best.is_none() && dir[2] < -1e-9 && origin[2] > o.height_m {
+            let t = (o.height_m - origin[2]) / dir[2];
+            if t <= max_t {
+                let p = Vector::new((origin[0] + t * dir[0]) as f32, (origin[1] + t * dir[1]) as f32);
+                if o.shape.contains_point(&o.pose, p) {
+                    best = Some(t);
+                }
+            }
+        }
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(shape: ShapeKind) -> ObstacleSpec {
+        ObstacleSpec {
+            name: "o".into(),
+            shape,
+            centre: [2.0, 0.0],
+            radius: Some(0.5),
+            size: Some([1.0, 0.5]),
+            yaw_deg: 0.0,
+            height: 1.0,
+        }
+    }
+
+    #[test]
+    fn clearance_is_signed() {
+        let w = World::from_specs(&[spec(ShapeKind::Circle)]);
+        assert!((w.clearance([0.0, 0.0], 0.25) - 1.25).abs() < 1e-5);
+        assert!((w.clearance([2.0, 0.2], 0.1) - (-0.4)).abs() < 1e-5);
+        let b = World::from_specs(&[spec(ShapeKind::Box)]);
+        assert!((b.clearance([0.0, 0.0], 0.0) - 1.5).abs() < 1e-5);
+        assert!((b.clearance([2.0, 1.0], 0.0) - 0.75).abs() < 1e-5);
+    }
+
+    #[test]
+    fn rays_hit_sides_floor_and_tops() {
+        let w = World::from_specs(&[spec(ShapeKind::Circle)]);
+        // Level ray at 0.5 m height hits the side at x = 1.5.
+        let t = w.cast([0.0, 0.0, 0.5], [1.0, 0.0, 0.0], 10.0).unwrap();
+        assert!((t - 1.5).abs() < 1e-4);
+        // Level ray above the top misses.
+        assert!(w.cast([0.0, 0.0, 1.5], [1.0, 0.0, 0.0], 10.0).is_none());
+        // Down-looking ray hits the floor at 1.2 / tan(31 deg) ~ 2.0 m horizontally, but the
+        // obstacle first: at x = 1.5 it is at z = 1.2 - 1.5 tan(31) = 0.30 < 1.
+        let e = (-31.0f64).to_radians();
+        let t = w.cast([0.0, 0.0, 1.2], [e.cos(), 0.0, e.sin()], 10.0).unwrap();
+        assert!((t * e.cos() - 1.5).abs() < 1e-3);
+        // Pointing away: floor.
+        let t = w.cast([0.0, 0.0, 1.2], [-e.cos(), 0.0, e.sin()], 10.0).unwrap();
+        assert!((1.2 + t * e.sin()).abs() < 1e-9);
+        // From above onto the top.
+        let t = w.cast([2.0, 0.0, 3.0], [0.0, 0.0, -1.0], 10.0).unwrap();
+        assert!((t - 2.0).abs() < 1e-9);
+    }
+}
