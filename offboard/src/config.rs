@@ -18,7 +18,10 @@ pub struct RobotModel {
 
 impl Default for RobotModel {
     fn default() -> Self {
-        Self { radius_m: 0.25, max_speed_mps: [0.5, 0.5] }
+        Self {
+            radius_m: 0.25,
+            max_speed_mps: [0.5, 0.5],
+        }
     }
 }
 
@@ -38,7 +41,12 @@ pub struct ControllerConfig {
 
 impl Default for ControllerConfig {
     fn default() -> Self {
-        Self { clf_gains: [0.8, 0.8], alpha: 1.2, safety_margin_m: 0.05, goal_tolerance_m: 0.1 }
+        Self {
+            clf_gains: [0.8, 0.8],
+            alpha: 1.2,
+            safety_margin_m: 0.05,
+            goal_tolerance_m: 0.1,
+        }
     }
 }
 
@@ -89,9 +97,21 @@ impl PlannerConfig {
     /// Reads and checks a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: name.clone(), source })?;
-        let config: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse { path: name.clone(), message: e.to_string() })?;
-        config.validate().map_err(|(field, message)| ConfigError::Invalid { path: name, field, message })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: name.clone(),
+            source,
+        })?;
+        let config: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: name.clone(),
+            message: e.to_string(),
+        })?;
+        config
+            .validate()
+            .map_err(|(field, message)| ConfigError::Invalid {
+                path: name,
+                field,
+                message,
+            })?;
         Ok(config)
     }
 
@@ -110,7 +130,8 @@ impl PlannerConfig {
         if !pos(self.controller.alpha) {
             return Err(("controller.alpha", "must be > 0".into()));
         }
-        if !(self.controller.safety_margin_m.is_finite() && self.controller.safety_margin_m >= 0.0) {
+        if !(self.controller.safety_margin_m.is_finite() && self.controller.safety_margin_m >= 0.0)
+        {
             return Err(("controller.safety_margin_m", "must be >= 0".into()));
         }
         if !pos(self.perception.voxel_leaf) {

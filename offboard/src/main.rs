@@ -37,16 +37,27 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
-    let Command::Run { robot, prefix, config, duration_s, zenoh } = Cli::parse().command;
+    let Command::Run {
+        robot,
+        prefix,
+        config,
+        duration_s,
+        zenoh,
+    } = Cli::parse().command;
     let planner_config = match &config {
         Some(path) => PlannerConfig::from_file(path)?,
         None => PlannerConfig::default(),
     };
     let keys = KeyScheme::new(&prefix).context("--prefix")?;
-    let session = zenoh::open(zenoh.to_config()?).wait().map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
+    let session = zenoh::open(zenoh.to_config()?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let node = PlannerNode::spawn(&session, &keys, &robot, planner_config)?;
     eprintln!("offboard: planning for robot {robot}");
     match duration_s {

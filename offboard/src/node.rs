@@ -5,7 +5,10 @@ use crate::config::PlannerConfig;
 use crate::odom_history::OdomHistory;
 use crate::planner::RobotPlanner;
 use crate::stats::TimingWindow;
-use protocol::{decode, encode, DecodeLimits, Goal, KeyScheme, LidarFrame, Odometry, PlannerStats, RobotId, Topic};
+use protocol::{
+    decode, encode, DecodeLimits, Goal, KeyScheme, LidarFrame, Odometry, PlannerStats, RobotId,
+    Topic,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -65,7 +68,11 @@ pub struct PlannerNode {
 pub fn new_session_id() -> u64 {
     use std::hash::{BuildHasher, Hasher};
     let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos()));
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos()),
+    );
     h.write_u32(std::process::id());
     h.finish()
 }
@@ -96,12 +103,16 @@ impl PlannerNode {
         let (cell, stats_c, rid) = (odom.clone(), stats.clone(), id.clone());
         let odom_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Odom))
-            .callback(move |sample| match decode::<Odometry>(&sample.payload().to_bytes(), &limits) {
-                Ok(o) if o.robot_id == rid => lock(&cell).push(o.stamp_robot_ns, o.odom_from_base),
-                Ok(_) => lock(&stats_c).rejected += 1,
-                Err(e) => {
-                    lock(&stats_c).rejected += 1;
-                    tracing::warn!(error = %e, "odometry rejected");
+            .callback(move |sample| {
+                match decode::<Odometry>(&sample.payload().to_bytes(), &limits) {
+                    Ok(o) if o.robot_id == rid => {
+                        lock(&cell).push(o.stamp_robot_ns, o.odom_from_base)
+                    }
+                    Ok(_) => lock(&stats_c).rejected += 1,
+                    Err(e) => {
+                        lock(&stats_c).rejected += 1;
+                        tracing::warn!(error = %e, "odometry rejected");
+                    }
                 }
             })
             .wait()
@@ -109,19 +120,21 @@ impl PlannerNode {
         let (cell, stats_c, rid) = (goal.clone(), stats.clone(), id.clone());
         let goal_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Goal))
-            .callback(move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
-                Ok(g) if g.robot_id == rid => {
-                    let mut current = lock(&cell);
-                    if current.as_ref().is_none_or(|c| g.seq >= c.seq) {
-                        *current = Some(g);
+            .callback(
+                move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
+                    Ok(g) if g.robot_id == rid => {
+                        let mut current = lock(&cell);
+                        if current.as_ref().is_none_or(|c| g.seq >= c.seq) {
+                            *current = Some(g);
+                        }
                     }
-                }
-                Ok(_) => lock(&stats_c).rejected += 1,
-                Err(e) => {
-                    lock(&stats_c).rejected += 1;
-                    tracing::warn!(error = %e, "goal rejected");
-                }
-            })
+                    Ok(_) => lock(&stats_c).rejected += 1,
+                    Err(e) => {
+                        lock(&stats_c).rejected += 1;
+                        tracing::warn!(error = %e, "goal rejected");
+                    }
+                },
+            )
             .wait()
             .map_err(zerr)?;
         // Only the newest frame matters: a planner that falls behind skips, never queues.
@@ -142,7 +155,10 @@ impl PlannerNode {
             .declare_queryable(keys.key(robot_id, Topic::PlannerStats))
             .callback(move |query| {
                 let snapshot = lock(&stats_c).snapshot(&rid);
-                if let Err(e) = query.reply(query.key_expr().clone(), encode(&snapshot)).wait() {
+                if let Err(e) = query
+                    .reply(query.key_expr().clone(), encode(&snapshot))
+                    .wait()
+                {
                     tracing::warn!(error = %e, "stats reply failed");
                 }
             })
@@ -201,7 +217,12 @@ impl PlannerNode {
                 }
             })
             .map_err(zerr)?;
-        Ok(Self { stop, thread: Some(thread), stats, robot_id: robot_id.clone() })
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+            stats,
+            robot_id: robot_id.clone(),
+        })
     }
 
     /// Current figures.

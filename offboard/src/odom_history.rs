@@ -20,7 +20,11 @@ fn wrap_angle(a: f64) -> f64 {
 impl OdomHistory {
     /// Adds a sample; an out-of-order stamp is ignored.
     pub fn push(&mut self, stamp_robot_ns: u64, pose: Pose2) {
-        if self.samples.back().is_some_and(|(s, _)| *s >= stamp_robot_ns) {
+        if self
+            .samples
+            .back()
+            .is_some_and(|(s, _)| *s >= stamp_robot_ns)
+        {
             return;
         }
         if self.samples.len() == CAPACITY {
@@ -58,8 +62,22 @@ mod tests {
     fn interpolates_between_samples() {
         let mut h = OdomHistory::default();
         assert!(h.at(5).is_none());
-        h.push(10, Pose2 { x_m: 0.0, y_m: 0.0, yaw_rad: 3.0 });
-        h.push(20, Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: -3.0 });
+        h.push(
+            10,
+            Pose2 {
+                x_m: 0.0,
+                y_m: 0.0,
+                yaw_rad: 3.0,
+            },
+        );
+        h.push(
+            20,
+            Pose2 {
+                x_m: 1.0,
+                y_m: 2.0,
+                yaw_rad: -3.0,
+            },
+        );
         let p = h.at(15).unwrap();
         assert!((p.x_m - 0.5).abs() < 1e-12 && (p.y_m - 1.0).abs() < 1e-12);
         // Through +-pi, not through zero.

@@ -114,23 +114,35 @@ pub struct PerceptionOutput {
 /// Rotation Rz(yaw) Ry(pitch) Rx(roll) and translation of a 3-D pose.
 fn pose3_parts(p: &Pose3) -> (Rotation3<f64>, Vector3<f64>) {
     let [roll, pitch, yaw] = p.rpy_rad;
-    (Rotation3::from_euler_angles(roll, pitch, yaw), Vector3::from(p.translation_m))
+    (
+        Rotation3::from_euler_angles(roll, pitch, yaw),
+        Vector3::from(p.translation_m),
+    )
 }
 
 /// Lidar-frame points into the base frame; non-finite points are dropped.
-pub fn lidar_to_base(points_lidar_m: &[[f32; 3]], base_from_lidar: &Pose3, out: &mut Vec<[f64; 3]>) {
+pub fn lidar_to_base(
+    points_lidar_m: &[[f32; 3]],
+    base_from_lidar: &Pose3,
+    out: &mut Vec<[f64; 3]>,
+) {
     let (rot, t) = pose3_parts(base_from_lidar);
     out.clear();
-    out.extend(points_lidar_m.iter().filter(|p| p.iter().all(|c| c.is_finite())).map(|p| {
-        let q = rot * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64) + t;
-        [q.x, q.y, q.z]
-    }));
+    out.extend(
+        points_lidar_m
+            .iter()
+            .filter(|p| p.iter().all(|c| c.is_finite()))
+            .map(|p| {
+                let q = rot * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64) + t;
+                [q.x, q.y, q.z]
+            }),
+    );
 }
 
 /// Voxel-grid down-sampling: world-aligned cells of edge `leaf`, one centroid per cell,
 /// output ordered by cell index so the result does not depend on the input order.
 pub fn voxel_grid(points: &[[f64; 3]], leaf: f64) -> Vec<[f64; 3]> {
-    if !(leaf > 0.0) {
+    if leaf.is_nan() || leaf <= 0.0 {
         return points.to_vec();
     }
     let mut cells: HashMap<[i64; 3], ([f64; 3], u32)> = HashMap::with_capacity(points.len());
@@ -141,8 +153,8 @@ pub fn voxel_grid(points: &[[f64; 3]], leaf: f64) -> Vec<[f64; 3]> {
             (p[2] / leaf).floor() as i64,
         ];
         let e = cells.entry(key).or_insert(([0.0; 3], 0));
-        for i in 0..3 {
-            e.0[i] += p[i];
+        for (sum, v) in e.0.iter_mut().zip(p) {
+            *sum += v;
         }
         e.1 += 1;
     }
@@ -189,7 +201,11 @@ fn v3(p: &[f64; 3]) -> Vector3<f64> {
 /// RANSAC on the points below `floor_band` with normals within `floor_max_tilt_deg` of +z,
 /// then a PCA refit on the best hypothesis' inliers.
 pub fn fit_floor(points: &[[f64; 3]], cfg: &PerceptionConfig) -> Option<FloorPlane> {
-    let candidates: Vec<Vector3<f64>> = points.iter().filter(|p| p[2] < cfg.floor_band).map(v3).collect();
+    let candidates: Vec<Vector3<f64>> = points
+        .iter()
+        .filter(|p| p[2] < cfg.floor_band)
+        .map(v3)
+        .collect();
     if candidates.len() < 3 {
         return None;
     }
@@ -197,7 +213,11 @@ pub fn fit_floor(points: &[[f64; 3]], cfg: &PerceptionConfig) -> Option<FloorPla
     let mut rng = SplitMix64(cfg.ransac_seed);
     let mut best: Option<(usize, Vector3<f64>, f64)> = None;
     for _ in 0..cfg.ransac_hypotheses {
-        let (i, j, k) = (rng.below(candidates.len()), rng.below(candidates.len()), rng.below(candidates.len()));
+        let (i, j, k) = (
+            rng.below(candidates.len()),
+            rng.below(candidates.len()),
+            rng.below(candidates.len()),
+        );
         if i == j || j == k || i == k {
             continue;
         }
@@ -215,13 +235,19 @@ pub fn fit_floor(points: &[[f64; 3]], cfg: &PerceptionConfig) -> Option<FloorPla
             continue;
         }
         let d = -n.dot(&a);
-        let inliers = candidates.iter().filter(|p| (n.dot(p) + d).abs() < cfg.floor_thresh).count();
+        let inliers = candidates
+            .iter()
+            .filter(|p| (n.dot(p) + d).abs() < cfg.floor_thresh)
+            .count();
         if best.is_none_or(|(count, _, _)| inliers > count) {
             best = Some((inliers, n, d));
         }
     }
     let (_, n, d) = best?;
-    let inliers: Vec<&Vector3<f64>> = candidates.iter().filter(|p| (n.dot(p) + d).abs() < cfg.floor_thresh).collect();
+    let inliers: Vec<&Vector3<f64>> = candidates
+        .iter()
+        .filter(|p| (n.dot(p) + d).abs() < cfg.floor_thresh)
+        .collect();
     if inliers.len() < 3 {
         return None;
     }
@@ -243,7 +269,10 @@ pub fn fit_floor(points: &[[f64; 3]], cfg: &PerceptionConfig) -> Option<FloorPla
     if normal.z < cos_max {
         return None;
     }
-    Some(FloorPlane { normal: [normal.x, normal.y, normal.z], d: -normal.dot(&centroid) })
+    Some(FloorPlane {
+        normal: [normal.x, normal.y, normal.z],
+        d: -normal.dot(&centroid),
+    })
 }
 
 /// Keeps the points at least `thresh` above `plane` (or above z = 0 when there is none).
@@ -267,7 +296,7 @@ fn find(parent: &mut [usize], mut i: usize) -> usize {
 /// Connected components of "x-y distance <= tol", each returned as point indices; clusters
 /// smaller than `min_size` are dropped. A hash grid of cell `tol` finds the neighbours.
 pub fn cluster_xy(points: &[[f64; 3]], tol: f64, min_size: usize) -> Vec<Vec<usize>> {
-    if points.is_empty() || !(tol > 0.0) {
+    if points.is_empty() || tol.is_nan() || tol <= 0.0 {
         return Vec::new();
     }
     let cell = |p: &[f64; 3]| ((p[0] / tol).floor() as i64, (p[1] / tol).floor() as i64);
@@ -281,7 +310,9 @@ pub fn cluster_xy(points: &[[f64; 3]], tol: f64, min_size: usize) -> Vec<Vec<usi
         let (cx, cy) = cell(p);
         for dx in -1..=1 {
             for dy in -1..=1 {
-                let Some(members) = grid.get(&(cx + dx, cy + dy)) else { continue };
+                let Some(members) = grid.get(&(cx + dx, cy + dy)) else {
+                    continue;
+                };
                 for &j in members {
                     if j <= i {
                         continue;
@@ -303,7 +334,10 @@ pub fn cluster_xy(points: &[[f64; 3]], tol: f64, min_size: usize) -> Vec<Vec<usi
         let root = find(&mut parent, i);
         groups.entry(root).or_default().push(i);
     }
-    let mut out: Vec<Vec<usize>> = groups.into_values().filter(|g| g.len() >= min_size).collect();
+    let mut out: Vec<Vec<usize>> = groups
+        .into_values()
+        .filter(|g| g.len() >= min_size)
+        .collect();
     out.sort_by_key(|g| g[0]);
     out
 }
@@ -318,7 +352,11 @@ pub fn box_circle(points: &[[f64; 3]], members: &[usize]) -> Circle {
         }
     }
     let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
-    Circle { cx, cy, r: ((hi[0] - cx).powi(2) + (hi[1] - cy).powi(2)).sqrt() }
+    Circle {
+        cx,
+        cy,
+        r: ((hi[0] - cx).powi(2) + (hi[1] - cy).powi(2)).sqrt(),
+    }
 }
 
 /// The whole pipeline on base-frame points.
@@ -327,7 +365,11 @@ pub fn perceive(points_base: &[[f64; 3]], cfg: &PerceptionConfig) -> PerceptionO
     let input: &[[f64; 3]] = if points_base.iter().all(|p| p.iter().all(|c| c.is_finite())) {
         points_base
     } else {
-        finite = points_base.iter().filter(|p| p.iter().all(|c| c.is_finite())).copied().collect();
+        finite = points_base
+            .iter()
+            .filter(|p| p.iter().all(|c| c.is_finite()))
+            .copied()
+            .collect();
         &finite
     };
     let voxels = voxel_grid(input, cfg.voxel_leaf);
@@ -352,7 +394,11 @@ pub fn perceive(points_base: &[[f64; 3]], cfg: &PerceptionConfig) -> PerceptionO
             }
         })
         .collect();
-    clusters.sort_by(|a, b| a.centroid[0].total_cmp(&b.centroid[0]).then(a.centroid[1].total_cmp(&b.centroid[1])));
+    clusters.sort_by(|a, b| {
+        a.centroid[0]
+            .total_cmp(&b.centroid[0])
+            .then(a.centroid[1].total_cmp(&b.centroid[1]))
+    });
     PerceptionOutput {
         counts: StageCounts {
             input: points_base.len(),
@@ -401,7 +447,10 @@ mod tests {
         let out = perceive(&floor_and_pole(), &PerceptionConfig::default());
         assert_eq!(out.counts.clusters, 1, "{out:?}");
         let c = out.clusters[0].box_circle;
-        assert!((c.cx - 2.0).abs() < 0.05 && (c.cy - 0.5).abs() < 0.05, "{c:?}");
+        assert!(
+            (c.cx - 2.0).abs() < 0.05 && (c.cy - 0.5).abs() < 0.05,
+            "{c:?}"
+        );
         assert!(c.r > 0.2 && c.r < 0.35, "{c:?}");
         let plane = out.floor_plane.unwrap();
         assert!(plane.normal[2] > 0.999 && plane.d.abs() < 1e-6);
@@ -409,14 +458,23 @@ mod tests {
 
     #[test]
     fn voxel_grid_averages_per_cell() {
-        let out = voxel_grid(&[[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.2, 0.0, 0.0]], 0.05);
+        let out = voxel_grid(
+            &[[0.01, 0.01, 0.01], [0.03, 0.03, 0.03], [0.2, 0.0, 0.0]],
+            0.05,
+        );
         assert_eq!(out.len(), 2);
         assert!((out[0][0] - 0.02).abs() < 1e-12);
     }
 
     #[test]
     fn clustering_joins_within_tolerance_only() {
-        let pts = [[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [0.2, 0.0, 1.0], [0.3, 0.0, 1.0], [1.0, 0.0, 1.0]];
+        let pts = [
+            [0.0, 0.0, 1.0],
+            [0.1, 0.0, 1.0],
+            [0.2, 0.0, 1.0],
+            [0.3, 0.0, 1.0],
+            [1.0, 0.0, 1.0],
+        ];
         let groups = cluster_xy(&pts, 0.15, 1);
         assert_eq!(groups.len(), 2);
         assert_eq!(groups[0], vec![0, 1, 2, 3]);
@@ -425,7 +483,10 @@ mod tests {
 
     #[test]
     fn empty_and_nan_frames_give_nothing() {
-        assert_eq!(perceive(&[], &PerceptionConfig::default()).counts.clusters, 0);
+        assert_eq!(
+            perceive(&[], &PerceptionConfig::default()).counts.clusters,
+            0
+        );
         let out = perceive(&[[f64::NAN, 0.0, 1.0]; 10], &PerceptionConfig::default());
         assert_eq!(out.counts.voxel, 0);
     }
@@ -433,8 +494,16 @@ mod tests {
     #[test]
     fn circles_move_into_the_odometry_frame() {
         let c = circle_to_odom(
-            &Circle { cx: 1.0, cy: 0.0, r: 0.3 },
-            &Pose2 { x_m: 2.0, y_m: 1.0, yaw_rad: std::f64::consts::FRAC_PI_2 },
+            &Circle {
+                cx: 1.0,
+                cy: 0.0,
+                r: 0.3,
+            },
+            &Pose2 {
+                x_m: 2.0,
+                y_m: 1.0,
+                yaw_rad: std::f64::consts::FRAC_PI_2,
+            },
         );
         assert!((c.cx - 2.0).abs() < 1e-12 && (c.cy - 2.0).abs() < 1e-12);
     }

@@ -14,7 +14,11 @@ pub struct TimingWindow {
 impl TimingWindow {
     /// A window of `capacity` samples.
     pub fn new(capacity: usize) -> Self {
-        Self { samples_us: VecDeque::with_capacity(capacity), capacity: capacity.max(1), count: 0 }
+        Self {
+            samples_us: VecDeque::with_capacity(capacity),
+            capacity: capacity.max(1),
+            count: 0,
+        }
     }
 
     /// Adds a sample.
@@ -37,6 +41,10 @@ impl TimingWindow {
             let rank = ((pct / 100.0) * sorted.len() as f64).ceil() as usize;
             sorted[rank.clamp(1, sorted.len()) - 1]
         };
-        TimingSummaryUs { p50: pick(50.0), p99: pick(99.0), count: self.count }
+        TimingSummaryUs {
+            p50: pick(50.0),
+            p99: pick(99.0),
+            count: self.count,
+        }
     }
 }

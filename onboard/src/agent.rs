@@ -1,13 +1,13 @@
 //! The agent loop: for each control tick from the robot, publish its sensors, take the
 //! newest valid command and apply it if it is fresh, else hold still; count everything.
 
-pub use crate::validate::VelocityLimits;
 use crate::io::{Actuation, RobotIo, RobotIoError, RobotTick};
 use crate::latency::LatencyWindow;
+pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
-    encode, AgentCounters, DecodeLimits, DriveMode, KeyScheme, RobotId, RobotStatus, Topic,
-    Twist2, VelocityCommand,
+    encode, AgentCounters, DecodeLimits, DriveMode, KeyScheme, RobotId, RobotStatus, Topic, Twist2,
+    VelocityCommand,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -124,7 +124,9 @@ type SharedCell = Arc<(Mutex<Shared>, Condvar)>;
 
 fn lock(cell: &SharedCell) -> MutexGuard<'_, Shared> {
     // A panic elsewhere must not stop the robot's control loop: take the data as it is.
-    cell.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    cell.0
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// The onboard agent of one robot.
@@ -192,7 +194,10 @@ impl Agent {
             .declare_queryable(keys.key(id, Topic::AgentStats))
             .callback(move |query| {
                 let status = lock(&cell).status(&robot, 0);
-                if let Err(e) = query.reply(query.key_expr().clone(), encode(&status)).wait() {
+                if let Err(e) = query
+                    .reply(query.key_expr().clone(), encode(&status))
+                    .wait()
+                {
                     tracing::warn!(error = %e, "stats reply failed");
                 }
             })
@@ -243,16 +248,21 @@ impl Agent {
     /// One control tick: publish sensors, wait in lock-step if asked, choose the actuation.
     pub fn handle_tick(&mut self, tick: &RobotTick) -> Result<Actuation, AgentError> {
         let now_ns = tick.stamp_robot_ns;
-        self.odom_pub.put(encode(&tick.odometry)).wait().map_err(zerr)?;
+        self.odom_pub
+            .put(encode(&tick.odometry))
+            .wait()
+            .map_err(zerr)?;
         if let Some(frame) = &tick.lidar {
             if tick.lockstep && !self.planner_matched {
                 // In lock-step a frame sent before the planner subscribed would only cost a
                 // timeout; wait (bounded) for the planner's subscription once.
                 self.planner_matched = self.wait_for_planner()?;
             }
-            lock(&self.shared)
-                .validator
-                .note_published(frame.seq, frame.stamp_robot_ns, Instant::now());
+            lock(&self.shared).validator.note_published(
+                frame.seq,
+                frame.stamp_robot_ns,
+                Instant::now(),
+            );
             self.lidar_pub.put(encode(frame)).wait().map_err(zerr)?;
             if tick.lockstep {
                 self.wait_for_answer(frame.seq);
@@ -291,7 +301,11 @@ impl Agent {
                     }
                     shared.counters.fallback_ticks += 1;
                 }
-                Actuation { velocity_base: Twist2::default(), mode: DriveMode::Fallback, answers_lidar_seq: None }
+                Actuation {
+                    velocity_base: Twist2::default(),
+                    mode: DriveMode::Fallback,
+                    answers_lidar_seq: None,
+                }
             }
         };
         shared.mode = actuation.mode;
@@ -308,7 +322,13 @@ impl Agent {
     fn wait_for_planner(&self) -> Result<bool, AgentError> {
         let deadline = Instant::now() + self.config.lockstep_wait;
         let listener = self.lidar_pub.matching_listener().wait().map_err(zerr)?;
-        if self.lidar_pub.matching_status().wait().map_err(zerr)?.matching() {
+        if self
+            .lidar_pub
+            .matching_status()
+            .wait()
+            .map_err(zerr)?
+            .matching()
+        {
             return Ok(true);
         }
         loop {
@@ -325,7 +345,11 @@ impl Agent {
         let deadline = Instant::now() + self.config.lockstep_wait;
         let mut shared = lock(&self.shared);
         loop {
-            if shared.latest.as_ref().is_some_and(|c| c.answers_lidar_seq >= lidar_seq) {
+            if shared
+                .latest
+                .as_ref()
+                .is_some_and(|c| c.answers_lidar_seq >= lidar_seq)
+            {
                 return;
             }
             let now = Instant::now();

@@ -22,9 +22,16 @@ pub struct ZenohHwLink {
 
 impl ZenohHwLink {
     /// Subscribes to the robot's hardware state and declares its actuation publisher.
-    pub fn new(session: &zenoh::Session, keys: &KeyScheme, robot_id: &RobotId) -> Result<Self, RobotIoError> {
+    pub fn new(
+        session: &zenoh::Session,
+        keys: &KeyScheme,
+        robot_id: &RobotId,
+    ) -> Result<Self, RobotIoError> {
         let t = |e: zenoh::Error| RobotIoError::Transport(e.to_string());
-        let state_sub = session.declare_subscriber(keys.key(robot_id, Topic::HwState)).wait().map_err(t)?;
+        let state_sub = session
+            .declare_subscriber(keys.key(robot_id, Topic::HwState))
+            .wait()
+            .map_err(t)?;
         let actuation_pub = session
             .declare_publisher(keys.key(robot_id, Topic::HwActuation))
             .congestion_control(CongestionControl::Drop)

@@ -16,7 +16,12 @@ pub struct LatencyWindow {
 impl LatencyWindow {
     /// A window of `capacity` samples.
     pub fn new(capacity: usize) -> Self {
-        Self { samples_ms: VecDeque::with_capacity(capacity), capacity: capacity.max(1), max_ever_ms: 0.0, count: 0 }
+        Self {
+            samples_ms: VecDeque::with_capacity(capacity),
+            capacity: capacity.max(1),
+            max_ever_ms: 0.0,
+            count: 0,
+        }
     }
 
     /// Adds one sample.

@@ -44,14 +44,31 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
-    let Command::Run { robot, prefix, max_vx, max_vy, max_omega, command_timeout_ms, zenoh } = Cli::parse().command;
-    let session = zenoh::open(zenoh.to_config()?).wait().map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
+    let Command::Run {
+        robot,
+        prefix,
+        max_vx,
+        max_vy,
+        max_omega,
+        command_timeout_ms,
+        zenoh,
+    } = Cli::parse().command;
+    let session = zenoh::open(zenoh.to_config()?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let mut config = AgentConfig::new(robot.clone());
     config.keys = KeyScheme::new(&prefix).context("--prefix")?;
-    config.limits = VelocityLimits { vx_mps: max_vx, vy_mps: max_vy, omega_radps: max_omega };
+    config.limits = VelocityLimits {
+        vx_mps: max_vx,
+        vy_mps: max_vy,
+        omega_radps: max_omega,
+    };
     config.command_timeout_ns = command_timeout_ms * 1_000_000;
     let mut link = ZenohHwLink::new(&session, &config.keys, &robot)?;
     let mut agent = Agent::new(&session, config)?;

@@ -19,7 +19,11 @@ pub struct VelocityLimits {
 impl Default for VelocityLimits {
     /// The humanoid preset: 0.6 m/s each way, 1 rad/s.
     fn default() -> Self {
-        Self { vx_mps: 0.6, vy_mps: 0.6, omega_radps: 1.0 }
+        Self {
+            vx_mps: 0.6,
+            vy_mps: 0.6,
+            omega_radps: 1.0,
+        }
     }
 }
 
@@ -93,11 +97,20 @@ impl CommandValidator {
         if self.published.len() == REMEMBERED_FRAMES {
             self.published.pop_front();
         }
-        self.published.push_back(PublishedFrame { seq, stamp_robot_ns, published_wall, answered: false });
+        self.published.push_back(PublishedFrame {
+            seq,
+            stamp_robot_ns,
+            published_wall,
+            answered: false,
+        });
     }
 
     /// Validates raw bytes received on the command key.
-    pub fn check(&mut self, bytes: &[u8], received_wall: Instant) -> Result<AcceptedCommand, Rejection> {
+    pub fn check(
+        &mut self,
+        bytes: &[u8],
+        received_wall: Instant,
+    ) -> Result<AcceptedCommand, Rejection> {
         let command: VelocityCommand = decode(bytes, &self.decode_limits)?;
         if command.robot_id != self.robot_id {
             return Err(Rejection::WrongRobot(command.robot_id));
@@ -110,7 +123,11 @@ impl CommandValidator {
         {
             return Err(Rejection::OutOfLimits);
         }
-        let Some(frame) = self.published.iter_mut().find(|f| f.seq == command.answers_lidar_seq) else {
+        let Some(frame) = self
+            .published
+            .iter_mut()
+            .find(|f| f.seq == command.answers_lidar_seq)
+        else {
             let newest = self.published.back().map(|f| f.seq);
             return Err(Rejection::OutOfOrder(match newest {
                 Some(n) if command.answers_lidar_seq > n => "answers a frame never published",
@@ -119,7 +136,9 @@ impl CommandValidator {
             }));
         };
         if frame.stamp_robot_ns != command.answers_stamp_robot_ns {
-            return Err(Rejection::OutOfOrder("echoed stamp does not match the frame"));
+            return Err(Rejection::OutOfOrder(
+                "echoed stamp does not match the frame",
+            ));
         }
         if let Some(last) = self.last_accepted {
             let newer = command.answers_lidar_seq > last.answers_lidar_seq
@@ -127,19 +146,27 @@ impl CommandValidator {
                     && command.planner_session == last.session
                     && command.seq > last.seq);
             if !newer {
-                return Err(Rejection::OutOfOrder("older than a command already accepted"));
+                return Err(Rejection::OutOfOrder(
+                    "older than a command already accepted",
+                ));
             }
         }
         let latency_ms = (!frame.answered).then(|| {
             frame.answered = true;
-            received_wall.saturating_duration_since(frame.published_wall).as_secs_f64() * 1e3
+            received_wall
+                .saturating_duration_since(frame.published_wall)
+                .as_secs_f64()
+                * 1e3
         });
         self.last_accepted = Some(Accepted {
             session: command.planner_session,
             seq: command.seq,
             answers_lidar_seq: command.answers_lidar_seq,
         });
-        Ok(AcceptedCommand { command, latency_ms })
+        Ok(AcceptedCommand {
+            command,
+            latency_ms,
+        })
     }
 }
 
@@ -155,7 +182,11 @@ mod tests {
             seq,
             answers_stamp_robot_ns: stamp,
             answers_lidar_seq: answers,
-            velocity_base: Twist2 { vx_mps: vx, vy_mps: 0.0, omega_radps: 0.0 },
+            velocity_base: Twist2 {
+                vx_mps: vx,
+                vy_mps: 0.0,
+                omega_radps: 0.0,
+            },
             diagnostics: CommandDiagnostics {
                 perception_us: 1.0,
                 qp_us: 1.0,
@@ -170,28 +201,56 @@ mod tests {
     fn accepts_fresh_commands_and_refuses_the_rest() {
         let now = Instant::now();
         let mut v = CommandValidator::new("g1", VelocityLimits::default(), DecodeLimits::default());
-        assert!(matches!(v.check(&cmd(1, 1, 0, 100, 0.1), now), Err(Rejection::OutOfOrder(_))));
+        assert!(matches!(
+            v.check(&cmd(1, 1, 0, 100, 0.1), now),
+            Err(Rejection::OutOfOrder(_))
+        ));
         v.note_published(0, 100, now);
         v.note_published(1, 200, now);
         let a = v.check(&cmd(1, 1, 0, 100, 0.1), now).unwrap();
         assert!(a.latency_ms.is_some());
         // Same frame, newer seq of the same session: accepted, no second latency sample.
-        assert!(v.check(&cmd(1, 2, 0, 100, 0.1), now).unwrap().latency_ms.is_none());
+        assert!(v
+            .check(&cmd(1, 2, 0, 100, 0.1), now)
+            .unwrap()
+            .latency_ms
+            .is_none());
         // Replay of an older seq.
-        assert!(matches!(v.check(&cmd(1, 1, 0, 100, 0.1), now), Err(Rejection::OutOfOrder(_))));
+        assert!(matches!(
+            v.check(&cmd(1, 1, 0, 100, 0.1), now),
+            Err(Rejection::OutOfOrder(_))
+        ));
         // Wrong echoed stamp.
-        assert!(matches!(v.check(&cmd(1, 3, 1, 999, 0.1), now), Err(Rejection::OutOfOrder(_))));
+        assert!(matches!(
+            v.check(&cmd(1, 3, 1, 999, 0.1), now),
+            Err(Rejection::OutOfOrder(_))
+        ));
         // Answers a frame never published.
-        assert!(matches!(v.check(&cmd(1, 3, 7, 100, 0.1), now), Err(Rejection::OutOfOrder(_))));
+        assert!(matches!(
+            v.check(&cmd(1, 3, 7, 100, 0.1), now),
+            Err(Rejection::OutOfOrder(_))
+        ));
         // Out of limits and NaN.
-        assert_eq!(v.check(&cmd(1, 3, 1, 200, 5.0), now).unwrap_err(), Rejection::OutOfLimits);
-        assert!(matches!(v.check(&cmd(1, 3, 1, 200, f64::NAN), now), Err(Rejection::Decode(_))));
+        assert_eq!(
+            v.check(&cmd(1, 3, 1, 200, 5.0), now).unwrap_err(),
+            Rejection::OutOfLimits
+        );
+        assert!(matches!(
+            v.check(&cmd(1, 3, 1, 200, f64::NAN), now),
+            Err(Rejection::Decode(_))
+        ));
         // A new planner session answering a newer frame is accepted.
         assert!(v.check(&cmd(9, 1, 1, 200, 0.1), now).is_ok());
         // The old session's delayed command for the older frame is not.
-        assert!(matches!(v.check(&cmd(1, 4, 0, 100, 0.1), now), Err(Rejection::OutOfOrder(_))));
+        assert!(matches!(
+            v.check(&cmd(1, 4, 0, 100, 0.1), now),
+            Err(Rejection::OutOfOrder(_))
+        ));
         // Garbage.
-        assert!(matches!(v.check(b"\x00\x01garbage", now), Err(Rejection::Decode(_))));
+        assert!(matches!(
+            v.check(b"\x00\x01garbage", now),
+            Err(Rejection::Decode(_))
+        ));
     }
 
     #[test]
@@ -199,6 +258,9 @@ mod tests {
         let now = Instant::now();
         let mut v = CommandValidator::new("g2", VelocityLimits::default(), DecodeLimits::default());
         v.note_published(0, 100, now);
-        assert_eq!(v.check(&cmd(1, 1, 0, 100, 0.1), now).unwrap_err(), Rejection::WrongRobot("g1".into()));
+        assert_eq!(
+            v.check(&cmd(1, 1, 0, 100, 0.1), now).unwrap_err(),
+            Rejection::WrongRobot("g1".into())
+        );
     }
 }

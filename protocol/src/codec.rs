@@ -125,8 +125,8 @@ pub fn decode<M: WireMessage>(bytes: &[u8], limits: &DecodeLimits) -> Result<M, 
         });
     }
     let body = &bytes[HEADER_LEN..];
-    let (message, used): (M, usize) =
-        bincode::serde::decode_from_slice(body, bincode_config()).map_err(|e| match e {
+    let (message, used): (M, usize) = bincode::serde::decode_from_slice(body, bincode_config())
+        .map_err(|e| match e {
             bincode::error::DecodeError::UnexpectedEnd { additional } => {
                 DecodeError::Truncated(format!("body needs {additional} more bytes"))
             }
@@ -252,7 +252,8 @@ impl WireMessage for HwState {
     const KIND: u8 = 7;
     const NAME: &'static str = "HwState";
     fn first_non_finite(&self) -> Option<&'static str> {
-        odometry_non_finite(&self.odometry).or_else(|| self.lidar.as_ref().and_then(lidar_non_finite))
+        odometry_non_finite(&self.odometry)
+            .or_else(|| self.lidar.as_ref().and_then(lidar_non_finite))
     }
 }
 
@@ -307,9 +308,15 @@ mod tests {
     #[test]
     fn round_trips() {
         let c = command(0.3);
-        assert_eq!(decode::<VelocityCommand>(&encode(&c), &DecodeLimits::default()), Ok(c));
+        assert_eq!(
+            decode::<VelocityCommand>(&encode(&c), &DecodeLimits::default()),
+            Ok(c)
+        );
         let l = lidar();
-        assert_eq!(decode::<LidarFrame>(&encode(&l), &DecodeLimits::default()), Ok(l.clone()));
+        assert_eq!(
+            decode::<LidarFrame>(&encode(&l), &DecodeLimits::default()),
+            Ok(l.clone())
+        );
         let hw = HwState {
             robot_id: "g1".into(),
             tick: 3,
@@ -318,14 +325,21 @@ mod tests {
                 robot_id: "g1".into(),
                 seq: 3,
                 stamp_robot_ns: 60_000_000,
-                odom_from_base: Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: 0.5 },
+                odom_from_base: Pose2 {
+                    x_m: 1.0,
+                    y_m: 2.0,
+                    yaw_rad: 0.5,
+                },
                 velocity_base: Twist2::default(),
             },
             lidar: Some(l),
             lockstep: true,
             final_tick: false,
         };
-        assert_eq!(decode::<HwState>(&encode(&hw), &DecodeLimits::default()), Ok(hw));
+        assert_eq!(
+            decode::<HwState>(&encode(&hw), &DecodeLimits::default()),
+            Ok(hw)
+        );
     }
 
     #[test]
@@ -340,10 +354,15 @@ mod tests {
             decode::<VelocityCommand>(&good[..good.len() - 2], &limits),
             Err(DecodeError::Truncated(_))
         ));
-        let small = DecodeLimits { max_message_bytes: 8 };
+        let small = DecodeLimits {
+            max_message_bytes: 8,
+        };
         assert_eq!(
             decode::<VelocityCommand>(&good, &small),
-            Err(DecodeError::Oversize { len: good.len(), max: 8 })
+            Err(DecodeError::Oversize {
+                len: good.len(),
+                max: 8
+            })
         );
         let mut bad_version = good.clone();
         bad_version[2] = 9;
@@ -353,10 +372,16 @@ mod tests {
         );
         let mut bad_magic = good.clone();
         bad_magic[0] = b'X';
-        assert_eq!(decode::<VelocityCommand>(&bad_magic, &limits), Err(DecodeError::BadMagic));
+        assert_eq!(
+            decode::<VelocityCommand>(&bad_magic, &limits),
+            Err(DecodeError::BadMagic)
+        );
         assert!(matches!(
             decode::<Odometry>(&good, &limits),
-            Err(DecodeError::WrongKind { expected: "Odometry", found: 3 })
+            Err(DecodeError::WrongKind {
+                expected: "Odometry",
+                found: 3
+            })
         ));
         let mut trailing = good.clone();
         trailing.push(0);

@@ -172,8 +172,14 @@ mod tests {
             RobotId::new("a/b"),
             Err(RobotIdError::BadCharacter(_))
         ));
-        assert!(matches!(RobotId::new("*"), Err(RobotIdError::BadCharacter(_))));
-        assert!(matches!(RobotId::new("$*"), Err(RobotIdError::BadCharacter(_))));
+        assert!(matches!(
+            RobotId::new("*"),
+            Err(RobotIdError::BadCharacter(_))
+        ));
+        assert!(matches!(
+            RobotId::new("$*"),
+            Err(RobotIdError::BadCharacter(_))
+        ));
         assert_eq!(RobotId::new(&"x".repeat(65)), Err(RobotIdError::TooLong));
         assert!(KeyScheme::new("a/**").is_err());
     }

@@ -66,7 +66,10 @@ mod tests {
 
     #[test]
     fn sign_convention_safe_outside() {
-        let b = CircleBarrier { centre_odom: Point2::new(1.0, 0.0), radius_m: 0.5 };
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
         assert!((b.h(&Point2::new(0.0, 0.0)) - 0.75).abs() < 1e-12);
         assert!(b.h(&Point2::new(1.2, 0.0)) < 0.0);
         assert_eq!(b.h(&Point2::new(1.5, 0.0)), 0.0);
@@ -75,7 +78,10 @@ mod tests {
     #[test]
     fn single_integrator_constraint_by_hand() {
         // p = (0,0), c = (1,0), R = 0.5: grad = (-2, 0), h = 0.75, alpha = 2 -> -2 vx >= -1.5.
-        let b = CircleBarrier { centre_odom: Point2::new(1.0, 0.0), radius_m: 0.5 };
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
         let c = b.single_integrator_constraint(&Point2::origin(), 2.0);
         assert_eq!(c.normal, Vector2::new(-2.0, 0.0));
         assert!((c.offset + 1.5).abs() < 1e-12);
@@ -85,7 +91,10 @@ mod tests {
 
     #[test]
     fn unicycle_constraint_ignores_omega() {
-        let b = CircleBarrier { centre_odom: Point2::new(1.0, 0.0), radius_m: 0.5 };
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
         let c = b.unicycle_constraint(&Point2::origin(), 0.0, 1.0);
         assert_eq!(c.normal.x, 0.0);
         assert!((c.normal.y + 2.0).abs() < 1e-12);

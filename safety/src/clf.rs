@@ -40,7 +40,10 @@ mod tests {
 
     #[test]
     fn points_at_goal_and_saturates_keeping_direction() {
-        let clf = ClfNominal { gains: Vector2::new(1.0, 1.0), max_speed_mps: Vector2::new(0.5, 0.5) };
+        let clf = ClfNominal {
+            gains: Vector2::new(1.0, 1.0),
+            max_speed_mps: Vector2::new(0.5, 0.5),
+        };
         let u = clf.command(&Point2::new(0.0, 0.0), &Point2::new(0.2, -0.1));
         assert!((u - Vector2::new(0.2, -0.1)).norm() < 1e-12);
         let u = clf.command(&Point2::new(0.0, 0.0), &Point2::new(2.0, 1.0));
@@ -50,7 +53,10 @@ mod tests {
 
     #[test]
     fn decreases_lyapunov_along_the_flow() {
-        let clf = ClfNominal { gains: Vector2::new(0.05, 0.4), max_speed_mps: Vector2::new(1.0, 1.0) };
+        let clf = ClfNominal {
+            gains: Vector2::new(0.05, 0.4),
+            max_speed_mps: Vector2::new(1.0, 1.0),
+        };
         let goal = Point2::new(2.5, 0.3);
         let mut p = Point2::new(0.0, -0.5);
         let mut v = clf.lyapunov(&p, &goal);

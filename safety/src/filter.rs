@@ -24,7 +24,10 @@ pub struct InputBox {
 impl InputBox {
     /// A box symmetric about zero.
     pub fn symmetric(limit: Vector2<f64>) -> Self {
-        Self { lower: -limit, upper: limit }
+        Self {
+            lower: -limit,
+            upper: limit,
+        }
     }
 
     /// Whether `u` lies in the box, within `tol`.
@@ -148,12 +151,18 @@ impl SafetyFilter {
                 .any(|c| !(c.offset.is_finite() && c.normal.iter().all(|v| v.is_finite())))
         {
             return self.brake(
-                FilterOutcome::SolverFailedBraked { status: "non-finite input".into() },
+                FilterOutcome::SolverFailedBraked {
+                    status: "non-finite input".into(),
+                },
                 0,
             );
         }
         if bx.contains(u_nom, 0.0) && constraints.iter().all(|c| c.slack(u_nom) >= 0.0) {
-            return FilterResult { u: *u_nom, outcome: FilterOutcome::Unconstrained, iterations: 0 };
+            return FilterResult {
+                u: *u_nom,
+                outcome: FilterOutcome::Unconstrained,
+                iterations: 0,
+            };
         }
 
         // clarabel form: min 1/2 u'Pu + q'u, A u + s = b, s >= 0.
@@ -192,14 +201,21 @@ impl SafetyFilter {
         {
             Ok(s) => s,
             Err(e) => {
-                return self.brake(FilterOutcome::SolverFailedBraked { status: e.to_string() }, 0)
+                return self.brake(
+                    FilterOutcome::SolverFailedBraked {
+                        status: e.to_string(),
+                    },
+                    0,
+                )
             }
         };
         let mut solver = match DefaultSolver::new(&p, &q, &a, &b, &cones, settings) {
             Ok(s) => s,
             Err(e) => {
                 return self.brake(
-                    FilterOutcome::SolverFailedBraked { status: format!("{e:?}") },
+                    FilterOutcome::SolverFailedBraked {
+                        status: format!("{e:?}"),
+                    },
                     0,
                 )
             }
@@ -224,13 +240,19 @@ impl SafetyFilter {
                     .filter(|(_, c)| c.slack(&u) <= 1e-6 * (1.0 + c.offset.abs()))
                     .map(|(i, _)| i)
                     .collect();
-                FilterResult { u, outcome: FilterOutcome::Filtered { active }, iterations }
+                FilterResult {
+                    u,
+                    outcome: FilterOutcome::Filtered { active },
+                    iterations,
+                }
             }
             SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
                 self.brake(FilterOutcome::InfeasibleBraked, iterations)
             }
             other => self.brake(
-                FilterOutcome::SolverFailedBraked { status: format!("{other:?}") },
+                FilterOutcome::SolverFailedBraked {
+                    status: format!("{other:?}"),
+                },
                 iterations,
             ),
         }
@@ -243,12 +265,16 @@ mod tests {
 
     fn filter(limit: f64) -> SafetyFilter {
         SafetyFilter::new(
-            FilterSettings::default().with_input_box(InputBox::symmetric(Vector2::new(limit, limit))),
+            FilterSettings::default()
+                .with_input_box(InputBox::symmetric(Vector2::new(limit, limit))),
         )
     }
 
     fn half_plane(nx: f64, ny: f64, offset: f64) -> InputConstraint {
-        InputConstraint { normal: Vector2::new(nx, ny), offset }
+        InputConstraint {
+            normal: Vector2::new(nx, ny),
+            offset,
+        }
     }
 
     #[test]
@@ -295,7 +321,10 @@ mod tests {
         // Robot at 0, obstacle disc c = (1,0), R = 0.5, alpha = 1: -2 vx >= -0.75, vx <= 0.375.
         use crate::barrier::CircleBarrier;
         use nalgebra::Point2;
-        let b = CircleBarrier { centre_odom: Point2::new(1.0, 0.0), radius_m: 0.5 };
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
         let c = b.single_integrator_constraint(&Point2::origin(), 1.0);
         let r = filter(1.0).filter(&Vector2::new(1.0, 0.0), &[c]);
         assert!((r.u - Vector2::new(0.375, 0.0)).norm() < 1e-6, "{r:?}");

@@ -23,7 +23,11 @@ pub struct RunClock {
 impl RunClock {
     /// A clock at zero.
     pub fn new(mode: ClockMode) -> Self {
-        Self { mode, start: Instant::now(), sim_ns: 0 }
+        Self {
+            mode,
+            start: Instant::now(),
+            sim_ns: 0,
+        }
     }
 
     /// The mode.

@@ -10,6 +10,6 @@ pub mod summary;
 pub mod world;
 
 pub use clock::ClockMode;
-pub use runner::{run, RunError, RunOptions, Roles};
+pub use runner::{run, Roles, RunError, RunOptions};
 pub use scenario::{Scenario, ScenarioError};
 pub use summary::Summary;

@@ -35,8 +35,13 @@ impl LidarModel {
     /// 1 deg sway: about 1500 points a frame.
     pub fn humanoid() -> Self {
         Self {
-            base_from_lidar: Pose3 { translation_m: [0.0, 0.0, 1.2], rpy_rad: [0.0; 3] },
-            elevations_rad: (0..16).map(|i| (-31.0 + 2.0 * i as f64).to_radians()).collect(),
+            base_from_lidar: Pose3 {
+                translation_m: [0.0, 0.0, 1.2],
+                rpy_rad: [0.0; 3],
+            },
+            elevations_rad: (0..16)
+                .map(|i| (-31.0 + 2.0 * i as f64).to_radians())
+                .collect(),
             azimuth_step_rad: 3f64.to_radians(),
             fov_rad: std::f64::consts::TAU,
             min_range_m: 0.2,
@@ -48,7 +53,13 @@ impl LidarModel {
 
     /// One frame for a robot at (x, y, yaw) in the world at time `t_s`; points in the
     /// lidar frame.
-    pub fn scan(&self, world: &World, pose: [f64; 3], t_s: f64, rng: &mut ChaCha8Rng) -> Vec<[f32; 3]> {
+    pub fn scan(
+        &self,
+        world: &World,
+        pose: [f64; 3],
+        t_s: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<[f32; 3]> {
         let [x, y, yaw] = pose;
         // Sway: slow roll and pitch oscillations of the body at walking frequencies.
         let roll = self.sway_rad * (2.0 * std::f64::consts::PI * 0.9 * t_s).sin();
@@ -57,10 +68,15 @@ impl LidarModel {
         let [r, p, yw] = self.base_from_lidar.rpy_rad;
         let base_from_lidar = Rotation3::from_euler_angles(r, p, yw);
         let world_from_lidar = world_from_base * base_from_lidar;
-        let origin = Vector3::new(x, y, 0.0) + world_from_base * Vector3::from(self.base_from_lidar.translation_m);
+        let origin = Vector3::new(x, y, 0.0)
+            + world_from_base * Vector3::from(self.base_from_lidar.translation_m);
         let noise = Normal::new(0.0, self.range_noise_m.max(0.0)).ok();
         let steps = (self.fov_rad / self.azimuth_step_rad).round().max(1.0) as usize;
-        let start = if self.fov_rad >= std::f64::consts::TAU - 1e-9 { 0.0 } else { -self.fov_rad / 2.0 };
+        let start = if self.fov_rad >= std::f64::consts::TAU - 1e-9 {
+            0.0
+        } else {
+            -self.fov_rad / 2.0
+        };
         let mut points = Vec::with_capacity(steps * self.elevations_rad.len());
         for &el in &self.elevations_rad {
             let (se, ce) = el.sin_cos();
@@ -69,7 +85,11 @@ impl LidarModel {
                 let (sa, ca) = az.sin_cos();
                 let dir_lidar = Vector3::new(ce * ca, ce * sa, se);
                 let d = world_from_lidar * dir_lidar;
-                let Some(t) = world.cast([origin.x, origin.y, origin.z], [d.x, d.y, d.z], self.max_range_m) else {
+                let Some(t) = world.cast(
+                    [origin.x, origin.y, origin.z],
+                    [d.x, d.y, d.z],
+                    self.max_range_m,
+                ) else {
                     continue;
                 };
                 let measured = t + noise.map_or(0.0, |n| n.sample(rng));

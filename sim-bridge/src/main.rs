@@ -8,7 +8,10 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "sim-bridge", about = "Simulated robots for the CBF/CLF planner")]
+#[command(
+    name = "sim-bridge",
+    about = "Simulated robots for the CBF/CLF planner"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -46,10 +49,22 @@ enum Command {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
-    let Command::Run { scenario, json, realtime, sim_only, seed, prefix, peer_wait_s, zenoh } = Cli::parse().command;
+    let Command::Run {
+        scenario,
+        json,
+        realtime,
+        sim_only,
+        seed,
+        prefix,
+        peer_wait_s,
+        zenoh,
+    } = Cli::parse().command;
     let scenario = match Scenario::from_file(&scenario) {
         Ok(s) => s,
         Err(e) => {
@@ -65,8 +80,16 @@ fn main() -> ExitCode {
         }
     };
     let options = RunOptions {
-        clock: if realtime { ClockMode::Realtime } else { ClockMode::Simulated },
-        roles: if sim_only { Roles::SimOnly } else { Roles::InProcess },
+        clock: if realtime {
+            ClockMode::Realtime
+        } else {
+            ClockMode::Simulated
+        },
+        roles: if sim_only {
+            Roles::SimOnly
+        } else {
+            Roles::InProcess
+        },
         zenoh,
         keys,
         peer_wait: Duration::from_secs_f64(peer_wait_s.max(0.0)),

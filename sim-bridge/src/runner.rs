@@ -9,8 +9,8 @@ use crate::world::World;
 use offboard::{PlannerConfig, PlannerNode, RobotModel};
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{
-    decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry, PlannerStats,
-    Pose2, RobotStatus, Topic, Twist2,
+    decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry,
+    PlannerStats, Pose2, RobotStatus, Topic, Twist2,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -19,10 +19,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use zconfig::ZenohArgs;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
-use zconfig::ZenohArgs;
 
 /// Which roles this process runs.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -87,7 +87,10 @@ fn zerr(e: impl std::fmt::Display) -> RunError {
 /// The planner configuration for one robot of a scenario.
 pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConfig {
     PlannerConfig {
-        robot: RobotModel { radius_m: robot.radius_m, max_speed_mps: robot.max_speed_mps },
+        robot: RobotModel {
+            radius_m: robot.radius_m,
+            max_speed_mps: robot.max_speed_mps,
+        },
         controller: scenario.planner.controller.clone(),
         perception: scenario.planner.perception.clone(),
     }
@@ -97,12 +100,18 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
 pub fn agent_config_for(keys: &KeyScheme, robot: &RobotSpec) -> AgentConfig {
     let mut c = AgentConfig::new(robot.id.clone());
     c.keys = keys.clone();
-    c.limits = VelocityLimits { vx_mps: robot.max_speed_mps[0], vy_mps: robot.max_speed_mps[1], omega_radps: 1.0 };
+    c.limits = VelocityLimits {
+        vx_mps: robot.max_speed_mps[0],
+        vy_mps: robot.max_speed_mps[1],
+        omega_radps: 1.0,
+    };
     c
 }
 
 fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
-    let config = args.to_config().map_err(|e| RunError::Setup(e.to_string()))?;
+    let config = args
+        .to_config()
+        .map_err(|e| RunError::Setup(e.to_string()))?;
     zenoh::open(config).wait().map_err(zerr)
 }
 
@@ -118,16 +127,25 @@ impl LocalRoles {
     fn start(scenario: &Scenario, options: &RunOptions) -> Result<(Self, ZenohArgs), RunError> {
         let mut agent_eps = options.agent_listen.clone();
         while agent_eps.len() < scenario.robots.len() {
-            agent_eps.push(zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?);
+            agent_eps
+                .push(zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?);
         }
-        let planner_ep = zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?;
+        let planner_ep =
+            zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?;
         let stop = Arc::new(AtomicBool::new(false));
-        let mut roles = LocalRoles { stop: stop.clone(), agents: Vec::new(), planners: Vec::new(), sessions: Vec::new() };
+        let mut roles = LocalRoles {
+            stop: stop.clone(),
+            agents: Vec::new(),
+            planners: Vec::new(),
+            sessions: Vec::new(),
+        };
         for (robot, ep) in scenario.robots.iter().zip(&agent_eps) {
             let session = open(&ZenohArgs::endpoints(std::slice::from_ref(ep), &[]))?;
             let config = agent_config_for(&options.keys, robot);
-            let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id).map_err(|e| RunError::Setup(e.to_string()))?;
-            let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
+            let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
+                .map_err(|e| RunError::Setup(e.to_string()))?;
+            let mut agent =
+                Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
             let stop = stop.clone();
             let handle = std::thread::Builder::new()
                 .name(format!("agent-{}", robot.id))
@@ -140,10 +158,18 @@ impl LocalRoles {
             roles.agents.push(handle);
             roles.sessions.push(session);
         }
-        let planner_session = open(&ZenohArgs::endpoints(std::slice::from_ref(&planner_ep), &agent_eps))?;
+        let planner_session = open(&ZenohArgs::endpoints(
+            std::slice::from_ref(&planner_ep),
+            &agent_eps,
+        ))?;
         for robot in &scenario.robots {
-            let node = PlannerNode::spawn(&planner_session, &options.keys, &robot.id, planner_config_for(scenario, robot))
-                .map_err(|e| RunError::Setup(e.to_string()))?;
+            let node = PlannerNode::spawn(
+                &planner_session,
+                &options.keys,
+                &robot.id,
+                planner_config_for(scenario, robot),
+            )
+            .map_err(|e| RunError::Setup(e.to_string()))?;
             roles.planners.push(node);
         }
         roles.sessions.push(planner_session);
@@ -188,7 +214,10 @@ struct SimRobot {
 
 impl SimRobot {
     fn distance_to_goal(&self) -> f64 {
-        let (dx, dy) = (self.position[0] - self.spec.goal[0], self.position[1] - self.spec.goal[1]);
+        let (dx, dy) = (
+            self.position[0] - self.spec.goal[0],
+            self.position[1] - self.spec.goal[1],
+        );
         dx.hypot(dy)
     }
 
@@ -208,7 +237,11 @@ impl SimRobot {
         let ok = v.vx_mps.is_finite() && v.vy_mps.is_finite();
         let [lx, ly] = self.spec.max_speed_mps;
         self.velocity_base = if ok {
-            Twist2 { vx_mps: v.vx_mps.clamp(-lx, lx), vy_mps: v.vy_mps.clamp(-ly, ly), omega_radps: 0.0 }
+            Twist2 {
+                vx_mps: v.vx_mps.clamp(-lx, lx),
+                vy_mps: v.vy_mps.clamp(-ly, ly),
+                omega_radps: 0.0,
+            }
         } else {
             Twist2::default()
         };
@@ -223,12 +256,22 @@ impl SimRobot {
     }
 
     fn goal_message(&self, seq: u64) -> Goal {
-        Goal { robot_id: self.spec.id.to_string(), seq, goal_odom_m: self.spec.goal, tolerance_m: self.spec.goal_tolerance_m }
+        Goal {
+            robot_id: self.spec.id.to_string(),
+            seq,
+            goal_odom_m: self.spec.goal,
+            tolerance_m: self.spec.goal_tolerance_m,
+        }
     }
 }
 
 /// Waits until every key in `needed` has a live token.
-fn wait_for_tokens(session: &zenoh::Session, keys: &KeyScheme, needed: &[(String, String)], wait: Duration) -> Result<(), RunError> {
+fn wait_for_tokens(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    needed: &[(String, String)],
+    wait: Duration,
+) -> Result<(), RunError> {
     let sub = session
         .liveliness()
         .declare_subscriber(format!("{}/**", keys.prefix()))
@@ -249,7 +292,10 @@ fn wait_for_tokens(session: &zenoh::Session, keys: &KeyScheme, needed: &[(String
                     }
                 }
                 Ok(None) => {
-                    return Err(RunError::MissingPeer(format!("{what} did not appear within {:.0} s", wait.as_secs_f64())))
+                    return Err(RunError::MissingPeer(format!(
+                        "{what} did not appear within {:.0} s",
+                        wait.as_secs_f64()
+                    )))
                 }
                 Err(e) => return Err(zerr(e)),
             }
@@ -260,7 +306,10 @@ fn wait_for_tokens(session: &zenoh::Session, keys: &KeyScheme, needed: &[(String
 }
 
 /// Waits (bounded) until `publisher` has a matching subscriber.
-fn wait_matching(publisher: &zenoh::pubsub::Publisher<'_>, deadline: Instant) -> Result<bool, RunError> {
+fn wait_matching(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    deadline: Instant,
+) -> Result<bool, RunError> {
     let listener = publisher.matching_listener().wait().map_err(zerr)?;
     if publisher.matching_status().wait().map_err(zerr)?.matching() {
         return Ok(true);
@@ -276,7 +325,11 @@ fn wait_matching(publisher: &zenoh::pubsub::Publisher<'_>, deadline: Instant) ->
 }
 
 fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) -> Option<M> {
-    let replies = session.get(key.as_str()).timeout(Duration::from_secs(3)).wait().ok()?;
+    let replies = session
+        .get(key.as_str())
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .ok()?;
     while let Ok(reply) = replies.recv() {
         if let Ok(sample) = reply.result() {
             match decode::<M>(&sample.payload().to_bytes(), &DecodeLimits::default()) {
@@ -305,15 +358,26 @@ pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunErro
     result
 }
 
-fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions, wall_start: Instant) -> Result<Summary, RunError> {
+fn simulate(
+    session: &zenoh::Session,
+    scenario: &Scenario,
+    options: &RunOptions,
+    wall_start: Instant,
+) -> Result<Summary, RunError> {
     let keys = &options.keys;
     let needed: Vec<(String, String)> = scenario
         .robots
         .iter()
         .flat_map(|r| {
             [
-                (keys.key(&r.id, Topic::AliveAgent), format!("the onboard agent of robot {}", r.id)),
-                (keys.key(&r.id, Topic::AlivePlanner), format!("the planner of robot {}", r.id)),
+                (
+                    keys.key(&r.id, Topic::AliveAgent),
+                    format!("the onboard agent of robot {}", r.id),
+                ),
+                (
+                    keys.key(&r.id, Topic::AlivePlanner),
+                    format!("the planner of robot {}", r.id),
+                ),
             ]
         })
         .collect();
@@ -334,13 +398,22 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
             .express(true)
             .wait()
             .map_err(zerr)?;
-        let goal_pub = session.declare_publisher(keys.key(&spec.id, Topic::Goal)).wait().map_err(zerr)?;
+        let goal_pub = session
+            .declare_publisher(keys.key(&spec.id, Topic::Goal))
+            .wait()
+            .map_err(zerr)?;
         let deadline = Instant::now() + options.peer_wait;
         if !wait_matching(&state_pub, deadline)? {
-            return Err(RunError::MissingPeer(format!("no agent subscribes to {}", keys.key(&spec.id, Topic::HwState))));
+            return Err(RunError::MissingPeer(format!(
+                "no agent subscribes to {}",
+                keys.key(&spec.id, Topic::HwState)
+            )));
         }
         if !wait_matching(&goal_pub, deadline)? {
-            return Err(RunError::MissingPeer(format!("no planner subscribes to {}", keys.key(&spec.id, Topic::Goal))));
+            return Err(RunError::MissingPeer(format!(
+                "no planner subscribes to {}",
+                keys.key(&spec.id, Topic::Goal)
+            )));
         }
         let lidar = match spec.lidar {
             LidarPreset::Humanoid => LidarModel::humanoid(),
@@ -367,12 +440,18 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
     let dt_s = dt_ns as f64 * 1e-9;
     // A frame is due at the first tick at or after each lidar period (20 Hz on 50 Hz ticks:
     // ticks 0, 3, 5, 8, 10...), so the average rate is exact.
-    let frames_by = |tick: u64| (tick as f64 * scenario.lidar_rate_hz / scenario.control_rate_hz + 1e-9).floor() as u64;
+    let frames_by = |tick: u64| {
+        (tick as f64 * scenario.lidar_rate_hz / scenario.control_rate_hz + 1e-9).floor() as u64
+    };
     let goal_every = (scenario.control_rate_hz).round().max(1.0) as u64;
     let last_tick = (scenario.duration_s / dt_s).ceil() as u64;
     let lockstep = options.clock == ClockMode::Simulated;
     let mut clock = RunClock::new(options.clock);
-    let index: HashMap<String, usize> = robots.iter().enumerate().map(|(i, r)| (r.spec.id.to_string(), i)).collect();
+    let index: HashMap<String, usize> = robots
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r.spec.id.to_string(), i))
+        .collect();
     let mut goal_seq = 0;
     let mut tick = 0;
     let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
@@ -385,10 +464,13 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
         }
         let all_reached = robots.iter().all(|r| r.time_to_goal_s.is_some());
         let final_tick = tick >= last_tick || (scenario.stop_when_all_reached && all_reached);
-        if tick % goal_every == 0 {
+        if tick.is_multiple_of(goal_every) {
             goal_seq += 1;
             for r in &robots {
-                r.goal_pub.put(encode(&r.goal_message(goal_seq))).wait().map_err(zerr)?;
+                r.goal_pub
+                    .put(encode(&r.goal_message(goal_seq)))
+                    .wait()
+                    .map_err(zerr)?;
             }
         }
         for r in robots.iter_mut() {
@@ -396,7 +478,11 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
                 robot_id: r.spec.id.to_string(),
                 seq: tick,
                 stamp_robot_ns: now_ns,
-                odom_from_base: Pose2 { x_m: r.position[0], y_m: r.position[1], yaw_rad: r.yaw_rad },
+                odom_from_base: Pose2 {
+                    x_m: r.position[0],
+                    y_m: r.position[1],
+                    yaw_rad: r.yaw_rad,
+                },
                 velocity_base: r.velocity_base,
             };
             let lidar = (tick == 0 || frames_by(tick) > frames_by(tick - 1)).then(|| {
@@ -406,10 +492,23 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
                     seq: r.lidar_seq,
                     stamp_robot_ns: now_ns,
                     base_from_lidar: r.lidar.base_from_lidar,
-                    points_lidar_m: r.lidar.scan(&world, [r.position[0], r.position[1], r.yaw_rad], t_s, &mut r.rng),
+                    points_lidar_m: r.lidar.scan(
+                        &world,
+                        [r.position[0], r.position[1], r.yaw_rad],
+                        t_s,
+                        &mut r.rng,
+                    ),
                 }
             });
-            let state = HwState { robot_id: r.spec.id.to_string(), tick, stamp_robot_ns: now_ns, odometry, lidar, lockstep, final_tick };
+            let state = HwState {
+                robot_id: r.spec.id.to_string(),
+                tick,
+                stamp_robot_ns: now_ns,
+                odometry,
+                lidar,
+                lockstep,
+                final_tick,
+            };
             r.state_pub.put(encode(&state)).wait().map_err(zerr)?;
         }
         // Collect this tick's actuations: simulated clock waits (the agent bounds its own
@@ -422,11 +521,15 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
                 Ok(None) => break,
                 Err(e) => return Err(zerr(e)),
             };
-            let Ok(act) = decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default()) else {
+            let Ok(act) =
+                decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default())
+            else {
                 tracing::warn!("malformed actuation ignored");
                 continue;
             };
-            let Some(&i) = index.get(&act.robot_id) else { continue };
+            let Some(&i) = index.get(&act.robot_id) else {
+                continue;
+            };
             if act.tick == tick || (!lockstep && act.tick + 1 == tick) {
                 robots[i].set_velocity(act.velocity_base, now_ns);
                 modes[i] = act.mode;
@@ -455,12 +558,18 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
 
     let mut summaries = Vec::new();
     let mut failures = Vec::new();
-    let (mut perception, mut qp, mut infeasible) = (Percentiles::default(), Percentiles::default(), 0);
+    let (mut perception, mut qp, mut infeasible) =
+        (Percentiles::default(), Percentiles::default(), 0);
     for r in &robots {
-        let status: Option<RobotStatus> = query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
-        let planner: Option<PlannerStats> = query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+        let status: Option<RobotStatus> =
+            query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
+        let planner: Option<PlannerStats> =
+            query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
         if status.is_none() {
-            failures.push(format!("robot {}: the onboard agent did not answer its stats query", r.spec.id));
+            failures.push(format!(
+                "robot {}: the onboard agent did not answer its stats query",
+                r.spec.id
+            ));
         }
         let c = status.as_ref().map(|s| s.counters).unwrap_or_default();
         let l = status.as_ref().map(|s| s.latency_ms).unwrap_or_default();
@@ -475,12 +584,20 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
             id: r.spec.id.to_string(),
             reached_goal: r.time_to_goal_s.is_some(),
             time_to_goal_s: r.time_to_goal_s,
-            min_clearance_m: if r.min_clearance_m.is_finite() { r.min_clearance_m } else { 1e9 },
+            min_clearance_m: if r.min_clearance_m.is_finite() {
+                r.min_clearance_m
+            } else {
+                1e9
+            },
             collision_ticks: r.collision_ticks,
             commands_applied: c.commands_applied,
             fallback_engagements: c.fallback_engagements,
             fallback_time_s: c.fallback_ticks as f64 * dt_s,
-            latency_ms: LatencyMs { p50: l.p50, p99: l.p99, max: l.max },
+            latency_ms: LatencyMs {
+                p50: l.p50,
+                p99: l.p99,
+                max: l.max,
+            },
             rejected_messages: c.rejected_total(),
             rejected: Rejections {
                 decode: c.rejected_decode,
@@ -496,11 +613,14 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
             missing_actuations: r.missing_actuations,
         });
     }
-    for (r, s) in robots.iter().zip(&summaries) {
+    for s in &summaries {
         if let Some(limit) = scenario.expect.reach_goal_within_s {
             match s.time_to_goal_s {
                 Some(t) if t <= limit => {}
-                Some(t) => failures.push(format!("robot {}: reached its goal at {t:.2} s, later than {limit} s", s.id)),
+                Some(t) => failures.push(format!(
+                    "robot {}: reached its goal at {t:.2} s, later than {limit} s",
+                    s.id
+                )),
                 None => failures.push(format!(
                     "robot {}: did not reach its goal within {limit} s (ended {:.2} m from it)",
                     s.id, s.final_distance_to_goal_m
@@ -519,7 +639,6 @@ fn simulate(session: &zenoh::Session, scenario: &Scenario, options: &RunOptions,
                 s.id, s.collision_ticks, scenario.expect.max_collision_ticks
             ));
         }
-        let _ = r;
     }
     Ok(Summary {
         scenario: scenario.name.clone(),

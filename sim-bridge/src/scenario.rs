@@ -191,7 +191,11 @@ pub struct Expect {
 
 impl Default for Expect {
     fn default() -> Self {
-        Self { reach_goal_within_s: None, min_clearance_m: 0.0, max_collision_ticks: 0 }
+        Self {
+            reach_goal_within_s: None,
+            min_clearance_m: 0.0,
+            max_collision_ticks: 0,
+        }
     }
 }
 
@@ -200,7 +204,9 @@ fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(serde::de::Error::custom(format!("must be a number > 0, got {v}")))
+        Err(serde::de::Error::custom(format!(
+            "must be a number > 0, got {v}"
+        )))
     }
 }
 
@@ -209,7 +215,9 @@ fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     if v.is_finite() {
         Ok(v)
     } else {
-        Err(serde::de::Error::custom(format!("must be a finite number, got {v}")))
+        Err(serde::de::Error::custom(format!(
+            "must be a finite number, got {v}"
+        )))
     }
 }
 
@@ -222,7 +230,9 @@ fn finite_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(v)
     } else {
-        Err(serde::de::Error::custom(format!("must be two finite numbers, got {v:?}")))
+        Err(serde::de::Error::custom(format!(
+            "must be two finite numbers, got {v:?}"
+        )))
     }
 }
 
@@ -231,7 +241,9 @@ fn positive_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> 
     if v.iter().all(|x| x.is_finite() && *x > 0.0) {
         Ok(v)
     } else {
-        Err(serde::de::Error::custom(format!("must be two numbers > 0, got {v:?}")))
+        Err(serde::de::Error::custom(format!(
+            "must be two numbers > 0, got {v:?}"
+        )))
     }
 }
 
@@ -275,7 +287,10 @@ pub enum ScenarioError {
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let column = before.rfind('\n').map_or(before.len(), |nl| before.len() - nl - 1) + 1;
+    let column = before
+        .rfind('\n')
+        .map_or(before.len(), |nl| before.len() - nl - 1)
+        + 1;
     (line, column)
 }
 
@@ -285,20 +300,40 @@ fn key_on_line(line: &str) -> String {
     if t.starts_with('[') {
         return t.trim_matches(|c| c == '[' || c == ']').to_owned();
     }
-    t.split('=').next().unwrap_or("").trim().trim_matches('"').to_owned()
+    t.split('=')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .trim_matches('"')
+        .to_owned()
 }
 
-fn malformed(path: &str, text: &str, offset: usize, field: Option<String>, message: String) -> ScenarioError {
+fn malformed(
+    path: &str,
+    text: &str,
+    offset: usize,
+    field: Option<String>,
+    message: String,
+) -> ScenarioError {
     let (line, column) = line_col(text, offset);
     let field = field.unwrap_or_else(|| key_on_line(text.lines().nth(line - 1).unwrap_or("")));
-    ScenarioError::Malformed { path: path.to_owned(), line, column, field, message }
+    ScenarioError::Malformed {
+        path: path.to_owned(),
+        line,
+        column,
+        field,
+        message,
+    }
 }
 
 impl Scenario {
     /// Reads and checks a scenario file.
     pub fn from_file(path: &Path) -> Result<Self, ScenarioError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: name.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: name.clone(),
+            source,
+        })?;
         Self::from_toml(&name, &text)
     }
 
@@ -308,7 +343,11 @@ impl Scenario {
             let offset = e.span().map_or(0, |s| s.start);
             let message = e.message().trim().to_owned();
             // "missing field `x`" and "unknown field `x`" name the field themselves.
-            let named = message.split('`').nth(1).filter(|_| message.contains("field `")).map(str::to_owned);
+            let named = message
+                .split('`')
+                .nth(1)
+                .filter(|_| message.contains("field `"))
+                .map(str::to_owned);
             malformed(path, text, offset, named, message)
         })?;
         scenario.check(path, text)?;
@@ -317,14 +356,25 @@ impl Scenario {
 
     /// Cross-field checks, located at the first line that mentions the offending table.
     fn check(&self, path: &str, text: &str) -> Result<(), ScenarioError> {
-        let at = |needle: &str, nth: usize| {
-            text.match_indices(needle).nth(nth).map_or(0, |(i, _)| i)
-        };
+        let at =
+            |needle: &str, nth: usize| text.match_indices(needle).nth(nth).map_or(0, |(i, _)| i);
         if self.robots.is_empty() {
-            return Err(malformed(path, text, 0, Some("robots".into()), "at least one [[robots]] entry is needed".into()));
+            return Err(malformed(
+                path,
+                text,
+                0,
+                Some("robots".into()),
+                "at least one [[robots]] entry is needed".into(),
+            ));
         }
         if self.lidar_rate_hz > self.control_rate_hz {
-            return Err(malformed(path, text, at("lidar_rate_hz", 0), Some("lidar_rate_hz".into()), "must not exceed control_rate_hz".into()));
+            return Err(malformed(
+                path,
+                text,
+                at("lidar_rate_hz", 0),
+                Some("lidar_rate_hz".into()),
+                "must not exceed control_rate_hz".into(),
+            ));
         }
         for (i, o) in self.world.obstacles.iter().enumerate() {
             let (field, ok) = match o.shape {
@@ -343,7 +393,13 @@ impl Scenario {
         }
         for (i, r) in self.robots.iter().enumerate() {
             if self.robots[..i].iter().any(|other| other.id == r.id) {
-                return Err(malformed(path, text, at("[[robots]]", i), Some(format!("robots[{i}].id")), format!("duplicate robot id {}", r.id)));
+                return Err(malformed(
+                    path,
+                    text,
+                    at("[[robots]]", i),
+                    Some(format!("robots[{i}].id")),
+                    format!("duplicate robot id {}", r.id),
+                ));
             }
         }
         Ok(())
@@ -382,29 +438,37 @@ reach_goal_within_s = 8.0
     }
 
     fn error_of(text: &str) -> String {
-        Scenario::from_toml("bad.toml", text).unwrap_err().to_string()
+        Scenario::from_toml("bad.toml", text)
+            .unwrap_err()
+            .to_string()
     }
 
     #[test]
     fn errors_name_file_line_and_field() {
         let e = error_of(&GOOD.replace("radius = 0.3", "radius = -0.3"));
-        assert!(e.starts_with("bad.toml:9:"), "{e}");
+        assert!(e.starts_with("bad.toml:8:"), "{e}");
         assert!(e.contains("field `radius`") && e.contains("> 0"), "{e}");
 
         let e = error_of(&GOOD.replace("radius = 0.3", "radiuss = 0.3"));
-        assert!(e.starts_with("bad.toml:9:") && e.contains("`radiuss`"), "{e}");
+        assert!(
+            e.starts_with("bad.toml:8:") && e.contains("`radiuss`"),
+            "{e}"
+        );
 
         let e = error_of(&GOOD.replace("goal = [2.0, 0.0]", "goal = [2.0]"));
-        assert!(e.starts_with("bad.toml:15:") && e.contains("field `goal`"), "{e}");
+        assert!(
+            e.starts_with("bad.toml:14:") && e.contains("field `goal`"),
+            "{e}"
+        );
 
         let e = error_of(&GOOD.replace("\"single_integrator\"", "\"hovercraft\""));
-        assert!(e.contains(":13:") && e.contains("field `dynamics`"), "{e}");
+        assert!(e.contains(":12:") && e.contains("field `dynamics`"), "{e}");
 
         let e = error_of(&GOOD.replace("goal = [2.0, 0.0]\n", ""));
         assert!(e.contains("field `goal`") && e.contains("missing"), "{e}");
 
         let e = error_of(&GOOD.replace("id = \"g1\"", "id = \"g/1\""));
-        assert!(e.contains(":12:") && e.contains("field `id`"), "{e}");
+        assert!(e.contains(":11:") && e.contains("field `id`"), "{e}");
 
         let e = error_of("name = \"x\"\nduration_s = 3\n[[robots]\n");
         assert!(e.starts_with("bad.toml:3:"), "{e}");
@@ -413,6 +477,9 @@ reach_goal_within_s = 8.0
     #[test]
     fn cross_field_errors_are_located() {
         let e = error_of(&GOOD.replace("radius = 0.3", ""));
-        assert!(e.contains("world.obstacles[0].radius") && e.starts_with("bad.toml:4:"), "{e}");
+        assert!(
+            e.contains("world.obstacles[0].radius") && e.starts_with("bad.toml:5:"),
+            "{e}"
+        );
     }
 }

@@ -114,7 +114,10 @@ impl Summary {
         for r in &self.robots {
             let goal = match r.time_to_goal_s {
                 Some(t) => format!("reached goal at {t:.2} s"),
-                None => format!("did not reach goal ({:.2} m away)", r.final_distance_to_goal_m),
+                None => format!(
+                    "did not reach goal ({:.2} m away)",
+                    r.final_distance_to_goal_m
+                ),
             };
             let clearance = if r.min_clearance_m >= 1e9 {
                 "no obstacles".to_owned()

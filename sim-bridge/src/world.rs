@@ -38,7 +38,10 @@ impl Obstacle {
             ShapeKind::Box => {
                 let [l, w] = spec.size.unwrap_or([0.1, 0.1]);
                 let half = Vector::new((l / 2.0) as f32, (w / 2.0) as f32);
-                (SharedShape::new(Cuboid::new(half)), (l * l + w * w).sqrt() / 2.0)
+                (
+                    SharedShape::new(Cuboid::new(half)),
+                    (l * l + w * w).sqrt() / 2.0,
+                )
             }
         };
         Self {
@@ -74,7 +77,9 @@ pub struct World {
 impl World {
     /// Builds the world from the scenario's obstacles.
     pub fn from_specs(specs: &[ObstacleSpec]) -> Self {
-        Self { obstacles: specs.iter().map(Obstacle::from_spec).collect() }
+        Self {
+            obstacles: specs.iter().map(Obstacle::from_spec).collect(),
+        }
     }
 
     /// Smallest distance from a disc footprint (centre `p`, `radius_m`) to any obstacle
@@ -110,7 +115,14 @@ impl World {
         hit.then_some(best)
     }
 
-    fn cast_prism(&self, o: &Obstacle, origin: [f64; 3], dir: [f64; 3], horiz: f64, max_t: f64) -> Option<f64> {
+    fn cast_prism(
+        &self,
+        o: &Obstacle,
+        origin: [f64; 3],
+        dir: [f64; 3],
+        horiz: f64,
+        max_t: f64,
+    ) -> Option<f64> {
         // Side: a 2-D ray in the x-y plane, parametrised by horizontal distance.
         let mut best: Option<f64> = None;
         if horiz > 1e-9 {
@@ -125,7 +137,10 @@ impl World {
                     Vector::new(origin[0] as f32, origin[1] as f32),
                     Vector::new(ux as f32, uy as f32),
                 );
-                if let Some(s) = o.shape.cast_ray(&o.pose, &ray, (max_t * horiz) as f32 + 1.0, true) {
+                if let Some(s) = o
+                    .shape
+                    .cast_ray(&o.pose, &ray, (max_t * horiz) as f32 + 1.0, true)
+                {
                     let t = f64::from(s) / horiz;
                     let z = origin[2] + t * dir[2];
                     if (0.0..=o.height_m).contains(&z) && t <= max_t {
@@ -138,7 +153,10 @@ impl World {
         if best.is_none() && dir[2] < -1e-9 && origin[2] > o.height_m {
             let t = (o.height_m - origin[2]) / dir[2];
             if t <= max_t {
-                let p = Vector::new((origin[0] + t * dir[0]) as f32, (origin[1] + t * dir[1]) as f32);
+                let p = Vector::new(
+                    (origin[0] + t * dir[0]) as f32,
+                    (origin[1] + t * dir[1]) as f32,
+                );
                 if o.shape.contains_point(&o.pose, p) {
                     best = Some(t);
                 }
@@ -185,10 +203,14 @@ mod tests {
         // Down-looking ray hits the floor at 1.2 / tan(31 deg) ~ 2.0 m horizontally, but the
         // obstacle first: at x = 1.5 it is at z = 1.2 - 1.5 tan(31) = 0.30 < 1.
         let e = (-31.0f64).to_radians();
-        let t = w.cast([0.0, 0.0, 1.2], [e.cos(), 0.0, e.sin()], 10.0).unwrap();
+        let t = w
+            .cast([0.0, 0.0, 1.2], [e.cos(), 0.0, e.sin()], 10.0)
+            .unwrap();
         assert!((t * e.cos() - 1.5).abs() < 1e-3);
         // Pointing away: floor.
-        let t = w.cast([0.0, 0.0, 1.2], [-e.cos(), 0.0, e.sin()], 10.0).unwrap();
+        let t = w
+            .cast([0.0, 0.0, 1.2], [-e.cos(), 0.0, e.sin()], 10.0)
+            .unwrap();
         assert!((1.2 + t * e.sin()).abs() < 1e-9);
         // From above onto the top.
         let t = w.cast([2.0, 0.0, 3.0], [0.0, 0.0, -1.0], 10.0).unwrap();

@@ -20,7 +20,10 @@ pub fn scenario_path(relative: &str) -> PathBuf {
 /// every package with integration tests: onboard, offboard and sim-bridge have some).
 pub fn binary(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
-    let dir = exe.parent().and_then(|deps| deps.parent()).expect("target directory");
+    let dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("target directory");
     let path = dir.join(name);
     assert!(
         path.exists(),

@@ -7,12 +7,16 @@ use tests::{scenario_path, within};
 
 fn run_file(relative: &str) -> Summary {
     let scenario = Scenario::from_file(&scenario_path(relative)).expect("scenario parses");
-    within(Duration::from_secs(120), move || run(&scenario, &RunOptions::default()).expect("run completes"))
+    within(Duration::from_secs(120), move || {
+        run(&scenario, &RunOptions::default()).expect("run completes")
+    })
 }
 
 fn run_text(text: &str) -> Summary {
     let scenario = Scenario::from_toml("inline.toml", text).expect("scenario parses");
-    within(Duration::from_secs(120), move || run(&scenario, &RunOptions::default()).expect("run completes"))
+    within(Duration::from_secs(120), move || {
+        run(&scenario, &RunOptions::default()).expect("run completes")
+    })
 }
 
 /// Contract: the single-obstacle experiment reaches its goal without touching the pole, and
@@ -22,9 +26,17 @@ fn single_obstacle_reaches_goal_safely_through_zenoh() {
     let s = run_file("humanoid/single_obstacle.toml");
     assert!(s.passed, "{}", s.human());
     let r = &s.robots[0];
-    assert!(r.reached_goal && r.min_clearance_m > 0.0 && r.collision_ticks == 0, "{}", s.human());
+    assert!(
+        r.reached_goal && r.min_clearance_m > 0.0 && r.collision_ticks == 0,
+        "{}",
+        s.human()
+    );
     assert!(r.lidar_frames_published > 50, "{}", s.human());
-    assert!(r.commands_applied >= r.lidar_frames_published - 1, "{}", s.human());
+    assert!(
+        r.commands_applied >= r.lidar_frames_published - 1,
+        "{}",
+        s.human()
+    );
     assert_eq!(r.ticks_driven_by_planner, r.ticks, "{}", s.human());
     assert_eq!(r.lockstep_timeouts, 0);
     assert_eq!(r.missing_actuations, 0);
@@ -65,12 +77,20 @@ fn unreachable_goal_fails_by_name_and_stays_safe() {
         .replace("reach_goal_within_s = 20.0", "reach_goal_within_s = 10.0");
     let s = run_text(&text);
     assert!(!s.passed);
-    assert!(s.failures.iter().any(|f| f.contains("did not reach its goal")), "{:?}", s.failures);
+    assert!(
+        s.failures
+            .iter()
+            .any(|f| f.contains("did not reach its goal")),
+        "{:?}",
+        s.failures
+    );
     assert!(s.robots[0].min_clearance_m > 0.0, "{}", s.human());
 }
 
 fn lcg(state: &mut u64) -> f64 {
-    *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    *state = state
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     (*state >> 11) as f64 / (1u64 << 53) as f64
 }
 
@@ -79,7 +99,10 @@ fn lcg(state: &mut u64) -> f64 {
 #[test]
 fn random_worlds_never_collide() {
     let mut state = 0x5eed_u64;
-    let trials: u64 = std::env::var("CBF_RANDOM_TRIALS").ok().and_then(|v| v.parse().ok()).unwrap_or(6);
+    let trials: u64 = std::env::var("CBF_RANDOM_TRIALS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(6);
     for trial in 0..trials {
         let mut obstacles = String::new();
         let n = 1 + (lcg(&mut state) * 3.0) as usize;
@@ -104,9 +127,21 @@ fn random_worlds_never_collide() {
         );
         let s = run_text(&text);
         let r = &s.robots[0];
-        assert_eq!(r.collision_ticks, 0, "trial {trial}:\n{text}\n{}", s.human());
-        assert!(r.min_clearance_m >= 0.0, "trial {trial}:\n{text}\n{}", s.human());
+        assert_eq!(
+            r.collision_ticks,
+            0,
+            "trial {trial}:\n{text}\n{}",
+            s.human()
+        );
+        assert!(
+            r.min_clearance_m >= 0.0,
+            "trial {trial}:\n{text}\n{}",
+            s.human()
+        );
         assert!(r.commands_applied > 0);
-        eprintln!("trial {trial}: min clearance {:.3} m, reached {}", r.min_clearance_m, r.reached_goal);
+        eprintln!(
+            "trial {trial}: min clearance {:.3} m, reached {}",
+            r.min_clearance_m, r.reached_goal
+        );
     }
 }

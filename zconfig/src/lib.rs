@@ -9,7 +9,7 @@ use std::path::PathBuf;
 pub struct ZenohArgs {
     /// Zenoh config file (JSON5); the flags below override its values.
     #[arg(long = "zenoh-config", value_name = "FILE")]
-    pub config: Option<PathBuf>,
+    pub zenoh_config: Option<PathBuf>,
     /// Endpoints to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
@@ -64,7 +64,7 @@ impl ZenohArgs {
     /// The Zenoh config: the file if given, then the flags. A session given only
     /// `--connect` listens nowhere (a peer would otherwise listen on tcp/[::]:0).
     pub fn to_config(&self) -> Result<zenoh::Config, ConfigError> {
-        let mut config = match &self.config {
+        let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path).map_err(|e| ConfigError::File {
                 path: path.clone(),
                 message: e.to_string(),
@@ -74,13 +74,19 @@ impl ZenohArgs {
         let mut set = |key: &'static str, value: String| {
             config
                 .insert_json5(key, &value)
-                .map_err(|e| ConfigError::Key { key, message: e.to_string() })
+                .map_err(|e| ConfigError::Key {
+                    key,
+                    message: e.to_string(),
+                })
         };
         set("mode", format!("{:?}", self.mode))?;
-        if self.config.is_none() || self.multicast_scouting {
-            set("scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        if self.zenoh_config.is_none() || self.multicast_scouting {
+            set(
+                "scouting/multicast/enabled",
+                self.multicast_scouting.to_string(),
+            )?;
         }
-        if !self.listen.is_empty() || (self.config.is_none() && !self.connect.is_empty()) {
+        if !self.listen.is_empty() || (self.zenoh_config.is_none() && !self.connect.is_empty()) {
             set("listen/endpoints", json_list(&self.listen))?;
         }
         if !self.connect.is_empty() {
@@ -122,7 +128,10 @@ mod tests {
 
     #[test]
     fn missing_file_names_the_file() {
-        let args = ZenohArgs { config: Some("/nonexistent/z.json5".into()), ..ZenohArgs::default() };
+        let args = ZenohArgs {
+            zenoh_config: Some("/nonexistent/z.json5".into()),
+            ..ZenohArgs::default()
+        };
         let err = args.to_config().unwrap_err().to_string();
         assert!(err.contains("/nonexistent/z.json5"), "{err}");
     }
