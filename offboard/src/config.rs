@@ -1,51 +1,131 @@
 //! Planner configuration (TOML). Sections and defaults (the humanoid preset):
-//! `[robot]` radius_m 0.25, max_speed_mps [0.5, 0.5]; `[controller]` clf_gains [0.8, 0.8],
-//! alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1; `[perception]` see `perception`.
+//! `[robot]` dynamics "single_integrator", radius_m 0.25, max_speed_mps [0.5, 0.5],
+//! max_omega_radps 1.0, lookahead_m 0.15, wheelbase_m 0.33, max_steer_deg 23;
+//! `[controller]` nominal "clf", clf_gains [0.8, 0.8], pid_gains [1.0, 0.0, 0.0],
+//! heading_gains [2.0, 0.0, 0.0], alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1,
+//! unicycle_barrier "lookahead", weighted true, frontal_priority false, frontal_gain 1.2,
+//! head_on_band_m 0.02, obstacle_velocity true; `[perception]` see `perception`.
 
 use crate::perception::PerceptionConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Robot dynamics the planner controls.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Dynamics {
+    /// u = [vx, vy]: the humanoid.
+    SingleIntegrator,
+    /// u = [omega, v].
+    Unicycle,
+    /// Ackermann car: u = [omega, v] with the steering limit, no reverse.
+    Bicycle,
+}
+
 /// What the planner must know about the robot.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotModel {
+    /// Dynamics.
+    pub dynamics: Dynamics,
     /// Footprint radius, metres.
     pub radius_m: f64,
-    /// Per-axis speed limit (base frame vx, vy), m/s.
+    /// Speed limits: (vx, vy) for the single integrator, (v, unused) otherwise, m/s.
     pub max_speed_mps: [f64; 2],
+    /// Yaw-rate limit, rad/s (unicycle, bicycle).
+    pub max_omega_radps: f64,
+    /// Look-ahead distance l, metres (unicycle, bicycle).
+    pub lookahead_m: f64,
+    /// Wheelbase, metres (bicycle).
+    pub wheelbase_m: f64,
+    /// Steering limit, degrees (bicycle).
+    pub max_steer_deg: f64,
 }
 
 impl Default for RobotModel {
     fn default() -> Self {
         Self {
+            dynamics: Dynamics::SingleIntegrator,
             radius_m: 0.25,
             max_speed_mps: [0.5, 0.5],
+            max_omega_radps: 1.0,
+            lookahead_m: 0.15,
+            wheelbase_m: 0.33,
+            max_steer_deg: 23.0,
         }
     }
+}
+
+/// Nominal controllers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Nominal {
+    /// CLF: u = -K (p - goal) (on the look-ahead point for unicycle and bicycle).
+    Clf,
+    /// The talk's humanoid CLF gains, vx = 0.05 ex, vy = 0.4 ey.
+    ClfTalk,
+    /// Position PID (single integrator) or heading + distance PID (unicycle, bicycle).
+    Pid,
+}
+
+/// Barrier for the unicycle and the bicycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UnicycleBarrier {
+    /// On the look-ahead point: both inputs appear, the filter can steer.
+    Lookahead,
+    /// On the centre: omega does not appear, the filter can only brake (the sticking point).
+    Plain,
 }
 
 /// Nominal controller and barrier settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
+    /// Nominal controller.
+    pub nominal: Nominal,
     /// CLF gains per odometry axis, 1/s.
     pub clf_gains: [f64; 2],
+    /// Position or distance PID gains [kp, ki, kd].
+    pub pid_gains: [f64; 3],
+    /// Heading PID gains [kp, ki, kd] (unicycle, bicycle).
+    pub heading_gains: [f64; 3],
     /// CBF class-K gain alpha, 1/s.
     pub alpha: f64,
     /// Extra keep-out distance beyond obstacle radius plus robot radius, metres.
     pub safety_margin_m: f64,
     /// Within this distance of the goal the planner commands zero, metres.
     pub goal_tolerance_m: f64,
+    /// Unicycle and bicycle barrier.
+    pub unicycle_barrier: UnicycleBarrier,
+    /// Weight the objective diag(l^2, 1) on (omega, v) so the filter turns, not only brakes.
+    pub weighted: bool,
+    /// Add the talk's frontal-priority barrier (single integrator), beside the circle one.
+    pub frontal_priority: bool,
+    /// Its gain.
+    pub frontal_gain: f64,
+    /// Head-on tie-break band, metres (0 turns it off).
+    pub head_on_band_m: f64,
+    /// Use tracked obstacle velocities (time-varying barrier).
+    pub obstacle_velocity: bool,
 }
 
 impl Default for ControllerConfig {
     fn default() -> Self {
         Self {
+            nominal: Nominal::Clf,
             clf_gains: [0.8, 0.8],
+            pid_gains: [1.0, 0.0, 0.0],
+            heading_gains: [2.0, 0.0, 0.0],
             alpha: 1.2,
             safety_margin_m: 0.05,
             goal_tolerance_m: 0.1,
+            unicycle_barrier: UnicycleBarrier::Lookahead,
+            weighted: true,
+            frontal_priority: false,
+            frontal_gain: 1.2,
+            head_on_band_m: 0.02,
+            obstacle_velocity: true,
         }
     }
 }
@@ -118,27 +198,41 @@ impl PlannerConfig {
     /// Checks ranges; returns the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        if !pos(self.robot.radius_m) {
-            return Err(("robot.radius_m", "must be > 0".into()));
-        }
-        if !self.robot.max_speed_mps.iter().all(|v| pos(*v)) {
-            return Err(("robot.max_speed_mps", "must be > 0".into()));
-        }
-        if !self.controller.clf_gains.iter().all(|v| pos(*v)) {
-            return Err(("controller.clf_gains", "must be > 0".into()));
-        }
-        if !pos(self.controller.alpha) {
-            return Err(("controller.alpha", "must be > 0".into()));
-        }
-        if !(self.controller.safety_margin_m.is_finite() && self.controller.safety_margin_m >= 0.0)
-        {
-            return Err(("controller.safety_margin_m", "must be >= 0".into()));
-        }
-        if !pos(self.perception.voxel_leaf) {
-            return Err(("perception.voxel_leaf", "must be > 0".into()));
-        }
-        if !pos(self.perception.cluster_tol) {
-            return Err(("perception.cluster_tol", "must be > 0".into()));
+        let checks: [(&'static str, bool); 10] = [
+            ("robot.radius_m", pos(self.robot.radius_m)),
+            (
+                "robot.max_speed_mps",
+                self.robot.max_speed_mps.iter().all(|v| pos(*v)),
+            ),
+            ("robot.max_omega_radps", pos(self.robot.max_omega_radps)),
+            ("robot.lookahead_m", pos(self.robot.lookahead_m)),
+            ("robot.wheelbase_m", pos(self.robot.wheelbase_m)),
+            (
+                "robot.max_steer_deg",
+                pos(self.robot.max_steer_deg) && self.robot.max_steer_deg < 89.0,
+            ),
+            (
+                "controller.clf_gains",
+                self.controller.clf_gains.iter().all(|v| pos(*v)),
+            ),
+            ("controller.alpha", pos(self.controller.alpha)),
+            (
+                "controller.safety_margin_m",
+                self.controller.safety_margin_m.is_finite()
+                    && self.controller.safety_margin_m >= 0.0,
+            ),
+            (
+                "perception.voxel_leaf",
+                pos(self.perception.voxel_leaf) && pos(self.perception.cluster_tol),
+            ),
+        ];
+        for (field, ok) in checks {
+            if !ok {
+                return Err((
+                    field,
+                    "out of range (must be a positive finite number)".into(),
+                ));
+            }
         }
         Ok(())
     }

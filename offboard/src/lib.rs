@@ -8,8 +8,9 @@ pub mod odom_history;
 pub mod perception;
 pub mod planner;
 pub mod stats;
+pub mod tracking;
 
-pub use config::{ControllerConfig, PlannerConfig, RobotModel};
+pub use config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, RobotModel, UnicycleBarrier};
 pub use node::{PlannerNode, PlannerNodeError};
 pub use perception::{Circle, PerceptionConfig, PerceptionOutput};
 pub use planner::{PlanOutput, RobotPlanner};

@@ -1,25 +1,43 @@
-//! One robot's planning step, pure and synchronous: frame -> obstacles in the odometry
-//! frame -> CLF nominal -> CBF-QP -> a command in the base frame that echoes the frame.
+//! One robot's planning step, pure and synchronous: frame -> obstacles (and their tracked
+//! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
-use crate::config::PlannerConfig;
+use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::perception::{circle_to_odom, lidar_to_base, perceive, Circle};
+use crate::tracking::{Tracker, TrackerConfig};
 use nalgebra::{Point2, Vector2};
 use protocol::{
     CommandDiagnostics, FilterReport, Goal, LidarFrame, Pose2, Twist2, VelocityCommand,
 };
-use safety::{CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, SafetyFilter};
+use safety::{
+    CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, FrontalPriority, HeadingDistancePid,
+    InputBox, InputConstraint, KinematicBicycle, LookAhead, Pid, PositionPid, SafetyFilter,
+};
 use std::time::Instant;
+
+/// A perceived obstacle, odometry frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PerceivedObstacle {
+    /// Wrapping circle (not inflated).
+    pub circle: Circle,
+    /// Tracked velocity, m/s (zero until trusted).
+    pub velocity: Vector2<f64>,
+    /// Track id.
+    pub track_id: u64,
+}
 
 /// What one planning step produced.
 #[derive(Clone, Debug)]
 pub struct PlanOutput {
     /// The command to publish.
     pub command: VelocityCommand,
-    /// Perceived obstacles, odometry frame (not inflated).
-    pub obstacles_odom: Vec<Circle>,
-    /// Whether the QP was infeasible.
+    /// Perceived obstacles, odometry frame.
+    pub obstacles: Vec<PerceivedObstacle>,
+    /// Whether the QP was infeasible (the filter's fallback policy chose the input).
     pub infeasible: bool,
 }
+
+/// Tracked speeds below this are treated as zero (box-method centres jitter as views change).
+const VELOCITY_DEADBAND_MPS: f64 = 0.1;
 
 /// The planner of one robot.
 pub struct RobotPlanner {
@@ -29,21 +47,71 @@ pub struct RobotPlanner {
     session: u64,
     seq: u64,
     points_base: Vec<[f64; 3]>,
+    tracker: Tracker,
+    position_pid: PositionPid,
+    heading_pid: HeadingDistancePid,
+    last_stamp_ns: Option<u64>,
+}
+
+fn pid(gains: [f64; 3], limit: f64) -> Pid {
+    Pid::new(gains[0], gains[1], gains[2], limit)
 }
 
 impl RobotPlanner {
     /// A planner for `robot_id`; `session` identifies this planner instance to the robot.
     pub fn new(robot_id: &str, config: PlannerConfig, session: u64) -> Self {
-        let limit = Vector2::from(config.robot.max_speed_mps);
-        let filter =
-            SafetyFilter::new(FilterSettings::default().with_input_box(InputBox::symmetric(limit)));
+        let r = &config.robot;
+        let c = &config.controller;
+        let (input_box, weights) = match r.dynamics {
+            Dynamics::SingleIntegrator => (
+                InputBox::symmetric(Vector2::from(r.max_speed_mps)),
+                Vector2::new(1.0, 1.0),
+            ),
+            Dynamics::Unicycle | Dynamics::Bicycle => {
+                let v_min = if r.dynamics == Dynamics::Bicycle {
+                    0.0
+                } else {
+                    -r.max_speed_mps[0]
+                };
+                let la = LookAhead {
+                    distance_m: r.lookahead_m,
+                };
+                (
+                    InputBox {
+                        lower: Vector2::new(-r.max_omega_radps, v_min),
+                        upper: Vector2::new(r.max_omega_radps, r.max_speed_mps[0]),
+                    },
+                    if c.weighted {
+                        la.weights()
+                    } else {
+                        Vector2::new(1.0, 1.0)
+                    },
+                )
+            }
+        };
+        let filter = SafetyFilter::new(
+            FilterSettings::default()
+                .with_input_box(input_box)
+                .with_weights(weights),
+        );
+        let speed = r.max_speed_mps;
         Self {
             robot_id: robot_id.to_owned(),
-            config,
             filter,
             session,
             seq: 0,
             points_base: Vec::new(),
+            tracker: Tracker::new(TrackerConfig::default()),
+            position_pid: PositionPid {
+                x: pid(c.pid_gains, speed[0]),
+                y: pid(c.pid_gains, speed[1]),
+            },
+            heading_pid: HeadingDistancePid {
+                heading: pid(c.heading_gains, r.max_omega_radps),
+                distance: pid(c.pid_gains, speed[0]),
+            },
+            last_stamp_ns: None,
+            config,
         }
     }
 
@@ -53,10 +121,6 @@ impl RobotPlanner {
     }
 
     /// Plans for `frame`, with the robot at `odom_from_base` at the frame's stamp.
-    ///
-    /// The filter works in the odometry frame; the result is rotated into the base frame
-    /// and, if a base-frame axis exceeds its limit, scaled toward zero. Scaling keeps every
-    /// barrier constraint with h >= 0 (a.u >= -alpha h <= 0 holds for s u, 0 <= s <= 1).
     pub fn plan(
         &mut self,
         frame: &LidarFrame,
@@ -70,63 +134,53 @@ impl RobotPlanner {
             &mut self.points_base,
         );
         let perception = perceive(&self.points_base, &self.config.perception);
-        let obstacles_odom: Vec<Circle> = perception
+        let centroids: Vec<Vector2<f64>> = perception
             .clusters
             .iter()
-            .map(|c| circle_to_odom(&c.box_circle, odom_from_base))
+            .map(|c| {
+                let o = circle_to_odom(
+                    &Circle {
+                        cx: c.centroid[0],
+                        cy: c.centroid[1],
+                        r: 0.0,
+                    },
+                    odom_from_base,
+                );
+                Vector2::new(o.cx, o.cy)
+            })
+            .collect();
+        let t_s = frame.stamp_robot_ns as f64 * 1e-9;
+        let track_idx = self.tracker.update(t_s, &centroids);
+        let min_updates = TrackerConfig::default().min_updates;
+        let obstacles: Vec<PerceivedObstacle> = perception
+            .clusters
+            .iter()
+            .zip(&track_idx)
+            .map(|(c, &ti)| {
+                let track = &self.tracker.tracks()[ti];
+                let v = track.velocity(min_updates);
+                PerceivedObstacle {
+                    circle: circle_to_odom(&c.box_circle, odom_from_base),
+                    velocity: if self.config.controller.obstacle_velocity
+                        && v.norm() >= VELOCITY_DEADBAND_MPS
+                    {
+                        v
+                    } else {
+                        Vector2::zeros()
+                    },
+                    track_id: track.id,
+                }
+            })
             .collect();
         let perception_us = t0.elapsed().as_secs_f64() * 1e6;
 
         let t1 = Instant::now();
-        let p = Point2::new(odom_from_base.x_m, odom_from_base.y_m);
-        let ctl = &self.config.controller;
-        let inflate = self.config.robot.radius_m + ctl.safety_margin_m;
-        let barriers: Vec<CircleBarrier> = obstacles_odom
-            .iter()
-            .map(|c| CircleBarrier {
-                centre_odom: Point2::new(c.cx, c.cy),
-                radius_m: c.r + inflate,
-            })
-            .collect();
-        let min_barrier = barriers
-            .iter()
-            .map(|b| b.h(&p))
-            .fold(f64::INFINITY, f64::min);
-        let (u_odom, report, infeasible) = match goal {
-            None => (Vector2::zeros(), FilterReport::NoGoal, false),
-            Some(g) if (p - Point2::from(g.goal_odom_m)).norm() <= ctl.goal_tolerance_m * 0.5 => {
-                (Vector2::zeros(), FilterReport::GoalReached, false)
-            }
-            Some(g) => {
-                let clf = ClfNominal {
-                    gains: Vector2::from(ctl.clf_gains),
-                    max_speed_mps: Vector2::from(self.config.robot.max_speed_mps),
-                };
-                let u_nom = clf.command(&p, &Point2::from(g.goal_odom_m));
-                let constraints: Vec<_> = barriers
-                    .iter()
-                    .map(|b| b.single_integrator_constraint(&p, ctl.alpha))
-                    .collect();
-                let result = self.filter.filter(&u_nom, &constraints);
-                let report = match result.outcome {
-                    FilterOutcome::Unconstrained => FilterReport::Unconstrained,
-                    FilterOutcome::Filtered { .. } => FilterReport::Filtered,
-                    FilterOutcome::InfeasibleBraked | FilterOutcome::SolverFailedBraked { .. } => {
-                        FilterReport::InfeasibleBraked
-                    }
-                };
-                (result.u, report, result.braked())
-            }
-        };
-        let (s, c) = odom_from_base.yaw_rad.sin_cos();
-        let mut vx = c * u_odom.x + s * u_odom.y;
-        let mut vy = -s * u_odom.x + c * u_odom.y;
-        let [lx, ly] = self.config.robot.max_speed_mps;
-        let scale = (lx / vx.abs().max(1e-12))
-            .min(ly / vy.abs().max(1e-12))
-            .min(1.0);
-        vx *= scale;
-        vy *= scale;
+        let dt_s = self.last_stamp_ns.map_or(0.05, |s| {
+            frame.stamp_robot_ns.saturating_sub(s) as f64 * 1e-9
+        });
+        self.last_stamp_ns = Some(frame.stamp_robot_ns);
+        let (velocity_base, report, infeasible, min_barrier) =
+            self.control(odom_from_base, goal, &obstacles, dt_s);
         let qp_us = t1.elapsed().as_secs_f64() * 1e6;
 
         self.seq += 1;
@@ -137,21 +191,164 @@ impl RobotPlanner {
                 seq: self.seq,
                 answers_stamp_robot_ns: frame.stamp_robot_ns,
                 answers_lidar_seq: frame.seq,
-                velocity_base: Twist2 {
-                    vx_mps: vx,
-                    vy_mps: vy,
-                    omega_radps: 0.0,
-                },
+                velocity_base,
                 diagnostics: CommandDiagnostics {
                     perception_us: perception_us as f32,
                     qp_us: qp_us as f32,
-                    obstacles: barriers.len() as u32,
+                    obstacles: obstacles.len() as u32,
                     filter: report,
                     min_barrier,
                 },
             },
-            obstacles_odom,
+            obstacles,
             infeasible,
         }
+    }
+
+    /// Nominal and filter for the robot at `pose` among `obstacles`.
+    fn control(
+        &mut self,
+        pose: &Pose2,
+        goal: Option<&Goal>,
+        obstacles: &[PerceivedObstacle],
+        dt_s: f64,
+    ) -> (Twist2, FilterReport, bool, f64) {
+        let p = Point2::new(pose.x_m, pose.y_m);
+        let theta = pose.yaw_rad;
+        let robot = &self.config.robot;
+        let ctl: &ControllerConfig = &self.config.controller;
+        let inflate = robot.radius_m + ctl.safety_margin_m;
+        let discs: Vec<(CircleBarrier, Vector2<f64>)> = obstacles
+            .iter()
+            .map(|o| {
+                (
+                    CircleBarrier {
+                        centre_odom: Point2::new(o.circle.cx, o.circle.cy),
+                        radius_m: o.circle.r + inflate,
+                    },
+                    o.velocity,
+                )
+            })
+            .collect();
+        let min_barrier = discs
+            .iter()
+            .map(|(b, _)| b.h(&p))
+            .fold(f64::INFINITY, f64::min);
+        let goal_point = match goal {
+            None => return (Twist2::default(), FilterReport::NoGoal, false, min_barrier),
+            Some(g) => Point2::from(g.goal_odom_m),
+        };
+        if (p - goal_point).norm() <= ctl.goal_tolerance_m * 0.5 {
+            return (
+                Twist2::default(),
+                FilterReport::GoalReached,
+                false,
+                min_barrier,
+            );
+        }
+        let mut constraints: Vec<InputConstraint> = Vec::with_capacity(discs.len() * 2 + 2);
+        let u_nom = match robot.dynamics {
+            Dynamics::SingleIntegrator => {
+                let speed = Vector2::from(robot.max_speed_mps);
+                let u_nom = match ctl.nominal {
+                    Nominal::Clf => ClfNominal {
+                        gains: Vector2::from(ctl.clf_gains),
+                        max_speed_mps: speed,
+                    }
+                    .command(&p, &goal_point),
+                    Nominal::ClfTalk => ClfNominal::talk_humanoid(speed).command(&p, &goal_point),
+                    Nominal::Pid => self.position_pid.command(&p, &goal_point, dt_s),
+                };
+                let frontal = FrontalPriority {
+                    gain: ctl.frontal_gain,
+                };
+                for (disc, v_o) in &discs {
+                    let b = disc.head_on_tie_break(&p, &u_nom, ctl.head_on_band_m);
+                    constraints.push(b.single_integrator_moving_constraint(&p, v_o, ctl.alpha));
+                    if ctl.frontal_priority {
+                        constraints.push(frontal.constraints(&b, &p, theta, ctl.alpha)[0]);
+                    }
+                }
+                u_nom
+            }
+            Dynamics::Unicycle | Dynamics::Bicycle => {
+                let la = LookAhead {
+                    distance_m: robot.lookahead_m,
+                };
+                let q = la.point(&p, theta);
+                let heading = Vector2::new(theta.cos(), theta.sin());
+                let u_nom = match ctl.nominal {
+                    Nominal::Clf | Nominal::ClfTalk => {
+                        let gains = if ctl.nominal == Nominal::Clf {
+                            Vector2::from(ctl.clf_gains)
+                        } else {
+                            Vector2::new(0.05, 0.4)
+                        };
+                        let clf = ClfNominal {
+                            gains,
+                            max_speed_mps: Vector2::repeat(robot.max_speed_mps[0]),
+                        };
+                        la.inputs_for(theta, &clf.command(&q, &goal_point))
+                    }
+                    Nominal::Pid => self.heading_pid.command(&p, theta, &goal_point, dt_s),
+                };
+                for (disc, v_o) in &discs {
+                    match ctl.unicycle_barrier {
+                        UnicycleBarrier::Lookahead => {
+                            let widened = CircleBarrier {
+                                radius_m: disc.radius_m + la.distance_m,
+                                ..*disc
+                            };
+                            let b = widened.head_on_tie_break(&q, &heading, ctl.head_on_band_m);
+                            constraints.push(la.constraint(&b, &p, theta, v_o, ctl.alpha));
+                        }
+                        UnicycleBarrier::Plain => {
+                            let mut c = disc.unicycle_constraint(&p, theta, ctl.alpha);
+                            c.offset += safety::barrier::conservative_drift(&disc.grad(&p), v_o);
+                            constraints.push(c);
+                        }
+                    }
+                }
+                if robot.dynamics == Dynamics::Bicycle {
+                    let car = KinematicBicycle {
+                        wheelbase_m: robot.wheelbase_m,
+                        max_steer_rad: robot.max_steer_deg.to_radians(),
+                    };
+                    constraints.extend(car.steering_constraints());
+                }
+                u_nom
+            }
+        };
+        let result = self.filter.filter(&u_nom, &constraints);
+        let report = match result.outcome {
+            FilterOutcome::Unconstrained => FilterReport::Unconstrained,
+            FilterOutcome::Filtered { .. } => FilterReport::Filtered,
+            FilterOutcome::InfeasibleMaxMargin { .. }
+            | FilterOutcome::SolverFailedBraked { .. } => FilterReport::Infeasible,
+        };
+        let velocity = match robot.dynamics {
+            Dynamics::SingleIntegrator => {
+                // Odometry frame -> base frame, then scale toward zero if a base axis exceeds
+                // its limit: for h >= 0, a.u >= -alpha h (<= 0) also holds for s u, 0 <= s <= 1.
+                let u = result.u;
+                let (s, c) = theta.sin_cos();
+                let (vx, vy) = (c * u.x + s * u.y, -s * u.x + c * u.y);
+                let [lx, ly] = robot.max_speed_mps;
+                let scale = (lx / vx.abs().max(1e-12))
+                    .min(ly / vy.abs().max(1e-12))
+                    .min(1.0);
+                Twist2 {
+                    vx_mps: vx * scale,
+                    vy_mps: vy * scale,
+                    omega_radps: 0.0,
+                }
+            }
+            Dynamics::Unicycle | Dynamics::Bicycle => Twist2 {
+                vx_mps: result.u.y,
+                vy_mps: 0.0,
+                omega_radps: result.u.x,
+            },
+        };
+        (velocity, report, result.fell_back(), min_barrier)
     }
 }

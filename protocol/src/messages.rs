@@ -71,8 +71,8 @@ pub enum FilterReport {
     Unconstrained,
     /// The QP changed the nominal command.
     Filtered,
-    /// The QP had no solution; the planner sent its documented safe command (brake).
-    InfeasibleBraked,
+    /// The QP had no solution; the planner sent the filter's documented fallback input.
+    Infeasible,
     /// No goal is known yet; the planner holds the robot still.
     NoGoal,
     /// The goal is reached; the planner holds the robot still.

@@ -68,3 +68,13 @@ mod tests {
         }
     }
 }
+
+impl ClfNominal {
+    /// The talk's humanoid gains: vx = 0.05 ex, vy = 0.4 ey (slow forward, quick sideways).
+    pub fn talk_humanoid(max_speed_mps: Vector2<f64>) -> Self {
+        Self {
+            gains: Vector2::new(0.05, 0.4),
+            max_speed_mps,
+        }
+    }
+}

@@ -96,3 +96,92 @@ mod tests {
         assert!((exact - x).norm() < 1e-4);
     }
 }
+
+/// The Ackermann car as a kinematic bicycle: x = [theta, px, py] (rear axle), speed v and
+/// steering angle delta with theta_dot = v tan(delta) / L. Not affine in delta, so the
+/// filter works in the unicycle inputs u = [omega, v] and the steering limit becomes two
+/// linear input constraints, |omega| <= v tan(delta_max) / L (which also forbids reversing).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KinematicBicycle {
+    /// Wheelbase L, metres.
+    pub wheelbase_m: f64,
+    /// Steering limit delta_max, radians.
+    pub max_steer_rad: f64,
+}
+
+impl KinematicBicycle {
+    /// The steering limit as half-planes on u = [omega, v]: k v - omega >= 0, k v + omega >= 0.
+    pub fn steering_constraints(&self) -> [crate::barrier::InputConstraint; 2] {
+        let k = self.max_steer_rad.tan() / self.wheelbase_m;
+        [
+            crate::barrier::InputConstraint {
+                normal: Vector2::new(-1.0, k),
+                offset: 0.0,
+            },
+            crate::barrier::InputConstraint {
+                normal: Vector2::new(1.0, k),
+                offset: 0.0,
+            },
+        ]
+    }
+
+    /// The steering angle that realises yaw rate `omega` at speed `v`, clipped to the limit.
+    pub fn steering_for(&self, omega: f64, v: f64) -> f64 {
+        if v.abs() < 1e-9 {
+            return 0.0;
+        }
+        (omega * self.wheelbase_m / v)
+            .atan()
+            .clamp(-self.max_steer_rad, self.max_steer_rad)
+    }
+
+    /// One exact step with speed `v` and steering `delta` held constant.
+    pub fn step_steering(&self, x: &DVector<f64>, v: f64, delta: f64, dt_s: f64) -> DVector<f64> {
+        let delta = delta.clamp(-self.max_steer_rad, self.max_steer_rad);
+        let omega = v * delta.tan() / self.wheelbase_m;
+        Unicycle.step(x, &Vector2::new(omega, v), dt_s)
+    }
+}
+
+impl ControlAffine for KinematicBicycle {
+    const STATE_DIM: usize = 3;
+    fn f(&self, x: &DVector<f64>) -> DVector<f64> {
+        Unicycle.f(x)
+    }
+    /// In the unicycle inputs [omega, v].
+    fn g(&self, x: &DVector<f64>) -> DMatrix<f64> {
+        Unicycle.g(x)
+    }
+    fn position(&self, x: &DVector<f64>) -> Point2<f64> {
+        Unicycle.position(x)
+    }
+    /// Applies the steering limit to u = [omega, v], then integrates exactly.
+    fn step(&self, x: &DVector<f64>, u: &Vector2<f64>, dt_s: f64) -> DVector<f64> {
+        let delta = self.steering_for(u.x, u.y);
+        self.step_steering(x, u.y, delta, dt_s)
+    }
+}
+
+#[cfg(test)]
+mod bicycle_tests {
+    use super::*;
+
+    #[test]
+    fn steering_limit_bounds_the_turn_rate() {
+        let car = KinematicBicycle {
+            wheelbase_m: 0.33,
+            max_steer_rad: 0.4,
+        };
+        let [a, b] = car.steering_constraints();
+        let k = 0.4f64.tan() / 0.33;
+        let ok = Vector2::new(0.9 * k, 1.0);
+        let bad = Vector2::new(1.1 * k, 1.0);
+        assert!(a.slack(&ok) >= 0.0 && b.slack(&ok) >= 0.0);
+        assert!(a.slack(&bad) < 0.0);
+        assert!(a.slack(&Vector2::new(0.0, -0.1)) < 0.0, "no reversing");
+        assert!((car.steering_for(10.0, 1.0) - 0.4).abs() < 1e-12);
+        let x = DVector::from_column_slice(&[0.0, 0.0, 0.0]);
+        let x1 = car.step(&x, &Vector2::new(k, 1.0), 0.1);
+        assert!((x1[0] - k * 0.1).abs() < 1e-9);
+    }
+}

@@ -1,14 +1,19 @@
-//! The CBF-QP safety filter: min ||u - u_nom||^2 subject to every barrier half-plane and the
-//! input box, solved with clarabel. The result says what happened, never only a vector.
+//! The CBF-QP safety filter: min (u - u_nom)' W (u - u_nom) subject to every barrier
+//! half-plane and the input box, by the exact two-input solver (default) or clarabel.
 //!
-//! Infeasible policy: when no input satisfies every constraint (or the solver fails), the
-//! filter brakes: it returns u = 0 (clipped into the box). For the kinematic models here a
-//! zero input is zero velocity, so every barrier value stays where it is: no h decreases.
+//! Infeasible policy: when no input satisfies every constraint and the box, the filter
+//! returns the input in the box that maximises the smallest normalised margin
+//! (n_i . u - b_i) / |n_i| (an LP, solved with clarabel): the input that violates the worst
+//! constraint least, i.e. that pushes hardest back toward safety. If that LP fails too, it
+//! brakes (u = 0 clipped into the box): zero velocity keeps every static h constant. The
+//! result says which happened; the input is never NaN.
 
 use crate::barrier::InputConstraint;
+use crate::exact::{self, ExactSolution};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus,
 };
 use nalgebra::Vector2;
 
@@ -44,13 +49,29 @@ impl InputBox {
     }
 }
 
-/// Filter settings. Defaults: a +-1 box, feasibility tolerance 1e-7, 50 iterations.
+/// Which QP solver the filter uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QpBackend {
+    /// The exact two-input solver (`exact`): sub-microsecond at 10 constraints.
+    Exact,
+    /// clarabel's interior-point solver.
+    Clarabel,
+}
+
+/// Filter settings. Defaults: a +-1 box, unit weights, the exact backend, feasibility
+/// tolerance 1e-7, clarabel tolerances 1e-9 and 100 iterations.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterSettings {
     /// Input bounds.
     pub input_box: InputBox,
+    /// Diagonal objective weights W (positive).
+    pub weights: Vector2<f64>,
+    /// Solver.
+    pub backend: QpBackend,
     /// A constraint counts as satisfied down to this slack (scaled by 1 + |offset|).
     pub feasibility_tol: f64,
+    /// clarabel's gap and feasibility tolerances (its defaults are 1e-8).
+    pub clarabel_tol: f64,
     /// clarabel iteration limit.
     pub max_iterations: u32,
 }
@@ -59,8 +80,11 @@ impl Default for FilterSettings {
     fn default() -> Self {
         Self {
             input_box: InputBox::symmetric(Vector2::new(1.0, 1.0)),
+            weights: Vector2::new(1.0, 1.0),
+            backend: QpBackend::Exact,
             feasibility_tol: 1e-7,
-            max_iterations: 50,
+            clarabel_tol: 1e-9,
+            max_iterations: 100,
         }
     }
 }
@@ -69,6 +93,24 @@ impl FilterSettings {
     /// Sets the input box.
     pub fn with_input_box(mut self, input_box: InputBox) -> Self {
         self.input_box = input_box;
+        self
+    }
+
+    /// Sets the objective weights.
+    pub fn with_weights(mut self, weights: Vector2<f64>) -> Self {
+        self.weights = weights;
+        self
+    }
+
+    /// Sets the solver.
+    pub fn with_backend(mut self, backend: QpBackend) -> Self {
+        self.backend = backend;
+        self
+    }
+
+    /// Sets clarabel's tolerances.
+    pub fn with_clarabel_tol(mut self, tol: f64) -> Self {
+        self.clarabel_tol = tol;
         self
     }
 }
@@ -83,11 +125,14 @@ pub enum FilterOutcome {
         /// Indices of active barrier constraints.
         active: Vec<usize>,
     },
-    /// The QP is infeasible; the filter braked (see the module doc).
-    InfeasibleBraked,
-    /// The solver stopped without a verified solution (status named); the filter braked.
+    /// The QP is infeasible; the filter returned the max-min-margin input (module doc).
+    InfeasibleMaxMargin {
+        /// The smallest normalised margin achieved (< 0: some constraint still violated).
+        worst_margin: f64,
+    },
+    /// No verified solution (status named); the filter braked.
     SolverFailedBraked {
-        /// clarabel's status.
+        /// What failed.
         status: String,
     },
 }
@@ -99,16 +144,16 @@ pub struct FilterResult {
     pub u: Vector2<f64>,
     /// What happened.
     pub outcome: FilterOutcome,
-    /// Solver iterations (0 when no QP was needed).
+    /// clarabel iterations (0 for the exact path).
     pub iterations: u32,
 }
 
 impl FilterResult {
-    /// Whether the filter had to brake instead of solving.
-    pub fn braked(&self) -> bool {
+    /// Whether the QP had no verified solution and the policy chose the input instead.
+    pub fn fell_back(&self) -> bool {
         matches!(
             self.outcome,
-            FilterOutcome::InfeasibleBraked | FilterOutcome::SolverFailedBraked { .. }
+            FilterOutcome::InfeasibleMaxMargin { .. } | FilterOutcome::SolverFailedBraked { .. }
         )
     }
 }
@@ -117,6 +162,12 @@ impl FilterResult {
 #[derive(Clone, Debug)]
 pub struct SafetyFilter {
     settings: FilterSettings,
+}
+
+enum Solved {
+    Optimal(Vector2<f64>, u32),
+    Infeasible(u32),
+    Failed(String, u32),
 }
 
 impl SafetyFilter {
@@ -134,28 +185,38 @@ impl SafetyFilter {
         c.slack(u) >= -self.settings.feasibility_tol * (1.0 + c.offset.abs())
     }
 
-    fn brake(&self, outcome: FilterOutcome, iterations: u32) -> FilterResult {
+    fn brake(&self, status: String, iterations: u32) -> FilterResult {
         FilterResult {
             u: self.settings.input_box.clamp(&Vector2::zeros()),
-            outcome,
+            outcome: FilterOutcome::SolverFailedBraked { status },
             iterations,
         }
+    }
+
+    fn clarabel_settings(&self) -> Result<DefaultSettings<f64>, String> {
+        let tol = self.settings.clarabel_tol;
+        DefaultSettingsBuilder::default()
+            .verbose(false)
+            .max_iter(self.settings.max_iterations)
+            .tol_gap_abs(tol)
+            .tol_gap_rel(tol)
+            .tol_feas(tol)
+            .tol_ktratio(tol.max(1e-10))
+            .build()
+            .map_err(|e| e.to_string())
     }
 
     /// Filters `u_nom` against `constraints` (each `normal . u >= offset`).
     pub fn filter(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> FilterResult {
         let bx = &self.settings.input_box;
+        let w = &self.settings.weights;
         if !u_nom.iter().all(|v| v.is_finite())
+            || !w.iter().all(|v| v.is_finite() && *v > 0.0)
             || constraints
                 .iter()
                 .any(|c| !(c.offset.is_finite() && c.normal.iter().all(|v| v.is_finite())))
         {
-            return self.brake(
-                FilterOutcome::SolverFailedBraked {
-                    status: "non-finite input".into(),
-                },
-                0,
-            );
+            return self.brake("non-finite input or weights".into(), 0);
         }
         if bx.contains(u_nom, 0.0) && constraints.iter().all(|c| c.slack(u_nom) >= 0.0) {
             return FilterResult {
@@ -164,75 +225,18 @@ impl SafetyFilter {
                 iterations: 0,
             };
         }
-
-        // clarabel form: min 1/2 u'Pu + q'u, A u + s = b, s >= 0.
-        let rows = constraints.len() + 4;
-        let mut colptr = Vec::with_capacity(3);
-        let mut rowval = Vec::with_capacity(2 * rows);
-        let mut nzval = Vec::with_capacity(2 * rows);
-        colptr.push(0);
-        for j in 0..2 {
-            for (i, c) in constraints.iter().enumerate() {
-                if c.normal[j] != 0.0 {
-                    rowval.push(i);
-                    nzval.push(-c.normal[j]);
-                }
-            }
-            let base = constraints.len();
-            rowval.push(base + 2 * j);
-            nzval.push(1.0);
-            rowval.push(base + 2 * j + 1);
-            nzval.push(-1.0);
-            colptr.push(rowval.len());
-        }
-        let a = CscMatrix::new(rows, 2, colptr, rowval, nzval);
-        let mut b: Vec<f64> = constraints.iter().map(|c| -c.offset).collect();
-        for j in 0..2 {
-            b.push(bx.upper[j]);
-            b.push(-bx.lower[j]);
-        }
-        let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0, 2.0]);
-        let q = [-2.0 * u_nom.x, -2.0 * u_nom.y];
-        let cones = [NonnegativeConeT(rows)];
-        let settings = match DefaultSettingsBuilder::default()
-            .verbose(false)
-            .max_iter(self.settings.max_iterations)
-            .build()
-        {
-            Ok(s) => s,
-            Err(e) => {
-                return self.brake(
-                    FilterOutcome::SolverFailedBraked {
-                        status: e.to_string(),
-                    },
-                    0,
-                )
-            }
+        let solved = match self.settings.backend {
+            QpBackend::Exact => match exact::solve(u_nom, constraints, &bx.lower, &bx.upper, w) {
+                ExactSolution::Optimal(u) => Solved::Optimal(u, 0),
+                ExactSolution::Infeasible => Solved::Infeasible(0),
+            },
+            QpBackend::Clarabel => self.solve_clarabel(u_nom, constraints),
         };
-        let mut solver = match DefaultSolver::new(&p, &q, &a, &b, &cones, settings) {
-            Ok(s) => s,
-            Err(e) => {
-                return self.brake(
-                    FilterOutcome::SolverFailedBraked {
-                        status: format!("{e:?}"),
-                    },
-                    0,
-                )
-            }
-        };
-        solver.solve();
-        let iterations = solver.info.iterations;
-        match solver.solution.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                let x = &solver.solution.x;
-                let u = bx.clamp(&Vector2::new(x[0], x[1]));
+        match solved {
+            Solved::Optimal(u, iterations) => {
+                let u = bx.clamp(&u);
                 if !constraints.iter().all(|c| self.satisfied(c, &u)) {
-                    return self.brake(
-                        FilterOutcome::SolverFailedBraked {
-                            status: "solution failed verification".into(),
-                        },
-                        iterations,
-                    );
+                    return self.max_margin(constraints, iterations);
                 }
                 let active = constraints
                     .iter()
@@ -246,17 +250,140 @@ impl SafetyFilter {
                     iterations,
                 }
             }
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
-                self.brake(FilterOutcome::InfeasibleBraked, iterations)
-            }
-            other => self.brake(
-                FilterOutcome::SolverFailedBraked {
-                    status: format!("{other:?}"),
-                },
-                iterations,
-            ),
+            Solved::Infeasible(iterations) => self.max_margin(constraints, iterations),
+            Solved::Failed(status, iterations) => self.brake(status, iterations),
         }
     }
+
+    fn solve_clarabel(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> Solved {
+        let bx = &self.settings.input_box;
+        let w = &self.settings.weights;
+        // clarabel form: min 1/2 u'Pu + q'u, A u + s = b, s >= 0.
+        let rows = constraints.len() + 4;
+        let (a, b) = constraint_matrix(constraints, bx, 2, |_, _| None);
+        let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0 * w.x, 2.0 * w.y]);
+        let q = [-2.0 * w.x * u_nom.x, -2.0 * w.y * u_nom.y];
+        let settings = match self.clarabel_settings() {
+            Ok(s) => s,
+            Err(e) => return Solved::Failed(e, 0),
+        };
+        let mut solver =
+            match DefaultSolver::new(&p, &q, &a, &b, &[NonnegativeConeT(rows)], settings) {
+                Ok(s) => s,
+                Err(e) => return Solved::Failed(format!("{e:?}"), 0),
+            };
+        solver.solve();
+        let it = solver.info.iterations;
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                Solved::Optimal(Vector2::new(solver.solution.x[0], solver.solution.x[1]), it)
+            }
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                Solved::Infeasible(it)
+            }
+            other => Solved::Failed(format!("{other:?}"), it),
+        }
+    }
+
+    /// The infeasible policy: max t s.t. (n_i . u - b_i) / |n_i| >= t, u in the box.
+    fn max_margin(&self, constraints: &[InputConstraint], iterations: u32) -> FilterResult {
+        let bx = &self.settings.input_box;
+        let norms: Vec<f64> = constraints
+            .iter()
+            .map(|c| c.normal.norm().max(1e-12))
+            .collect();
+        // Variables (u1, u2, t); minimise -t. Row i: -(n_i/|n_i|) . u + t <= -b_i/|n_i|.
+        let rows = constraints.len() + 4;
+        let (a, b) = constraint_matrix(constraints, bx, 3, |i, j| {
+            if j == 2 {
+                Some(1.0)
+            } else {
+                Some(-constraints[i].normal[j] / norms[i])
+            }
+        });
+        let b: Vec<f64> = b
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                if i < constraints.len() {
+                    v / norms[i]
+                } else {
+                    *v
+                }
+            })
+            .collect();
+        let p = CscMatrix::zeros((3, 3));
+        let q = [0.0, 0.0, -1.0];
+        let settings = match self.clarabel_settings() {
+            Ok(s) => s,
+            Err(e) => return self.brake(e, iterations),
+        };
+        let mut solver =
+            match DefaultSolver::new(&p, &q, &a, &b, &[NonnegativeConeT(rows)], settings) {
+                Ok(s) => s,
+                Err(e) => return self.brake(format!("max-margin LP: {e:?}"), iterations),
+            };
+        solver.solve();
+        let it = iterations + solver.info.iterations;
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                let u = bx.clamp(&Vector2::new(solver.solution.x[0], solver.solution.x[1]));
+                if !u.iter().all(|v| v.is_finite()) {
+                    return self.brake("max-margin LP gave non-finite input".into(), it);
+                }
+                let worst_margin = constraints
+                    .iter()
+                    .zip(&norms)
+                    .map(|(c, n)| c.slack(&u) / n)
+                    .fold(f64::INFINITY, f64::min);
+                FilterResult {
+                    u,
+                    outcome: FilterOutcome::InfeasibleMaxMargin { worst_margin },
+                    iterations: it,
+                }
+            }
+            other => self.brake(format!("max-margin LP: {other:?}"), it),
+        }
+    }
+}
+
+/// The constraint matrix in clarabel's `A x + s = b, s >= 0` form: one row per half-plane
+/// (`-n . u <= -b`, or `entry(i, j)` when given), then the box rows on u1 and u2. `cols` is the
+/// number of variables; columns past the second only get entries from `entry`.
+fn constraint_matrix(
+    constraints: &[InputConstraint],
+    bx: &InputBox,
+    cols: usize,
+    entry: impl Fn(usize, usize) -> Option<f64>,
+) -> (CscMatrix<f64>, Vec<f64>) {
+    let rows = constraints.len() + 4;
+    let mut colptr = Vec::with_capacity(cols + 1);
+    let mut rowval = Vec::with_capacity(cols * rows);
+    let mut nzval = Vec::with_capacity(cols * rows);
+    colptr.push(0);
+    for j in 0..cols {
+        for (i, c) in constraints.iter().enumerate() {
+            let v = entry(i, j).unwrap_or_else(|| if j < 2 { -c.normal[j] } else { 0.0 });
+            if v != 0.0 {
+                rowval.push(i);
+                nzval.push(v);
+            }
+        }
+        if j < 2 {
+            let base = constraints.len();
+            rowval.push(base + 2 * j);
+            nzval.push(1.0);
+            rowval.push(base + 2 * j + 1);
+            nzval.push(-1.0);
+        }
+        colptr.push(rowval.len());
+    }
+    let mut b: Vec<f64> = constraints.iter().map(|c| -c.offset).collect();
+    for j in 0..2 {
+        b.push(bx.upper[j]);
+        b.push(-bx.lower[j]);
+    }
+    (CscMatrix::new(rows, cols, colptr, rowval, nzval), b)
 }
 
 #[cfg(test)]
@@ -331,25 +458,61 @@ mod tests {
     }
 
     #[test]
-    fn infeasible_brakes_and_says_so() {
-        // u_x >= 2 with |u| <= 1.
+    fn infeasible_takes_the_max_margin_input_and_says_so() {
+        // u_x >= 2 with |u| <= 1: the best is u_x = 1 (margin -1).
         let r = filter(1.0).filter(&Vector2::new(0.5, 0.5), &[half_plane(1.0, 0.0, 2.0)]);
-        assert_eq!(r.outcome, FilterOutcome::InfeasibleBraked);
-        assert_eq!(r.u, Vector2::zeros());
-        assert!(r.braked());
-        // Two contradicting constraints.
+        let FilterOutcome::InfeasibleMaxMargin { worst_margin } = r.outcome else {
+            panic!("{r:?}")
+        };
+        assert!(
+            (r.u.x - 1.0).abs() < 1e-6 && (worst_margin + 1.0).abs() < 1e-6,
+            "{r:?}"
+        );
+        assert!(r.fell_back());
+        // Two contradicting constraints: u_x >= 0.5 and u_x <= -0.5 -> u_x = 0, margin -0.5.
         let r = filter(1.0).filter(
             &Vector2::new(0.5, 0.0),
             &[half_plane(1.0, 0.0, 0.5), half_plane(-1.0, 0.0, 0.5)],
         );
-        assert!(r.braked());
+        let FilterOutcome::InfeasibleMaxMargin { worst_margin } = r.outcome else {
+            panic!("{r:?}")
+        };
+        assert!(
+            r.u.x.abs() < 1e-6 && (worst_margin + 0.5).abs() < 1e-6,
+            "{r:?}"
+        );
+        // Same with clarabel as the QP backend.
+        let f = SafetyFilter::new(FilterSettings::default().with_backend(QpBackend::Clarabel));
+        let r = f.filter(&Vector2::new(0.5, 0.5), &[half_plane(1.0, 0.0, 2.0)]);
+        assert!(
+            matches!(r.outcome, FilterOutcome::InfeasibleMaxMargin { .. }),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn both_backends_agree_on_hand_cases() {
+        let cases = [
+            (Vector2::new(0.5, 0.3), vec![half_plane(-1.0, 0.0, -0.2)]),
+            (
+                Vector2::new(1.0, 1.0),
+                vec![half_plane(-1.0, 0.0, -0.1), half_plane(0.0, -1.0, -0.2)],
+            ),
+            (Vector2::new(2.0, 2.0), vec![half_plane(-1.0, -1.0, -1.5)]),
+        ];
+        for (u, cs) in cases {
+            let a = filter(1.0).filter(&u, &cs);
+            let b = SafetyFilter::new(FilterSettings::default().with_backend(QpBackend::Clarabel))
+                .filter(&u, &cs);
+            assert!((a.u - b.u).norm() < 1e-6, "{a:?} {b:?}");
+        }
     }
 
     #[test]
     fn nan_never_leaks_out() {
         let r = filter(1.0).filter(&Vector2::new(f64::NAN, 0.0), &[]);
-        assert!(r.braked() && r.u.iter().all(|v| v.is_finite()));
+        assert!(r.fell_back() && r.u.iter().all(|v| v.is_finite()));
         let r = filter(1.0).filter(&Vector2::new(0.1, 0.0), &[half_plane(f64::NAN, 0.0, 0.0)]);
-        assert!(r.braked() && r.u.iter().all(|v| v.is_finite()));
+        assert!(r.fell_back() && r.u.iter().all(|v| v.is_finite()));
     }
 }

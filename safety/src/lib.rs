@@ -5,10 +5,13 @@
 pub mod barrier;
 pub mod clf;
 pub mod dynamics;
+pub mod exact;
 pub mod filter;
+pub mod pid;
 
-pub use barrier::{CircleBarrier, InputConstraint};
+pub use barrier::{CircleBarrier, FrontalPriority, InputConstraint, LookAhead, PolygonBarrier};
 pub use clf::ClfNominal;
-pub use dynamics::{ControlAffine, SingleIntegrator, Unicycle};
-pub use filter::{FilterOutcome, FilterResult, FilterSettings, InputBox, SafetyFilter};
+pub use dynamics::{ControlAffine, KinematicBicycle, SingleIntegrator, Unicycle};
+pub use filter::{FilterOutcome, FilterResult, FilterSettings, InputBox, QpBackend, SafetyFilter};
 pub use nalgebra::{Point2, Vector2};
+pub use pid::{HeadingDistancePid, Pid, PositionPid};

@@ -51,6 +51,24 @@ impl LidarModel {
         }
     }
 
+    /// The small car's lidar: 0.2 m up, 3 layers at -2, 0 and 2 deg, 1 deg steps all round,
+    /// 0.1-8 m, 1 cm noise, no sway.
+    pub fn car() -> Self {
+        Self {
+            base_from_lidar: Pose3 {
+                translation_m: [0.0, 0.0, 0.2],
+                rpy_rad: [0.0; 3],
+            },
+            elevations_rad: [-2.0f64, 0.0, 2.0].iter().map(|d| d.to_radians()).collect(),
+            azimuth_step_rad: 1f64.to_radians(),
+            fov_rad: std::f64::consts::TAU,
+            min_range_m: 0.1,
+            max_range_m: 8.0,
+            range_noise_m: 0.01,
+            sway_rad: 0.0,
+        }
+    }
+
     /// One frame for a robot at (x, y, yaw) in the world at time `t_s`; points in the
     /// lidar frame.
     pub fn scan(
@@ -122,6 +140,7 @@ mod tests {
             size: None,
             yaw_deg: 0.0,
             height: 1.0,
+            waypoints: vec![],
         }]);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let lidar = LidarModel::humanoid();

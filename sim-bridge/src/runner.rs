@@ -6,7 +6,8 @@ use crate::lidar::LidarModel;
 use crate::scenario::{LidarPreset, RobotSpec, Scenario};
 use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
 use crate::world::World;
-use offboard::{PlannerConfig, PlannerNode, RobotModel};
+use nalgebra::{DVector, Vector2};
+use offboard::{Dynamics, PlannerConfig, PlannerNode, RobotModel};
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{
     decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry,
@@ -14,6 +15,8 @@ use protocol::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use safety::{ControlAffine, KinematicBicycle, Unicycle};
+use std::collections::VecDeque;
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -88,8 +91,13 @@ fn zerr(e: impl std::fmt::Display) -> RunError {
 pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConfig {
     PlannerConfig {
         robot: RobotModel {
+            dynamics: robot.dynamics,
             radius_m: robot.radius_m,
             max_speed_mps: robot.max_speed_mps,
+            max_omega_radps: robot.max_omega_radps,
+            lookahead_m: robot.lookahead_m,
+            wheelbase_m: robot.wheelbase_m,
+            max_steer_deg: robot.max_steer_deg,
         },
         controller: scenario.planner.controller.clone(),
         perception: scenario.planner.perception.clone(),
@@ -194,6 +202,9 @@ impl Drop for LocalRoles {
     }
 }
 
+/// Ticks over which a robot that moved less than 5 cm counts as stuck (3 s at 50 Hz).
+const STUCK_WINDOW_TICKS: usize = 150;
+
 /// One simulated robot.
 struct SimRobot {
     spec: RobotSpec,
@@ -208,6 +219,7 @@ struct SimRobot {
     collision_ticks: u64,
     time_to_goal_s: Option<f64>,
     missing_actuations: u64,
+    recent_positions: VecDeque<[f64; 2]>,
     state_pub: zenoh::pubsub::Publisher<'static>,
     goal_pub: zenoh::pubsub::Publisher<'static>,
 }
@@ -234,25 +246,70 @@ impl SimRobot {
 
     /// The hardware clamps what it is told to its limits; non-finite means stop.
     fn set_velocity(&mut self, v: Twist2, now_ns: u64) {
-        let ok = v.vx_mps.is_finite() && v.vy_mps.is_finite();
+        let ok = v.vx_mps.is_finite() && v.vy_mps.is_finite() && v.omega_radps.is_finite();
         let [lx, ly] = self.spec.max_speed_mps;
-        self.velocity_base = if ok {
-            Twist2 {
+        let w = self.spec.max_omega_radps;
+        self.velocity_base = match (ok, self.spec.dynamics) {
+            (false, _) => Twist2::default(),
+            (true, Dynamics::SingleIntegrator) => Twist2 {
                 vx_mps: v.vx_mps.clamp(-lx, lx),
                 vy_mps: v.vy_mps.clamp(-ly, ly),
                 omega_radps: 0.0,
-            }
-        } else {
-            Twist2::default()
+            },
+            (true, Dynamics::Unicycle) => Twist2 {
+                vx_mps: v.vx_mps.clamp(-lx, lx),
+                vy_mps: 0.0,
+                omega_radps: v.omega_radps.clamp(-w, w),
+            },
+            (true, Dynamics::Bicycle) => Twist2 {
+                vx_mps: v.vx_mps.clamp(0.0, lx),
+                vy_mps: 0.0,
+                omega_radps: v.omega_radps.clamp(-w, w),
+            },
         };
         self.last_actuation_ns = now_ns;
     }
 
     fn integrate(&mut self, dt_s: f64) {
-        let (s, c) = self.yaw_rad.sin_cos();
         let v = self.velocity_base;
-        self.position[0] += (c * v.vx_mps - s * v.vy_mps) * dt_s;
-        self.position[1] += (s * v.vx_mps + c * v.vy_mps) * dt_s;
+        match self.spec.dynamics {
+            Dynamics::SingleIntegrator => {
+                let (s, c) = self.yaw_rad.sin_cos();
+                self.position[0] += (c * v.vx_mps - s * v.vy_mps) * dt_s;
+                self.position[1] += (s * v.vx_mps + c * v.vy_mps) * dt_s;
+            }
+            Dynamics::Unicycle | Dynamics::Bicycle => {
+                let x =
+                    DVector::from_column_slice(&[self.yaw_rad, self.position[0], self.position[1]]);
+                let u = Vector2::new(v.omega_radps, v.vx_mps);
+                let next = if self.spec.dynamics == Dynamics::Bicycle {
+                    KinematicBicycle {
+                        wheelbase_m: self.spec.wheelbase_m,
+                        max_steer_rad: self.spec.max_steer_deg.to_radians(),
+                    }
+                    .step(&x, &u, dt_s)
+                } else {
+                    Unicycle.step(&x, &u, dt_s)
+                };
+                self.yaw_rad = next[0];
+                self.position = [next[1], next[2]];
+            }
+        }
+        if self.recent_positions.len() == STUCK_WINDOW_TICKS {
+            self.recent_positions.pop_front();
+        }
+        self.recent_positions.push_back(self.position);
+    }
+
+    /// Short of the goal and (nearly) motionless over the last window.
+    fn stuck(&self) -> bool {
+        let (Some(a), Some(b)) = (self.recent_positions.front(), self.recent_positions.back())
+        else {
+            return false;
+        };
+        self.time_to_goal_s.is_none()
+            && self.recent_positions.len() == STUCK_WINDOW_TICKS
+            && (a[0] - b[0]).hypot(a[1] - b[1]) < 0.05
     }
 
     fn goal_message(&self, seq: u64) -> Goal {
@@ -383,7 +440,7 @@ fn simulate(
         .collect();
     wait_for_tokens(session, keys, &needed, options.peer_wait)?;
 
-    let world = World::from_specs(&scenario.world.obstacles);
+    let mut world = World::from_specs(&scenario.world.obstacles);
     let seed = options.seed.unwrap_or(scenario.seed);
     let actuations = session
         .declare_subscriber(keys.key_all_robots(Topic::HwActuation))
@@ -417,6 +474,7 @@ fn simulate(
         }
         let lidar = match spec.lidar {
             LidarPreset::Humanoid => LidarModel::humanoid(),
+            LidarPreset::Car => LidarModel::car(),
         };
         robots.push(SimRobot {
             spec: spec.clone(),
@@ -431,6 +489,7 @@ fn simulate(
             collision_ticks: 0,
             time_to_goal_s: None,
             missing_actuations: 0,
+            recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
             state_pub,
             goal_pub,
         });
@@ -459,6 +518,7 @@ fn simulate(
     loop {
         let now_ns = clock.now_ns();
         let t_s = now_ns as f64 * 1e-9;
+        world.set_time(t_s);
         for r in robots.iter_mut() {
             r.observe(&world, t_s);
         }
@@ -611,6 +671,7 @@ fn simulate(
             ticks: tick + 1,
             lockstep_timeouts: c.lockstep_timeouts,
             missing_actuations: r.missing_actuations,
+            stuck: r.stuck(),
         });
     }
     for s in &summaries {
@@ -632,6 +693,14 @@ fn simulate(
                 "robot {}: min clearance {:.3} m is below the expected {:.3} m",
                 s.id, s.min_clearance_m, scenario.expect.min_clearance_m
             ));
+        }
+        if let Some(expected) = scenario.expect.stuck {
+            if s.stuck != expected {
+                failures.push(format!(
+                    "robot {}: stuck is {}, expected {expected}",
+                    s.id, s.stuck
+                ));
+            }
         }
         if s.collision_ticks > scenario.expect.max_collision_ticks {
             failures.push(format!(

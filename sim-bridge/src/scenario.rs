@@ -94,6 +94,10 @@ pub struct ObstacleSpec {
     /// Box rotation, degrees.
     #[serde(default, deserialize_with = "finite")]
     pub yaw_deg: f64,
+    /// A moving obstacle: `[[t_s, x, y], ...]`, times increasing; the centre moves linearly
+    /// between them and holds the first and last positions before and after.
+    #[serde(default, deserialize_with = "waypoints")]
+    pub waypoints: Vec<[f64; 3]>,
     /// Height, metres.
     #[serde(default = "default_height", deserialize_with = "positive")]
     pub height: f64,
@@ -114,12 +118,7 @@ pub enum ShapeKind {
 }
 
 /// Robot dynamics the simulator integrates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum DynamicsKind {
-    /// x = [px, py], u = [vx, vy]: the humanoid.
-    SingleIntegrator,
-}
+pub use offboard::Dynamics as DynamicsKind;
 
 /// Lidar presets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
@@ -127,6 +126,8 @@ pub enum DynamicsKind {
 pub enum LidarPreset {
     /// Head lidar 1.2 m up, 16 layers from -31 to -1 deg, 3 deg azimuth steps, 12 m range.
     Humanoid,
+    /// Car lidar 0.2 m up, 3 layers at -2, 0, 2 deg, 1 deg steps, 8 m range.
+    Car,
 }
 
 /// One robot.
@@ -159,6 +160,31 @@ pub struct RobotSpec {
     /// Lidar preset.
     #[serde(default = "default_lidar")]
     pub lidar: LidarPreset,
+    /// Yaw-rate limit, rad/s (unicycle, bicycle).
+    #[serde(default = "default_omega", deserialize_with = "positive")]
+    pub max_omega_radps: f64,
+    /// Wheelbase, metres (bicycle).
+    #[serde(default = "default_wheelbase", deserialize_with = "positive")]
+    pub wheelbase_m: f64,
+    /// Steering limit, degrees (bicycle).
+    #[serde(default = "default_steer", deserialize_with = "positive")]
+    pub max_steer_deg: f64,
+    /// The planner's look-ahead distance, metres (unicycle, bicycle).
+    #[serde(default = "default_lookahead", deserialize_with = "positive")]
+    pub lookahead_m: f64,
+}
+
+fn default_omega() -> f64 {
+    1.0
+}
+fn default_wheelbase() -> f64 {
+    0.33
+}
+fn default_steer() -> f64 {
+    23.0
+}
+fn default_lookahead() -> f64 {
+    0.15
 }
 
 fn default_goal_tolerance() -> f64 {
@@ -187,6 +213,9 @@ pub struct Expect {
     /// At most this many control ticks in contact (clearance < 0).
     #[serde(default)]
     pub max_collision_ticks: u64,
+    /// The run must end with every robot stuck short of its goal (a trap), if set.
+    #[serde(default)]
+    pub stuck: Option<bool>,
 }
 
 impl Default for Expect {
@@ -195,6 +224,7 @@ impl Default for Expect {
             reach_goal_within_s: None,
             min_clearance_m: 0.0,
             max_collision_ticks: 0,
+            stuck: None,
         }
     }
 }
@@ -249,6 +279,19 @@ fn positive_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> 
 
 fn positive_pair_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 2]>, D::Error> {
     positive_pair(d).map(Some)
+}
+
+fn waypoints<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3]>, D::Error> {
+    let v = Vec::<[f64; 3]>::deserialize(d)?;
+    if !v.iter().flatten().all(|x| x.is_finite()) {
+        return Err(serde::de::Error::custom(
+            "waypoints must be finite [t_s, x, y] triples",
+        ));
+    }
+    if v.windows(2).any(|w| w[1][0] <= w[0][0]) {
+        return Err(serde::de::Error::custom("waypoint times must increase"));
+    }
+    Ok(v)
 }
 
 fn robot_id<'de, D: Deserializer<'de>>(d: D) -> Result<protocol::RobotId, D::Error> {

@@ -73,6 +73,8 @@ pub struct RobotSummary {
     pub lockstep_timeouts: u64,
     /// Ticks for which no actuation came back from the agent in time.
     pub missing_actuations: u64,
+    /// Short of its goal and moving less than 5 cm over the last 3 s (e.g. in a trap).
+    pub stuck: bool,
 }
 
 /// The whole run.

@@ -19,8 +19,13 @@ pub struct Obstacle {
     pub height_m: f64,
     /// Radius of a circle about `pose` containing the footprint (ray pre-filter).
     pub bounding_radius_m: f64,
-    /// Centre, world frame.
+    /// Centre, world frame (now).
     pub centre: [f64; 2],
+    /// Scripted motion `[t_s, x, y]` (empty: static).
+    pub waypoints: Vec<[f64; 3]>,
+    /// Velocity now, world frame, m/s.
+    pub velocity: [f64; 2],
+    yaw_rad: f32,
 }
 
 impl Obstacle {
@@ -51,7 +56,38 @@ impl Obstacle {
             height_m: spec.height,
             bounding_radius_m: bounding,
             centre: spec.centre,
+            waypoints: spec.waypoints.clone(),
+            velocity: [0.0, 0.0],
+            yaw_rad: spec.yaw_deg.to_radians() as f32,
         }
+    }
+
+    /// Moves a scripted obstacle to its place at `t_s`.
+    pub fn set_time(&mut self, t_s: f64) {
+        let w = &self.waypoints;
+        let (Some(first), Some(last)) = (w.first(), w.last()) else {
+            return;
+        };
+        let (centre, velocity) = if t_s <= first[0] {
+            ([first[1], first[2]], [0.0, 0.0])
+        } else if t_s >= last[0] {
+            ([last[1], last[2]], [0.0, 0.0])
+        } else {
+            let i = w.partition_point(|p| p[0] <= t_s);
+            let (a, b) = (w[i - 1], w[i]);
+            let f = (t_s - a[0]) / (b[0] - a[0]);
+            let span = b[0] - a[0];
+            (
+                [a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2])],
+                [(b[1] - a[1]) / span, (b[2] - a[2]) / span],
+            )
+        };
+        self.centre = centre;
+        self.velocity = velocity;
+        self.pose = Pose::new(
+            Vector::new(centre[0] as f32, centre[1] as f32),
+            self.yaw_rad,
+        );
     }
 
     /// Signed distance from `p` to the footprint's boundary: negative inside.
@@ -75,10 +111,19 @@ pub struct World {
 }
 
 impl World {
-    /// Builds the world from the scenario's obstacles.
+    /// Builds the world from the scenario's obstacles, at time 0.
     pub fn from_specs(specs: &[ObstacleSpec]) -> Self {
-        Self {
+        let mut world = Self {
             obstacles: specs.iter().map(Obstacle::from_spec).collect(),
+        };
+        world.set_time(0.0);
+        world
+    }
+
+    /// Moves every scripted obstacle to `t_s`.
+    pub fn set_time(&mut self, t_s: f64) {
+        for o in &mut self.obstacles {
+            o.set_time(t_s);
         }
     }
 
@@ -179,7 +224,22 @@ mod tests {
             size: Some([1.0, 0.5]),
             yaw_deg: 0.0,
             height: 1.0,
+            waypoints: vec![],
         }
+    }
+
+    #[test]
+    fn scripted_obstacles_move_between_waypoints() {
+        let mut s = spec(ShapeKind::Circle);
+        s.waypoints = vec![[1.0, 0.0, 0.0], [3.0, 2.0, 0.0]];
+        let mut w = World::from_specs(&[s]);
+        assert_eq!(w.obstacles[0].centre, [0.0, 0.0]);
+        w.set_time(2.0);
+        assert!((w.obstacles[0].centre[0] - 1.0).abs() < 1e-12);
+        assert!((w.obstacles[0].velocity[0] - 1.0).abs() < 1e-12);
+        assert!((w.clearance([1.0, 1.0], 0.0) - 0.5).abs() < 1e-5);
+        w.set_time(9.0);
+        assert_eq!(w.obstacles[0].velocity, [0.0, 0.0]);
     }
 
     #[test]
