@@ -4,7 +4,7 @@
 //! `[controller]` nominal "clf", clf_gains [0.8, 0.8], pid_gains [1.0, 0.0, 0.0],
 //! heading_gains [2.0, 0.0, 0.0], alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1,
 //! unicycle_barrier "lookahead", weighted true, frontal_priority false, frontal_gain 1.2,
-//! head_on_band_m 0.02, obstacle_velocity true; `[perception]` see `perception`.
+//! head_on_band_m 0.05, obstacle_velocity true; `[perception]` see `perception`.
 
 use crate::perception::PerceptionConfig;
 use serde::{Deserialize, Serialize};
@@ -124,7 +124,7 @@ impl Default for ControllerConfig {
             weighted: true,
             frontal_priority: false,
             frontal_gain: 1.2,
-            head_on_band_m: 0.02,
+            head_on_band_m: 0.05,
             obstacle_velocity: true,
         }
     }

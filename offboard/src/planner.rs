@@ -89,11 +89,22 @@ impl RobotPlanner {
                 )
             }
         };
+        let hard = if r.dynamics == Dynamics::Bicycle {
+            KinematicBicycle {
+                wheelbase_m: r.wheelbase_m,
+                max_steer_rad: r.max_steer_deg.to_radians(),
+            }
+            .steering_constraints()
+            .to_vec()
+        } else {
+            Vec::new()
+        };
         let filter = SafetyFilter::new(
             FilterSettings::default()
                 .with_input_box(input_box)
                 .with_weights(weights),
-        );
+        )
+        .with_hard_constraints(hard);
         let speed = r.max_speed_mps;
         Self {
             robot_id: robot_id.to_owned(),
@@ -234,11 +245,21 @@ impl RobotPlanner {
             .iter()
             .map(|(b, _)| b.h(&p))
             .fold(f64::INFINITY, f64::min);
-        let goal_point = match goal {
+        let (goal_point, tolerance) = match goal {
             None => return (Twist2::default(), FilterReport::NoGoal, false, min_barrier),
-            Some(g) => Point2::from(g.goal_odom_m),
+            // The goal's own tolerance; the configured one when the goal gives none.
+            Some(g) => {
+                let tolerance = if g.tolerance_m > 0.0 {
+                    g.tolerance_m
+                } else {
+                    ctl.goal_tolerance_m
+                };
+                (Point2::from(g.goal_odom_m), tolerance)
+            }
         };
-        if (p - goal_point).norm() <= ctl.goal_tolerance_m * 0.5 {
+        // Stop well inside the tolerance.
+
+        if (p - goal_point).norm() <= tolerance * 0.5 {
             return (
                 Twist2::default(),
                 FilterReport::GoalReached,
@@ -247,6 +268,18 @@ impl RobotPlanner {
             );
         }
         let mut constraints: Vec<InputConstraint> = Vec::with_capacity(discs.len() * 2 + 2);
+        // Exactly head-on (robot, obstacle and goal in a row) the barrier gradient has no
+        // sideways part and every CBF filter stalls; steer the nominal to a point beside the
+        // obstacle's left edge until the symmetry is broken (the obstacle passes on the right).
+        let origin = match robot.dynamics {
+            Dynamics::SingleIntegrator => p,
+            Dynamics::Unicycle | Dynamics::Bicycle => LookAhead {
+                distance_m: robot.lookahead_m,
+            }
+            .point(&p, theta),
+        };
+        let nominal_goal =
+            head_on_detour(&origin, &goal_point, &discs, ctl.head_on_band_m).unwrap_or(goal_point);
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
                 let speed = Vector2::from(robot.max_speed_mps);
@@ -255,9 +288,9 @@ impl RobotPlanner {
                         gains: Vector2::from(ctl.clf_gains),
                         max_speed_mps: speed,
                     }
-                    .command(&p, &goal_point),
-                    Nominal::ClfTalk => ClfNominal::talk_humanoid(speed).command(&p, &goal_point),
-                    Nominal::Pid => self.position_pid.command(&p, &goal_point, dt_s),
+                    .command(&p, &nominal_goal),
+                    Nominal::ClfTalk => ClfNominal::talk_humanoid(speed).command(&p, &nominal_goal),
+                    Nominal::Pid => self.position_pid.command(&p, &nominal_goal, dt_s),
                 };
                 let frontal = FrontalPriority {
                     gain: ctl.frontal_gain,
@@ -288,9 +321,17 @@ impl RobotPlanner {
                             gains,
                             max_speed_mps: Vector2::repeat(robot.max_speed_mps[0]),
                         };
-                        la.inputs_for(theta, &clf.command(&q, &goal_point))
+                        // Steer q to the point l beyond the goal on the way in, so that the
+                        // body, l behind q, ends on the goal.
+                        let to_goal = nominal_goal - p;
+                        let aim = if to_goal.norm() > la.distance_m {
+                            nominal_goal + to_goal.normalize() * la.distance_m
+                        } else {
+                            nominal_goal
+                        };
+                        la.inputs_for(theta, &clf.command(&q, &aim))
                     }
-                    Nominal::Pid => self.heading_pid.command(&p, theta, &goal_point, dt_s),
+                    Nominal::Pid => self.heading_pid.command(&p, theta, &nominal_goal, dt_s),
                 };
                 for (disc, v_o) in &discs {
                     match ctl.unicycle_barrier {
@@ -308,13 +349,6 @@ impl RobotPlanner {
                             constraints.push(c);
                         }
                     }
-                }
-                if robot.dynamics == Dynamics::Bicycle {
-                    let car = KinematicBicycle {
-                        wheelbase_m: robot.wheelbase_m,
-                        max_steer_rad: robot.max_steer_deg.to_radians(),
-                    };
-                    constraints.extend(car.steering_constraints());
                 }
                 u_nom
             }
@@ -351,4 +385,32 @@ impl RobotPlanner {
         };
         (velocity, report, result.fell_back(), min_barrier)
     }
+}
+/// The detour point for the exactly head-on case: when an obstacle centre lies ahead within
+/// `band_m` of the segment from `origin` to `goal` (its keep-out disc ending before the goal), the point at distance 1.5 R to the left of
+/// that centre (looking toward the goal). None otherwise.
+pub fn head_on_detour(
+    origin: &Point2<f64>,
+    goal: &Point2<f64>,
+    discs: &[(CircleBarrier, Vector2<f64>)],
+    band_m: f64,
+) -> Option<Point2<f64>> {
+    let to_goal = goal - origin;
+    let length = to_goal.norm();
+    if length < 1e-9 || band_m <= 0.0 {
+        return None;
+    }
+    let dir = to_goal / length;
+    discs
+        .iter()
+        .filter_map(|(disc, _)| {
+            let rel = disc.centre_odom - origin;
+            let ahead = rel.dot(&dir);
+            let lateral = dir.x * rel.y - dir.y * rel.x;
+            // Only an obstacle wholly before the goal: one parked on the goal is waited for.
+            (ahead > 0.0 && ahead + disc.radius_m < length && lateral.abs() < band_m)
+                .then_some((ahead, disc))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, disc)| disc.centre_odom + Vector2::new(-dir.y, dir.x) * (1.5 * disc.radius_m))
 }

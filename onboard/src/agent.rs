@@ -75,6 +75,8 @@ struct Shared {
     last_tick: u64,
     stamp_robot_ns: u64,
     logged_kinds: u8,
+    /// Newest frame answered by the planner, even by a refused command (ends lock-step waits).
+    answered_lidar_seq: Option<u64>,
 }
 
 impl Shared {
@@ -96,15 +98,24 @@ impl Shared {
                 if let Some(ms) = accepted.latency_ms {
                     self.latency.push(ms);
                 }
+                self.answered_lidar_seq = self
+                    .answered_lidar_seq
+                    .max(Some(accepted.command.answers_lidar_seq));
                 self.latest = Some(accepted.command);
                 true
             }
             Err(rejection) => {
+                if let Rejection::OutOfLimits {
+                    answers_lidar_seq, ..
+                } = &rejection
+                {
+                    self.answered_lidar_seq = self.answered_lidar_seq.max(Some(*answers_lidar_seq));
+                }
                 let (bit, counter) = match &rejection {
                     Rejection::Decode(_) => (1, &mut self.counters.rejected_decode),
                     Rejection::WrongRobot(_) => (2, &mut self.counters.rejected_wrong_robot),
                     Rejection::OutOfOrder(_) => (4, &mut self.counters.rejected_out_of_order),
-                    Rejection::OutOfLimits => (8, &mut self.counters.rejected_out_of_limits),
+                    Rejection::OutOfLimits { .. } => (8, &mut self.counters.rejected_out_of_limits),
                 };
                 *counter += 1;
                 // Log each kind once at warn level; a hostile sender must not flood the log.
@@ -162,6 +173,7 @@ impl Agent {
                 last_tick: 0,
                 stamp_robot_ns: 0,
                 logged_kinds: 0,
+                answered_lidar_seq: None,
             }),
             Condvar::new(),
         ));
@@ -181,10 +193,9 @@ impl Agent {
             .declare_subscriber(keys.key(id, Topic::Cmd))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                let accepted = lock(&cell).on_command_bytes(&bytes);
-                if accepted {
-                    cell.1.notify_all();
-                }
+                // Wake a lock-step wait even on a refusal: a refused answer is still an answer.
+                let _accepted = lock(&cell).on_command_bytes(&bytes);
+                cell.1.notify_all();
             })
             .wait()
             .map_err(zerr)?;
@@ -345,11 +356,7 @@ impl Agent {
         let deadline = Instant::now() + self.config.lockstep_wait;
         let mut shared = lock(&self.shared);
         loop {
-            if shared
-                .latest
-                .as_ref()
-                .is_some_and(|c| c.answers_lidar_seq >= lidar_seq)
-            {
+            if shared.answered_lidar_seq.is_some_and(|s| s >= lidar_seq) {
                 return;
             }
             let now = Instant::now();

@@ -40,8 +40,17 @@ pub enum Rejection {
     #[error("out of order: {0}")]
     OutOfOrder(&'static str),
     /// Outside the velocity limits.
-    #[error("velocity outside the robot's limits")]
-    OutOfLimits,
+    #[error("velocity {vx:.3} m/s, {vy:.3} m/s, {omega:.3} rad/s is outside the robot's limits")]
+    OutOfLimits {
+        /// Commanded forward speed.
+        vx: f64,
+        /// Commanded sideways speed.
+        vy: f64,
+        /// Commanded yaw rate.
+        omega: f64,
+        /// The lidar frame the refused command answers.
+        answers_lidar_seq: u64,
+    },
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -121,7 +130,12 @@ impl CommandValidator {
             || v.vy_mps.abs() > self.limits.vy_mps + tol
             || v.omega_radps.abs() > self.limits.omega_radps + tol
         {
-            return Err(Rejection::OutOfLimits);
+            return Err(Rejection::OutOfLimits {
+                vx: v.vx_mps,
+                vy: v.vy_mps,
+                omega: v.omega_radps,
+                answers_lidar_seq: command.answers_lidar_seq,
+            });
         }
         let Some(frame) = self
             .published
@@ -231,10 +245,10 @@ mod tests {
             Err(Rejection::OutOfOrder(_))
         ));
         // Out of limits and NaN.
-        assert_eq!(
-            v.check(&cmd(1, 3, 1, 200, 5.0), now).unwrap_err(),
-            Rejection::OutOfLimits
-        );
+        assert!(matches!(
+            v.check(&cmd(1, 3, 1, 200, 5.0), now),
+            Err(Rejection::OutOfLimits { .. })
+        ));
         assert!(matches!(
             v.check(&cmd(1, 3, 1, 200, f64::NAN), now),
             Err(Rejection::Decode(_))

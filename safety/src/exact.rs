@@ -28,10 +28,12 @@ struct HalfPlane {
     b: f64,
 }
 
-/// Solves min (u - u_nom)' diag(weights) (u - u_nom) s.t. every `constraints[i]` and
-/// `lower <= u <= upper`. Weights must be positive and finite.
+/// Solves min (u - u_nom)' diag(weights) (u - u_nom) s.t. every constraint of `hard` and
+/// `soft` (both are enforced; the names only say which are the robot's own input limits)
+/// and `lower <= u <= upper`. Weights must be positive and finite.
 pub fn solve(
     u_nom: &Vector2<f64>,
+    hard: &[InputConstraint],
     constraints: &[InputConstraint],
     lower: &Vector2<f64>,
     upper: &Vector2<f64>,
@@ -51,12 +53,17 @@ pub fn solve(
     };
     // The box alone: clamping is its exact projection.
     let mut z = Vector2::new(z_nom.x.clamp(lo.x, hi.x), z_nom.y.clamp(lo.y, hi.y));
-    for (i, c) in constraints.iter().enumerate() {
+    for (k, c) in hard.iter().chain(constraints).enumerate() {
         let h = scaled(c);
         if h.n.dot(&z) >= h.b - EPS * (1.0 + h.b.abs()) {
             continue;
         }
-        match project_on_line(&z_nom, &h, &constraints[..i], &scaled, &lo, &hi) {
+        let earlier: [&[InputConstraint]; 2] = if k < hard.len() {
+            [&hard[..k], &[]]
+        } else {
+            [hard, &constraints[..k - hard.len()]]
+        };
+        match project_on_line(&z_nom, &h, earlier, &scaled, &lo, &hi) {
             Some(next) => z = next,
             None => return ExactSolution::Infeasible,
         }
@@ -69,7 +76,7 @@ pub fn solve(
 fn project_on_line(
     z_nom: &Vector2<f64>,
     line: &HalfPlane,
-    earlier: &[InputConstraint],
+    earlier: [&[InputConstraint]; 2],
     scaled: &impl Fn(&InputConstraint) -> HalfPlane,
     lo: &Vector2<f64>,
     hi: &Vector2<f64>,
@@ -109,7 +116,7 @@ fn project_on_line(
             return None;
         }
     }
-    for c in earlier {
+    for c in earlier[0].iter().chain(earlier[1]) {
         let h = scaled(c);
         if !bound(h.n, h.b) {
             return None;
@@ -137,6 +144,7 @@ mod tests {
     fn solve_unit(u: Vector2<f64>, cs: &[InputConstraint], limit: f64) -> ExactSolution {
         solve(
             &u,
+            &[],
             cs,
             &Vector2::new(-limit, -limit),
             &Vector2::new(limit, limit),
@@ -190,6 +198,7 @@ mod tests {
         // u_x + u_y <= 0 from (1, 0): with weight 100 on x, y gives way.
         let ExactSolution::Optimal(u) = solve(
             &Vector2::new(1.0, 0.0),
+            &[],
             &[hp(-1.0, -1.0, 0.0)],
             &Vector2::new(-5.0, -5.0),
             &Vector2::new(5.0, 5.0),

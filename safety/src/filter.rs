@@ -162,6 +162,7 @@ impl FilterResult {
 #[derive(Clone, Debug)]
 pub struct SafetyFilter {
     settings: FilterSettings,
+    hard: Vec<InputConstraint>,
 }
 
 enum Solved {
@@ -173,7 +174,17 @@ enum Solved {
 impl SafetyFilter {
     /// A filter with these settings.
     pub fn new(settings: FilterSettings) -> Self {
-        Self { settings }
+        Self {
+            settings,
+            hard: Vec::new(),
+        }
+    }
+
+    /// Adds the robot's own input constraints (e.g. a car's steering limit): always enforced,
+    /// and never traded away by the infeasible policy.
+    pub fn with_hard_constraints(mut self, hard: Vec<InputConstraint>) -> Self {
+        self.hard = hard;
+        self
     }
 
     /// The settings.
@@ -206,19 +217,24 @@ impl SafetyFilter {
             .map_err(|e| e.to_string())
     }
 
-    /// Filters `u_nom` against `constraints` (each `normal . u >= offset`).
+    /// Filters `u_nom` against `constraints` (each `normal . u >= offset`) and the hard ones.
     pub fn filter(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> FilterResult {
         let bx = &self.settings.input_box;
         let w = &self.settings.weights;
+        let finite =
+            |c: &InputConstraint| c.offset.is_finite() && c.normal.iter().all(|v| v.is_finite());
         if !u_nom.iter().all(|v| v.is_finite())
             || !w.iter().all(|v| v.is_finite() && *v > 0.0)
-            || constraints
-                .iter()
-                .any(|c| !(c.offset.is_finite() && c.normal.iter().all(|v| v.is_finite())))
+            || !constraints.iter().chain(&self.hard).all(finite)
         {
             return self.brake("non-finite input or weights".into(), 0);
         }
-        if bx.contains(u_nom, 0.0) && constraints.iter().all(|c| c.slack(u_nom) >= 0.0) {
+        if bx.contains(u_nom, 0.0)
+            && constraints
+                .iter()
+                .chain(&self.hard)
+                .all(|c| c.slack(u_nom) >= 0.0)
+        {
             return FilterResult {
                 u: *u_nom,
                 outcome: FilterOutcome::Unconstrained,
@@ -226,16 +242,22 @@ impl SafetyFilter {
             };
         }
         let solved = match self.settings.backend {
-            QpBackend::Exact => match exact::solve(u_nom, constraints, &bx.lower, &bx.upper, w) {
-                ExactSolution::Optimal(u) => Solved::Optimal(u, 0),
-                ExactSolution::Infeasible => Solved::Infeasible(0),
-            },
+            QpBackend::Exact => {
+                match exact::solve(u_nom, &self.hard, constraints, &bx.lower, &bx.upper, w) {
+                    ExactSolution::Optimal(u) => Solved::Optimal(u, 0),
+                    ExactSolution::Infeasible => Solved::Infeasible(0),
+                }
+            }
             QpBackend::Clarabel => self.solve_clarabel(u_nom, constraints),
         };
         match solved {
             Solved::Optimal(u, iterations) => {
                 let u = bx.clamp(&u);
-                if !constraints.iter().all(|c| self.satisfied(c, &u)) {
+                if !constraints
+                    .iter()
+                    .chain(&self.hard)
+                    .all(|c| self.satisfied(c, &u))
+                {
                     return self.max_margin(constraints, iterations);
                 }
                 let active = constraints
@@ -258,9 +280,10 @@ impl SafetyFilter {
     fn solve_clarabel(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> Solved {
         let bx = &self.settings.input_box;
         let w = &self.settings.weights;
+        let all: Vec<InputConstraint> = constraints.iter().chain(&self.hard).copied().collect();
         // clarabel form: min 1/2 u'Pu + q'u, A u + s = b, s >= 0.
-        let rows = constraints.len() + 4;
-        let (a, b) = constraint_matrix(constraints, bx, 2, |_, _| None);
+        let rows = all.len() + 4;
+        let (a, b) = constraint_matrix(&all, bx, 2, |_, _| None);
         let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0 * w.x, 2.0 * w.y]);
         let q = [-2.0 * w.x * u_nom.x, -2.0 * w.y * u_nom.y];
         let settings = match self.clarabel_settings() {
@@ -285,32 +308,24 @@ impl SafetyFilter {
         }
     }
 
-    /// The infeasible policy: max t s.t. (n_i . u - b_i) / |n_i| >= t, u in the box.
+    /// The infeasible policy: max t s.t. (n_i . u - b_i) / |n_i| >= t for the barrier
+    /// constraints, the hard constraints as they are, and u in the box.
     fn max_margin(&self, constraints: &[InputConstraint], iterations: u32) -> FilterResult {
         let bx = &self.settings.input_box;
-        let norms: Vec<f64> = constraints
-            .iter()
-            .map(|c| c.normal.norm().max(1e-12))
-            .collect();
-        // Variables (u1, u2, t); minimise -t. Row i: -(n_i/|n_i|) . u + t <= -b_i/|n_i|.
-        let rows = constraints.len() + 4;
-        let (a, b) = constraint_matrix(constraints, bx, 3, |i, j| {
-            if j == 2 {
-                Some(1.0)
-            } else {
-                Some(-constraints[i].normal[j] / norms[i])
-            }
+        let soft = constraints.len();
+        let all: Vec<InputConstraint> = constraints.iter().chain(&self.hard).copied().collect();
+        let norms: Vec<f64> = all.iter().map(|c| c.normal.norm().max(1e-12)).collect();
+        // Variables (u1, u2, t); minimise -t. Row i: -(n_i/|n_i|) . u + t <= -b_i/|n_i|
+        // (no t on the hard rows).
+        let rows = all.len() + 4;
+        let (a, b) = constraint_matrix(&all, bx, 3, |i, j| match j {
+            2 => Some(if i < soft { 1.0 } else { 0.0 }),
+            _ => Some(-all[i].normal[j] / norms[i]),
         });
         let b: Vec<f64> = b
             .iter()
             .enumerate()
-            .map(|(i, v)| {
-                if i < constraints.len() {
-                    v / norms[i]
-                } else {
-                    *v
-                }
-            })
+            .map(|(i, v)| if i < all.len() { v / norms[i] } else { *v })
             .collect();
         let p = CscMatrix::zeros((3, 3));
         let q = [0.0, 0.0, -1.0];

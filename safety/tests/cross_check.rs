@@ -95,7 +95,7 @@ fn exact_solver_detects_infeasible_instances() {
                 offset: -at,
             },
         );
-        let r = exact::solve(&u_nom, &cs, &bx.lower, &bx.upper, &w);
+        let r = exact::solve(&u_nom, &[], &cs, &bx.lower, &bx.upper, &w);
         assert_eq!(r, ExactSolution::Infeasible, "instance {k}");
         let filtered =
             SafetyFilter::new(FilterSettings::default().with_input_box(bx).with_weights(w))

@@ -108,10 +108,17 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
 pub fn agent_config_for(keys: &KeyScheme, robot: &RobotSpec) -> AgentConfig {
     let mut c = AgentConfig::new(robot.id.clone());
     c.keys = keys.clone();
-    c.limits = VelocityLimits {
-        vx_mps: robot.max_speed_mps[0],
-        vy_mps: robot.max_speed_mps[1],
-        omega_radps: 1.0,
+    c.limits = match robot.dynamics {
+        Dynamics::SingleIntegrator => VelocityLimits {
+            vx_mps: robot.max_speed_mps[0],
+            vy_mps: robot.max_speed_mps[1],
+            omega_radps: 0.0,
+        },
+        Dynamics::Unicycle | Dynamics::Bicycle => VelocityLimits {
+            vx_mps: robot.max_speed_mps[0],
+            vy_mps: 0.0,
+            omega_radps: robot.max_omega_radps,
+        },
     };
     c
 }
