@@ -60,47 +60,6 @@ impl CircleBarrier {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn sign_convention_safe_outside() {
-        let b = CircleBarrier {
-            centre_odom: Point2::new(1.0, 0.0),
-            radius_m: 0.5,
-        };
-        assert!((b.h(&Point2::new(0.0, 0.0)) - 0.75).abs() < 1e-12);
-        assert!(b.h(&Point2::new(1.2, 0.0)) < 0.0);
-        assert_eq!(b.h(&Point2::new(1.5, 0.0)), 0.0);
-    }
-
-    #[test]
-    fn single_integrator_constraint_by_hand() {
-        // p = (0,0), c = (1,0), R = 0.5: grad = (-2, 0), h = 0.75, alpha = 2 -> -2 vx >= -1.5.
-        let b = CircleBarrier {
-            centre_odom: Point2::new(1.0, 0.0),
-            radius_m: 0.5,
-        };
-        let c = b.single_integrator_constraint(&Point2::origin(), 2.0);
-        assert_eq!(c.normal, Vector2::new(-2.0, 0.0));
-        assert!((c.offset + 1.5).abs() < 1e-12);
-        assert!(c.slack(&Vector2::new(0.75, 0.0)).abs() < 1e-12);
-        assert!(c.slack(&Vector2::new(1.0, 0.0)) < 0.0);
-    }
-
-    #[test]
-    fn unicycle_constraint_ignores_omega() {
-        let b = CircleBarrier {
-            centre_odom: Point2::new(1.0, 0.0),
-            radius_m: 0.5,
-        };
-        let c = b.unicycle_constraint(&Point2::origin(), 0.0, 1.0);
-        assert_eq!(c.normal.x, 0.0);
-        assert!((c.normal.y + 2.0).abs() < 1e-12);
-    }
-}
-
 /// The look-ahead point of a unicycle or car: q = p + l (cos theta, sin theta). Its velocity
 /// q_dot = v (cos, sin) + omega l (-sin, cos) contains both inputs, so a barrier on q can
 /// steer, not only brake. A keep-out radius R for the body is R + l for q: then
@@ -394,5 +353,46 @@ mod more_tests {
         assert!((h - 0.75).abs() < 1e-6 && (g - Vector2::new(-1.0, 0.0)).norm() < 1e-6);
         let (h, _) = b.h_and_grad(&Point2::new(1.5, 0.0));
         assert!(h < -0.25);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sign_convention_safe_outside() {
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
+        assert!((b.h(&Point2::new(0.0, 0.0)) - 0.75).abs() < 1e-12);
+        assert!(b.h(&Point2::new(1.2, 0.0)) < 0.0);
+        assert_eq!(b.h(&Point2::new(1.5, 0.0)), 0.0);
+    }
+
+    #[test]
+    fn single_integrator_constraint_by_hand() {
+        // p = (0,0), c = (1,0), R = 0.5: grad = (-2, 0), h = 0.75, alpha = 2 -> -2 vx >= -1.5.
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
+        let c = b.single_integrator_constraint(&Point2::origin(), 2.0);
+        assert_eq!(c.normal, Vector2::new(-2.0, 0.0));
+        assert!((c.offset + 1.5).abs() < 1e-12);
+        assert!(c.slack(&Vector2::new(0.75, 0.0)).abs() < 1e-12);
+        assert!(c.slack(&Vector2::new(1.0, 0.0)) < 0.0);
+    }
+
+    #[test]
+    fn unicycle_constraint_ignores_omega() {
+        let b = CircleBarrier {
+            centre_odom: Point2::new(1.0, 0.0),
+            radius_m: 0.5,
+        };
+        let c = b.unicycle_constraint(&Point2::origin(), 0.0, 1.0);
+        assert_eq!(c.normal.x, 0.0);
+        assert!((c.normal.y + 2.0).abs() < 1e-12);
     }
 }

@@ -34,6 +34,16 @@ impl ClfNominal {
     }
 }
 
+impl ClfNominal {
+    /// The talk's humanoid gains: vx = 0.05 ex, vy = 0.4 ey (slow forward, quick sideways).
+    pub fn talk_humanoid(max_speed_mps: Vector2<f64>) -> Self {
+        Self {
+            gains: Vector2::new(0.05, 0.4),
+            max_speed_mps,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -65,16 +75,6 @@ mod tests {
             let v1 = clf.lyapunov(&p, &goal);
             assert!(v1 < v);
             v = v1;
-        }
-    }
-}
-
-impl ClfNominal {
-    /// The talk's humanoid gains: vx = 0.05 ex, vy = 0.4 ey (slow forward, quick sideways).
-    pub fn talk_humanoid(max_speed_mps: Vector2<f64>) -> Self {
-        Self {
-            gains: Vector2::new(0.05, 0.4),
-            max_speed_mps,
         }
     }
 }

@@ -71,32 +71,6 @@ impl ControlAffine for Unicycle {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn single_integrator_moves_by_u_dt() {
-        let x = DVector::from_column_slice(&[1.0, 2.0]);
-        let x1 = SingleIntegrator.step(&x, &Vector2::new(0.5, -1.0), 0.1);
-        assert!((x1[0] - 1.05).abs() < 1e-12 && (x1[1] - 1.9).abs() < 1e-12);
-        assert_eq!(SingleIntegrator.g(&x), DMatrix::identity(2, 2));
-    }
-
-    #[test]
-    fn unicycle_arc_matches_fine_euler() {
-        let x0 = DVector::from_column_slice(&[0.3, 0.0, 0.0]);
-        let u = Vector2::new(0.8, 0.5);
-        let exact = Unicycle.step(&x0, &u, 1.0);
-        let mut x = x0.clone();
-        for _ in 0..100_000 {
-            let xdot = Unicycle.f(&x) + Unicycle.g(&x) * DVector::from_column_slice(&[u.x, u.y]);
-            x += xdot * 1e-5;
-        }
-        assert!((exact - x).norm() < 1e-4);
-    }
-}
-
 /// The Ackermann car as a kinematic bicycle: x = [theta, px, py] (rear axle), speed v and
 /// steering angle delta with theta_dot = v tan(delta) / L. Not affine in delta, so the
 /// filter works in the unicycle inputs u = [omega, v] and the steering limit becomes two
@@ -183,5 +157,31 @@ mod bicycle_tests {
         let x = DVector::from_column_slice(&[0.0, 0.0, 0.0]);
         let x1 = car.step(&x, &Vector2::new(k, 1.0), 0.1);
         assert!((x1[0] - k * 0.1).abs() < 1e-9);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn single_integrator_moves_by_u_dt() {
+        let x = DVector::from_column_slice(&[1.0, 2.0]);
+        let x1 = SingleIntegrator.step(&x, &Vector2::new(0.5, -1.0), 0.1);
+        assert!((x1[0] - 1.05).abs() < 1e-12 && (x1[1] - 1.9).abs() < 1e-12);
+        assert_eq!(SingleIntegrator.g(&x), DMatrix::identity(2, 2));
+    }
+
+    #[test]
+    fn unicycle_arc_matches_fine_euler() {
+        let x0 = DVector::from_column_slice(&[0.3, 0.0, 0.0]);
+        let u = Vector2::new(0.8, 0.5);
+        let exact = Unicycle.step(&x0, &u, 1.0);
+        let mut x = x0.clone();
+        for _ in 0..100_000 {
+            let xdot = Unicycle.f(&x) + Unicycle.g(&x) * DVector::from_column_slice(&[u.x, u.y]);
+            x += xdot * 1e-5;
+        }
+        assert!((exact - x).norm() < 1e-4);
     }
 }

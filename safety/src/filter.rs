@@ -16,6 +16,11 @@ use clarabel::solver::{
     SolverStatus,
 };
 use nalgebra::Vector2;
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+/// Solvers kept for distinct constraint counts before the cache is cleared.
+const CACHED_SOLVERS: usize = 32;
 
 /// Per-input bounds, in the input's units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -83,7 +88,7 @@ impl Default for FilterSettings {
             weights: Vector2::new(1.0, 1.0),
             backend: QpBackend::Exact,
             feasibility_tol: 1e-7,
-            clarabel_tol: 1e-9,
+            clarabel_tol: 1e-8,
             max_iterations: 100,
         }
     }
@@ -159,10 +164,24 @@ impl FilterResult {
 }
 
 /// The CBF-QP safety filter for two inputs.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct SafetyFilter {
     settings: FilterSettings,
     hard: Vec<InputConstraint>,
+    clarabel: RefCell<HashMap<usize, ClarabelCache>>,
+}
+
+/// A clarabel solver kept between calls, one per constraint count (the KKT structure depends
+/// on it; at most `CACHED_SOLVERS` kept): each call only updates q, A's values and b.
+struct ClarabelCache {
+    capacity: usize,
+    solver: DefaultSolver<f64>,
+}
+
+impl std::fmt::Debug for ClarabelCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ClarabelCache {{ capacity: {} }}", self.capacity)
+    }
 }
 
 enum Solved {
@@ -171,12 +190,20 @@ enum Solved {
     Failed(String, u32),
 }
 
+impl Clone for SafetyFilter {
+    /// A copy with the same settings and constraints; the clarabel cache is not shared.
+    fn clone(&self) -> Self {
+        Self::new(self.settings).with_hard_constraints(self.hard.clone())
+    }
+}
+
 impl SafetyFilter {
     /// A filter with these settings.
     pub fn new(settings: FilterSettings) -> Self {
         Self {
             settings,
             hard: Vec::new(),
+            clarabel: RefCell::new(HashMap::new()),
         }
     }
 
@@ -212,7 +239,8 @@ impl SafetyFilter {
             .tol_gap_abs(tol)
             .tol_gap_rel(tol)
             .tol_feas(tol)
-            .tol_ktratio(tol.max(1e-10))
+            .tol_ktratio(tol.clamp(1e-10, 1e-6))
+            .presolve_enable(false)
             .build()
             .map_err(|e| e.to_string())
     }
@@ -280,21 +308,52 @@ impl SafetyFilter {
     fn solve_clarabel(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> Solved {
         let bx = &self.settings.input_box;
         let w = &self.settings.weights;
-        let all: Vec<InputConstraint> = constraints.iter().chain(&self.hard).copied().collect();
-        // clarabel form: min 1/2 u'Pu + q'u, A u + s = b, s >= 0.
-        let rows = all.len() + 4;
-        let (a, b) = constraint_matrix(&all, bx, 2, |_, _| None);
-        let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0 * w.x, 2.0 * w.y]);
-        let q = [-2.0 * w.x * u_nom.x, -2.0 * w.y * u_nom.y];
-        let settings = match self.clarabel_settings() {
-            Ok(s) => s,
-            Err(e) => return Solved::Failed(e, 0),
+        let count = constraints.len() + self.hard.len();
+        // A column by column: the half-plane rows (-n . u <= -b), then the box rows.
+        let rows = constraints.iter().chain(&self.hard);
+        let mut nz = Vec::with_capacity(2 * (count + 2));
+        for j in 0..2 {
+            nz.extend(rows.clone().map(|c| -c.normal[j]));
+            nz.extend([1.0, -1.0]);
+        }
+        let mut b: Vec<f64> = rows.map(|c| -c.offset).collect();
+        for j in 0..2 {
+            b.push(bx.upper[j]);
+            b.push(-bx.lower[j]);
+        }
+        let q = vec![-2.0 * w.x * u_nom.x, -2.0 * w.y * u_nom.y];
+        let mut caches = self.clarabel.borrow_mut();
+        if let Some(cache) = caches.get_mut(&count) {
+            let solver = &mut cache.solver;
+            let updated = solver
+                .update_A(&nz)
+                .and_then(|_| solver.update_b(&b))
+                .and_then(|_| solver.update_q(&q));
+            if let Err(e) = updated {
+                return Solved::Failed(format!("clarabel data update: {e:?}"), 0);
+            }
+        } else {
+            if caches.len() >= CACHED_SOLVERS {
+                caches.clear();
+            }
+            // Built from this call's data, so that its equilibration fits real problems.
+            match self.build_clarabel(count, nz, &b, &q) {
+                Ok(solver) => {
+                    caches.insert(
+                        count,
+                        ClarabelCache {
+                            capacity: count,
+                            solver,
+                        },
+                    );
+                }
+                Err(e) => return Solved::Failed(e, 0),
+            }
+        }
+        let Some(cache) = caches.get_mut(&count) else {
+            return Solved::Failed("no clarabel solver".into(), 0);
         };
-        let mut solver =
-            match DefaultSolver::new(&p, &q, &a, &b, &[NonnegativeConeT(rows)], settings) {
-                Ok(s) => s,
-                Err(e) => return Solved::Failed(format!("{e:?}"), 0),
-            };
+        let solver = &mut cache.solver;
         solver.solve();
         let it = solver.info.iterations;
         match solver.solution.status {
@@ -306,6 +365,31 @@ impl SafetyFilter {
             }
             other => Solved::Failed(format!("{other:?}"), it),
         }
+    }
+
+    /// A solver for `count` half-plane rows plus the box, with every entry of A stored
+    /// (zeros included) so that later values always fit its sparsity pattern.
+    fn build_clarabel(
+        &self,
+        count: usize,
+        nzval: Vec<f64>,
+        b: &[f64],
+        q: &[f64],
+    ) -> Result<DefaultSolver<f64>, String> {
+        let w = &self.settings.weights;
+        let rows = count + 4;
+        let mut colptr = vec![0];
+        let mut rowval = Vec::with_capacity(2 * (count + 2));
+        for j in 0..2 {
+            rowval.extend(0..count);
+            rowval.extend([count + 2 * j, count + 2 * j + 1]);
+            colptr.push(rowval.len());
+        }
+        let a = CscMatrix::new(rows, 2, colptr, rowval, nzval);
+        let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0 * w.x, 2.0 * w.y]);
+        let settings = self.clarabel_settings()?;
+        DefaultSolver::new(&p, q, &a, b, &[NonnegativeConeT(rows)], settings)
+            .map_err(|e| format!("{e:?}"))
     }
 
     /// The infeasible policy: max t s.t. (n_i . u - b_i) / |n_i| >= t for the barrier
@@ -503,6 +587,32 @@ mod tests {
             matches!(r.outcome, FilterOutcome::InfeasibleMaxMargin { .. }),
             "{r:?}"
         );
+    }
+
+    #[test]
+    fn a_reused_clarabel_solver_matches_a_fresh_one() {
+        let reused = SafetyFilter::new(FilterSettings::default().with_backend(QpBackend::Clarabel));
+        for k in 0..20 {
+            let a = k as f64 * 0.3;
+            let cs = [
+                half_plane(a.cos(), a.sin(), -0.1),
+                half_plane(-1.0, 0.2 * a.sin(), -0.3),
+            ];
+            let u = Vector2::new(0.9 * a.sin(), 0.8);
+            let fresh =
+                SafetyFilter::new(FilterSettings::default().with_backend(QpBackend::Clarabel))
+                    .filter(&u, &cs);
+            let again = reused.filter(&u, &cs);
+            assert!(
+                (fresh.u - again.u).norm() < 1e-7,
+                "{k}: {fresh:?} vs {again:?}"
+            );
+            let exact = filter(1.0).filter(&u, &cs);
+            assert!(
+                (exact.u - again.u).norm() < 1e-6,
+                "{k}: {exact:?} vs {again:?}"
+            );
+        }
     }
 
     #[test]

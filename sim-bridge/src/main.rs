@@ -39,6 +39,9 @@ enum Command {
         /// Key prefix.
         #[arg(long, default_value = "cbf")]
         prefix: String,
+        /// Write a per-tick CSV trace of every robot to this file.
+        #[arg(long, value_name = "FILE.csv")]
+        trace: Option<PathBuf>,
         /// Seconds to wait for the agents and the planner to appear.
         #[arg(long, default_value_t = 20.0)]
         peer_wait_s: f64,
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
         sim_only,
         seed,
         prefix,
+        trace,
         peer_wait_s,
         zenoh,
     } = Cli::parse().command;
@@ -94,6 +98,7 @@ fn main() -> ExitCode {
         keys,
         peer_wait: Duration::from_secs_f64(peer_wait_s.max(0.0)),
         seed,
+        trace,
         ..RunOptions::default()
     };
     match run(&scenario, &options) {

@@ -53,6 +53,8 @@ pub struct RunOptions {
     pub peer_wait: Duration,
     /// Replaces the scenario's seed.
     pub seed: Option<u64>,
+    /// Writes one CSV line per robot and tick (time, pose, applied velocity, mode, clearance).
+    pub trace: Option<std::path::PathBuf>,
 }
 
 impl Default for RunOptions {
@@ -65,6 +67,7 @@ impl Default for RunOptions {
             keys: KeyScheme::default(),
             peer_wait: Duration::from_secs(20),
             seed: None,
+            trace: None,
         }
     }
 }
@@ -522,6 +525,21 @@ fn simulate(
     let mut tick = 0;
     let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
     let watchdog_ns = 100_000_000;
+    let mut trace = match &options.trace {
+        Some(path) => {
+            let mut file = std::io::BufWriter::new(
+                std::fs::File::create(path)
+                    .map_err(|e| RunError::Setup(format!("{}: {e}", path.display())))?,
+            );
+            std::io::Write::write_all(
+                &mut file,
+                b"t_s,robot,x_m,y_m,yaw_rad,vx_mps,vy_mps,omega_radps,mode,clearance_m\n",
+            )
+            .map_err(|e| RunError::Setup(format!("{}: {e}", path.display())))?;
+            Some(file)
+        }
+        None => None,
+    };
     loop {
         let now_ns = clock.now_ns();
         let t_s = now_ns as f64 * 1e-9;
@@ -614,6 +632,27 @@ fn simulate(
         }
         if final_tick {
             break;
+        }
+        if let Some(out) = trace.as_mut() {
+            for (r, mode) in robots.iter().zip(&modes) {
+                let v = r.velocity_base;
+                let line = format!(
+                    "{t_s:.3},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{mode:?},{:.4}\n",
+                    r.spec.id,
+                    r.position[0],
+                    r.position[1],
+                    r.yaw_rad,
+                    v.vx_mps,
+                    v.vy_mps,
+                    v.omega_radps,
+                    world.clearance(r.position, r.spec.radius_m)
+                );
+                if let Err(e) = std::io::Write::write_all(out, line.as_bytes()) {
+                    tracing::warn!(error = %e, "trace write failed; tracing stops");
+                    trace = None;
+                    break;
+                }
+            }
         }
         for r in robots.iter_mut() {
             r.integrate(dt_s);

@@ -102,7 +102,7 @@ fn random_worlds_never_collide() {
     let trials: u64 = std::env::var("CBF_RANDOM_TRIALS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(6);
+        .unwrap_or(12);
     for trial in 0..trials {
         let mut obstacles = String::new();
         let n = 1 + (lcg(&mut state) * 3.0) as usize;
@@ -120,10 +120,19 @@ fn random_worlds_never_collide() {
                 );
             }
         }
+        // Alternate the humanoid and the car (bicycle, no reverse, car lidar, alpha 0.5).
+        let robot = if trial % 2 == 0 {
+            "dynamics = \"single_integrator\"\n".to_owned()
+        } else {
+            "dynamics = \"bicycle\"\nradius_m = 0.3\nmax_speed_mps = [0.6, 0.6]\nmax_omega_radps = 1.5\n\
+goal_tolerance_m = 0.25\nlidar = \"car\"\n\n[planner.controller]\nalpha = 0.5\n\n\
+             [planner.perception]\nfloor_band = 0.05\n"
+                .to_owned()
+        };
         let text = format!(
             "name = \"random-{trial}\"\nduration_s = 20.0\nseed = {trial}\n\n{obstacles}\
-             [[robots]]\nid = \"g1\"\ndynamics = \"single_integrator\"\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n\n\
-             [expect]\nmin_clearance_m = 0.0\n"
+             [expect]\nmin_clearance_m = 0.0\n\n\
+             [[robots]]\nid = \"g1\"\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n{robot}"
         );
         let s = run_text(&text);
         let r = &s.robots[0];

@@ -1,0 +1,107 @@
+//! The controller scenarios over Zenoh: every file under `scenarios/humanoid` and
+//! `scenarios/car` passes its `[expect]` with clearance >= 0 for the whole run; the plain
+//! unicycle barrier's sticking point is reproduced and the look-ahead barrier passes.
+
+use sim_bridge::{run, RunOptions, Scenario, Summary};
+use std::time::Duration;
+use tests::{scenario_path, within};
+
+fn run_scenario(scenario: Scenario) -> Summary {
+    within(Duration::from_secs(120), move || {
+        run(&scenario, &RunOptions::default()).expect("run completes")
+    })
+}
+
+#[test]
+fn every_controller_scenario_passes_and_never_collides() {
+    let mut ran = Vec::new();
+    for dir in ["humanoid", "car"] {
+        let mut files: Vec<_> = std::fs::read_dir(scenario_path(dir))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+            .collect();
+        files.sort();
+        for path in files {
+            let scenario = Scenario::from_file(&path).unwrap();
+            let s = run_scenario(scenario);
+            assert!(s.passed, "{}: {}", path.display(), s.human());
+            for r in &s.robots {
+                assert!(
+                    r.min_clearance_m >= 0.0 && r.collision_ticks == 0,
+                    "{}: {}",
+                    path.display(),
+                    s.human()
+                );
+            }
+            ran.push(s.scenario.clone());
+        }
+    }
+    for needed in [
+        "humanoid/no_obstacle",
+        "humanoid/single_obstacle",
+        "humanoid/wall",
+        "humanoid/moving_on_goal",
+        "humanoid/approaching",
+        "humanoid/u_trap",
+        "car/no_obstacle",
+        "car/single_obstacle",
+        "car/wall",
+        "car/moving_on_goal",
+        "car/approaching",
+        "car/head_on_symmetric",
+    ] {
+        assert!(
+            ran.iter().any(|r| r == needed),
+            "scenario {needed} missing: {ran:?}"
+        );
+    }
+}
+
+fn car_single_obstacle_with(extra: &str, dynamics: &str) -> Summary {
+    let text = std::fs::read_to_string(scenario_path("car/single_obstacle.toml"))
+        .unwrap()
+        .replace("alpha = 0.5\n", &format!("alpha = 0.5\n{extra}\n"))
+        .replace(
+            "dynamics = \"bicycle\"",
+            &format!("dynamics = \"{dynamics}\""),
+        );
+    run_scenario(Scenario::from_toml("variant.toml", &text).unwrap())
+}
+
+/// Contract: with the plain distance barrier on the unicycle's centre, omega never enters
+/// the constraint; the filter can only brake and the robot stalls in front of the obstacle
+/// (safe, but stuck). The look-ahead barrier on the same world reaches the goal.
+#[test]
+fn plain_unicycle_barrier_sticks_and_look_ahead_passes() {
+    for dynamics in ["unicycle", "bicycle"] {
+        let plain = car_single_obstacle_with("unicycle_barrier = \"plain\"", dynamics);
+        let r = &plain.robots[0];
+        assert!(
+            !r.reached_goal && r.stuck && r.min_clearance_m >= 0.0,
+            "{dynamics} plain: {}",
+            plain.human()
+        );
+        assert!(r.final_distance_to_goal_m > 2.0, "{}", plain.human());
+
+        let ahead = car_single_obstacle_with("unicycle_barrier = \"lookahead\"", dynamics);
+        assert!(
+            ahead.passed && ahead.robots[0].reached_goal,
+            "{dynamics} look-ahead: {}",
+            ahead.human()
+        );
+    }
+}
+
+/// Contract: without the diag(l^2, 1) weighting the look-ahead filter still prefers braking
+/// to turning and stalls.
+#[test]
+fn unweighted_look_ahead_still_stalls() {
+    let s = car_single_obstacle_with("weighted = false", "unicycle");
+    let r = &s.robots[0];
+    assert!(
+        !r.reached_goal && r.stuck && r.min_clearance_m >= 0.0,
+        "{}",
+        s.human()
+    );
+}
