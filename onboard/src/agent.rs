@@ -75,8 +75,11 @@ struct Shared {
     last_tick: u64,
     stamp_robot_ns: u64,
     logged_kinds: u8,
-    /// Newest frame answered by the planner, even by a refused command (ends lock-step waits).
+    /// Newest frame answered by a known planner, even by a refused command (ends lock-step
+    /// waits, so that a planner bug costs one refusal, not a timeout per frame).
     answered_lidar_seq: Option<u64>,
+    /// Planner sessions that have had a command accepted.
+    known_sessions: Vec<u64>,
 }
 
 impl Shared {
@@ -101,15 +104,30 @@ impl Shared {
                 self.answered_lidar_seq = self
                     .answered_lidar_seq
                     .max(Some(accepted.command.answers_lidar_seq));
+                if !self
+                    .known_sessions
+                    .contains(&accepted.command.planner_session)
+                {
+                    if self.known_sessions.len() == 8 {
+                        self.known_sessions.remove(0);
+                    }
+                    self.known_sessions.push(accepted.command.planner_session);
+                }
                 self.latest = Some(accepted.command);
                 true
             }
             Err(rejection) => {
                 if let Rejection::OutOfLimits {
-                    answers_lidar_seq, ..
+                    answers_lidar_seq,
+                    planner_session,
+                    ..
                 } = &rejection
                 {
-                    self.answered_lidar_seq = self.answered_lidar_seq.max(Some(*answers_lidar_seq));
+                    // Only a planner already trusted can end a wait; a stranger cannot.
+                    if self.known_sessions.contains(planner_session) {
+                        self.answered_lidar_seq =
+                            self.answered_lidar_seq.max(Some(*answers_lidar_seq));
+                    }
                 }
                 let (bit, counter) = match &rejection {
                     Rejection::Decode(_) => (1, &mut self.counters.rejected_decode),
@@ -174,6 +192,7 @@ impl Agent {
                 stamp_robot_ns: 0,
                 logged_kinds: 0,
                 answered_lidar_seq: None,
+                known_sessions: Vec::new(),
             }),
             Condvar::new(),
         ));

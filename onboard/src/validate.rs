@@ -50,6 +50,8 @@ pub enum Rejection {
         omega: f64,
         /// The lidar frame the refused command answers.
         answers_lidar_seq: u64,
+        /// The planner session that sent it.
+        planner_session: u64,
     },
 }
 
@@ -135,6 +137,7 @@ impl CommandValidator {
                 vy: v.vy_mps,
                 omega: v.omega_radps,
                 answers_lidar_seq: command.answers_lidar_seq,
+                planner_session: command.planner_session,
             });
         }
         let Some(frame) = self
