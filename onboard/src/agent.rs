@@ -1,13 +1,23 @@
-//! The agent loop: for each control tick from the robot, publish its sensors, take the
-//! newest valid command and apply it if it is fresh, else hold still; count everything.
+//! The agent loop: for each control tick, publish the robot's sensors, watch the age of the
+//! newest valid command against the latency budget, and let the planner (NOMINAL) or the
+//! onboard guard (FALLBACK) drive; every transition is published with its reason.
+//!
+//! Modes: FALLBACK as soon as no command younger than the budget is in hand (checked every
+//! tick, so engagement comes at most one tick after the budget runs out); back to NOMINAL
+//! only after commands have stayed fresh for `recovery_ns` (hysteresis against flapping).
+//! In NOMINAL the guard also vets each planner command against the newest local scan
+//! (`vet_nominal`, on by default): the planner's view is up to a budget old, the robot's own
+//! scan is at most one lidar period old, and the vetting costs microseconds.
 
+use crate::guard::{Guard, GuardConfig};
 use crate::io::{Actuation, RobotIo, RobotIoError, RobotTick};
 use crate::latency::LatencyWindow;
+use crate::link::{Impairment, LinkFault};
 pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
-    encode, AgentCounters, DecodeLimits, DriveMode, KeyScheme, RobotId, RobotStatus, Topic, Twist2,
-    VelocityCommand,
+    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, ModeTransition, RobotId, RobotStatus,
+    Topic, Twist2, VelocityCommand,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -15,8 +25,9 @@ use std::time::{Duration, Instant};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
-/// Agent settings. Defaults: humanoid limits, commands older than 500 ms (robot clock) are
-/// not applied, lock-step waits at most 2 s (wall), status every 1 s (robot clock).
+/// Agent settings. Defaults: humanoid limits, a 250 ms latency budget (robot clock), 500 ms
+/// of healthy link before NOMINAL returns, the guard on (also vetting NOMINAL commands), no
+/// scripted faults, lock-step waits of at most 2 s (wall), status every 1 s.
 #[derive(Clone, Debug)]
 pub struct AgentConfig {
     /// The robot.
@@ -27,8 +38,18 @@ pub struct AgentConfig {
     pub limits: VelocityLimits,
     /// Largest message accepted.
     pub decode_limits: DecodeLimits,
-    /// A command older than this (now - echoed stamp, robot clock) is not applied, ns.
-    pub command_timeout_ns: u64,
+    /// A command older than this (now - echoed sensor stamp, robot clock) is stale, ns.
+    pub latency_budget_ns: u64,
+    /// Commands must stay fresh this long before FALLBACK hands back to NOMINAL, ns.
+    pub recovery_ns: u64,
+    /// The onboard guard (None: hold still in FALLBACK, no vetting).
+    pub guard: Option<GuardConfig>,
+    /// Vet NOMINAL commands with the guard.
+    pub vet_nominal: bool,
+    /// Scripted link faults in this agent's message path.
+    pub link_faults: Vec<LinkFault>,
+    /// Seed of the impairment's random draws.
+    pub fault_seed: u64,
     /// Longest lock-step wait for the planner's answer, wall clock.
     pub lockstep_wait: Duration,
     /// Status publication period, robot clock, ns.
@@ -43,7 +64,12 @@ impl AgentConfig {
             keys: KeyScheme::default(),
             limits: VelocityLimits::default(),
             decode_limits: DecodeLimits::default(),
-            command_timeout_ns: 500_000_000,
+            latency_budget_ns: 250_000_000,
+            recovery_ns: 500_000_000,
+            guard: Some(GuardConfig::default()),
+            vet_nominal: true,
+            link_faults: Vec::new(),
+            fault_seed: 0,
             lockstep_wait: Duration::from_secs(2),
             status_period_ns: 1_000_000_000,
         }
@@ -68,67 +94,63 @@ fn zerr(e: impl std::fmt::Display) -> AgentError {
 /// State shared between the command subscriber (Zenoh's thread) and the control loop.
 struct Shared {
     validator: CommandValidator,
+    impairment: Impairment,
     latest: Option<VelocityCommand>,
     counters: AgentCounters,
     latency: LatencyWindow,
+    command_age: LatencyWindow,
     mode: DriveMode,
     last_tick: u64,
     stamp_robot_ns: u64,
     logged_kinds: u8,
-    /// Newest frame answered by a known planner, even by a refused command (ends lock-step
-    /// waits, so that a planner bug costs one refusal, not a timeout per frame).
-    answered_lidar_seq: Option<u64>,
-    /// Planner sessions that have had a command accepted.
-    known_sessions: Vec<u64>,
+    /// Newest frame whose answer has arrived (before the impairment); ends lock-step waits.
+    arrived_answer_seq: Option<u64>,
+    goal: Option<[f64; 2]>,
+    last_transition: Option<ModeTransition>,
+    decode_limits: DecodeLimits,
 }
 
 impl Shared {
     fn status(&self, robot_id: &str, seq: u64) -> RobotStatus {
+        let mut counters = self.counters;
+        counters.impairment_dropped = self.impairment.dropped;
         RobotStatus {
             robot_id: robot_id.to_owned(),
             seq,
             stamp_robot_ns: self.stamp_robot_ns,
             last_tick: self.last_tick,
             mode: self.mode,
-            counters: self.counters,
+            counters,
             latency_ms: self.latency.summary(),
+            command_age_ms: self.command_age.summary(),
+            last_transition: self.last_transition.clone(),
         }
     }
 
-    fn on_command_bytes(&mut self, bytes: &[u8]) -> bool {
+    /// A command's bytes reached the robot: note the answer for lock-step, pass it through
+    /// the impairment, validate what is delivered.
+    fn on_arrival(&mut self, bytes: Vec<u8>) {
+        if let Ok(c) = decode::<VelocityCommand>(&bytes, &self.decode_limits) {
+            // Only an answer to a frame this agent really published counts.
+            if self.validator.is_published(c.answers_lidar_seq, c.answers_stamp_robot_ns) {
+                self.arrived_answer_seq = self.arrived_answer_seq.max(Some(c.answers_lidar_seq));
+            }
+        }
+        let now = self.stamp_robot_ns;
+        if let Some(delivered) = self.impairment.receive(now, bytes) {
+            self.on_command_bytes(&delivered);
+        }
+    }
+
+    fn on_command_bytes(&mut self, bytes: &[u8]) {
         match self.validator.check(bytes, Instant::now()) {
             Ok(accepted) => {
                 if let Some(ms) = accepted.latency_ms {
                     self.latency.push(ms);
                 }
-                self.answered_lidar_seq = self
-                    .answered_lidar_seq
-                    .max(Some(accepted.command.answers_lidar_seq));
-                if !self
-                    .known_sessions
-                    .contains(&accepted.command.planner_session)
-                {
-                    if self.known_sessions.len() == 8 {
-                        self.known_sessions.remove(0);
-                    }
-                    self.known_sessions.push(accepted.command.planner_session);
-                }
                 self.latest = Some(accepted.command);
-                true
             }
             Err(rejection) => {
-                if let Rejection::OutOfLimits {
-                    answers_lidar_seq,
-                    planner_session,
-                    ..
-                } = &rejection
-                {
-                    // Only a planner already trusted can end a wait; a stranger cannot.
-                    if self.known_sessions.contains(planner_session) {
-                        self.answered_lidar_seq =
-                            self.answered_lidar_seq.max(Some(*answers_lidar_seq));
-                    }
-                }
                 let (bit, counter) = match &rejection {
                     Rejection::Decode(_) => (1, &mut self.counters.rejected_decode),
                     Rejection::WrongRobot(_) => (2, &mut self.counters.rejected_wrong_robot),
@@ -143,7 +165,6 @@ impl Shared {
                 } else {
                     tracing::debug!(%rejection, "command rejected");
                 }
-                false
             }
         }
     }
@@ -153,9 +174,7 @@ type SharedCell = Arc<(Mutex<Shared>, Condvar)>;
 
 fn lock(cell: &SharedCell) -> MutexGuard<'_, Shared> {
     // A panic elsewhere must not stop the robot's control loop: take the data as it is.
-    cell.0
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
+    cell.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// The onboard agent of one robot.
@@ -166,17 +185,21 @@ pub struct Agent {
     odom_pub: zenoh::pubsub::Publisher<'static>,
     status_pub: zenoh::pubsub::Publisher<'static>,
     _cmd_sub: zenoh::pubsub::Subscriber<()>,
+    _goal_sub: zenoh::pubsub::Subscriber<()>,
     _stats: zenoh::query::Queryable<()>,
     _token: zenoh::liveliness::LivelinessToken,
+    guard: Option<Guard>,
     status_seq: u64,
     next_status_ns: u64,
     applied: Option<(u64, u64)>,
-    ever_commanded: bool,
-    planner_matched: bool,
+    ever_nominal: bool,
+    healthy_since_ns: Option<u64>,
+    planner_seen: bool,
+    last_good: Option<(Twist2, u64)>,
 }
 
 impl Agent {
-    /// Declares the agent's publishers, command subscriber, stats queryable and
+    /// Declares the agent's publishers, command and goal subscribers, stats queryable and
     /// liveliness token on `session`.
     pub fn new(session: &zenoh::Session, config: AgentConfig) -> Result<Self, AgentError> {
         let id = &config.robot_id;
@@ -184,15 +207,19 @@ impl Agent {
         let shared: SharedCell = Arc::new((
             Mutex::new(Shared {
                 validator: CommandValidator::new(id.as_str(), config.limits, config.decode_limits),
+                impairment: Impairment::new(config.link_faults.clone(), config.fault_seed),
                 latest: None,
                 counters: AgentCounters::default(),
                 latency: LatencyWindow::new(2048),
+                command_age: LatencyWindow::new(2048),
                 mode: DriveMode::Fallback,
                 last_tick: 0,
                 stamp_robot_ns: 0,
                 logged_kinds: 0,
-                answered_lidar_seq: None,
-                known_sessions: Vec::new(),
+                arrived_answer_seq: None,
+                goal: None,
+                last_transition: None,
+                decode_limits: config.decode_limits,
             }),
             Condvar::new(),
         ));
@@ -211,10 +238,23 @@ impl Agent {
         let cmd_sub = session
             .declare_subscriber(keys.key(id, Topic::Cmd))
             .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
+                let bytes = sample.payload().to_bytes().into_owned();
+                lock(&cell).on_arrival(bytes);
                 // Wake a lock-step wait even on a refusal: a refused answer is still an answer.
-                let _accepted = lock(&cell).on_command_bytes(&bytes);
                 cell.1.notify_all();
+            })
+            .wait()
+            .map_err(zerr)?;
+        let (cell, robot, limits) = (shared.clone(), id.to_string(), config.decode_limits);
+        let goal_sub = session
+            .declare_subscriber(keys.key(id, Topic::Goal))
+            .callback(move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
+                Ok(g) if g.robot_id == robot => lock(&cell).goal = Some(g.goal_odom_m),
+                Ok(_) => lock(&cell).counters.rejected_wrong_robot += 1,
+                Err(e) => {
+                    lock(&cell).counters.rejected_decode += 1;
+                    tracing::warn!(error = %e, "goal rejected");
+                }
             })
             .wait()
             .map_err(zerr)?;
@@ -224,38 +264,35 @@ impl Agent {
             .declare_queryable(keys.key(id, Topic::AgentStats))
             .callback(move |query| {
                 let status = lock(&cell).status(&robot, 0);
-                if let Err(e) = query
-                    .reply(query.key_expr().clone(), encode(&status))
-                    .wait()
-                {
+                if let Err(e) = query.reply(query.key_expr().clone(), encode(&status)).wait() {
                     tracing::warn!(error = %e, "stats reply failed");
                 }
             })
             .wait()
             .map_err(zerr)?;
-        let token = session
-            .liveliness()
-            .declare_token(keys.key(id, Topic::AliveAgent))
-            .wait()
-            .map_err(zerr)?;
+        let token = session.liveliness().declare_token(keys.key(id, Topic::AliveAgent)).wait().map_err(zerr)?;
         Ok(Self {
+            guard: config.guard.map(Guard::new),
             config,
             shared,
             lidar_pub,
             odom_pub,
             status_pub,
             _cmd_sub: cmd_sub,
+            _goal_sub: goal_sub,
             _stats: stats,
             _token: token,
             status_seq: 0,
             next_status_ns: 0,
             applied: None,
-            ever_commanded: false,
-            planner_matched: false,
+            ever_nominal: false,
+            healthy_since_ns: None,
+            planner_seen: false,
+            last_good: None,
         })
     }
 
-    /// Runs until `stop` is set or the robot I/O fails; returns after the final tick.
+    /// Runs until `stop` is set or the robot I/O fails.
     pub fn run(&mut self, io: &mut dyn RobotIo, stop: &AtomicBool) -> Result<(), AgentError> {
         while !stop.load(Ordering::Relaxed) {
             if let Some(tick) = io.next_tick()? {
@@ -275,70 +312,177 @@ impl Agent {
         lock(&self.shared).status(self.config.robot_id.as_str(), self.status_seq)
     }
 
-    /// One control tick: publish sensors, wait in lock-step if asked, choose the actuation.
+    fn publish_lidar(&mut self, bytes: Vec<u8>, frame: (u64, u64)) -> Result<(), AgentError> {
+        lock(&self.shared).validator.note_published(frame.0, frame.1, Instant::now());
+        self.lidar_pub.put(bytes).wait().map_err(zerr)
+    }
+
+    /// One control tick: publish sensors (through the link impairment), wait in lock-step if
+    /// asked, decide the mode and the actuation.
     pub fn handle_tick(&mut self, tick: &RobotTick) -> Result<Actuation, AgentError> {
         let now_ns = tick.stamp_robot_ns;
-        self.odom_pub
-            .put(encode(&tick.odometry))
-            .wait()
-            .map_err(zerr)?;
-        if let Some(frame) = &tick.lidar {
-            if tick.lockstep && !self.planner_matched {
-                // In lock-step a frame sent before the planner subscribed would only cost a
-                // timeout; wait (bounded) for the planner's subscription once.
-                self.planner_matched = self.wait_for_planner()?;
+        let pose = tick.odometry.odom_from_base;
+        // Deliver held commands and collect held sensor data due now.
+        let due_up = {
+            let mut shared = lock(&self.shared);
+            shared.stamp_robot_ns = now_ns;
+            shared.last_tick = tick.tick;
+            for bytes in shared.impairment.due_down(now_ns) {
+                shared.on_command_bytes(&bytes);
             }
-            lock(&self.shared).validator.note_published(
-                frame.seq,
-                frame.stamp_robot_ns,
-                Instant::now(),
-            );
-            self.lidar_pub.put(encode(frame)).wait().map_err(zerr)?;
-            if tick.lockstep {
-                self.wait_for_answer(frame.seq);
+            shared.impairment.due_up(now_ns)
+        };
+        let mut newest_sent: Option<u64> = None;
+        for (bytes, frame) in due_up {
+            match frame {
+                Some(f) => {
+                    self.publish_lidar(bytes, f)?;
+                    newest_sent = newest_sent.max(Some(f.0));
+                }
+                None => self.odom_pub.put(bytes).wait().map_err(zerr)?,
             }
         }
-        let mut shared = lock(&self.shared);
+        let odom = encode(&tick.odometry);
+        let odom_now = lock(&self.shared).impairment.send(now_ns, odom, None);
+        if let Some(bytes) = odom_now {
+            self.odom_pub.put(bytes).wait().map_err(zerr)?;
+        }
+        if let Some(frame) = &tick.lidar {
+            if let Some(guard) = self.guard.as_mut() {
+                guard.update_scan(frame, &pose);
+            }
+            let tag = (frame.seq, frame.stamp_robot_ns);
+            let lidar_now = lock(&self.shared).impairment.send(now_ns, encode(frame), Some(tag));
+            if let Some(bytes) = lidar_now {
+                self.publish_lidar(bytes, tag)?;
+                newest_sent = newest_sent.max(Some(frame.seq));
+            }
+        }
+        if let (true, Some(seq)) = (tick.lockstep, newest_sent) {
+            if self.planner_listening()? {
+                self.wait_for_answer(seq);
+            }
+        }
+        let actuation = self.decide(tick, now_ns)?;
+        Ok(actuation)
+    }
+
+    /// Whether a planner subscribes to this robot's frames. The first time, in lock-step,
+    /// wait (bounded) for one: a frame sent before it subscribed would only cost a timeout.
+    fn planner_listening(&mut self) -> Result<bool, AgentError> {
+        if self.lidar_pub.matching_status().wait().map_err(zerr)?.matching() {
+            self.planner_seen = true;
+            return Ok(true);
+        }
+        if self.planner_seen {
+            return Ok(false);
+        }
+        let deadline = Instant::now() + self.config.lockstep_wait;
+        let listener = self.lidar_pub.matching_listener().wait().map_err(zerr)?;
+        if self.lidar_pub.matching_status().wait().map_err(zerr)?.matching() {
+            self.planner_seen = true;
+            return Ok(true);
+        }
+        loop {
+            match listener.recv_deadline(deadline) {
+                Ok(Some(status)) if status.matching() => {
+                    self.planner_seen = true;
+                    return Ok(true);
+                }
+                Ok(Some(_)) => continue,
+                Ok(None) => {
+                    self.planner_seen = true;
+                    return Ok(false);
+                }
+                Err(e) => return Err(zerr(e)),
+            }
+        }
+    }
+fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to: DriveMode, reason: String) {
+        tracing::info!(?to, %reason, "mode transition");
+        shared.mode = to;
+        shared.last_transition = Some(ModeTransition { stamp_robot_ns: now_ns, to, reason });
+        // Publish the transition right away with the status of this tick.
+        *next_status_ns = now_ns;
+    }
+
+    fn decide(&mut self, tick: &RobotTick, now_ns: u64) -> Result<Actuation, AgentError> {
+        let budget = self.config.latency_budget_ns;
+        let pose = tick.odometry.odom_from_base;
+        let cell = self.shared.clone();
+        let mut shared = lock(&cell);
         shared.counters.odom_published += 1;
         shared.counters.lidar_published += u64::from(tick.lidar.is_some());
-        shared.last_tick = tick.tick;
-        shared.stamp_robot_ns = now_ns;
-        let fresh = shared.latest.as_ref().filter(|c| {
-            now_ns.saturating_sub(c.answers_stamp_robot_ns) <= self.config.command_timeout_ns
-        });
-        let actuation = match fresh {
-            Some(command) => {
+        let fresh = shared
+            .latest
+            .as_ref()
+            .filter(|c| now_ns.saturating_sub(c.answers_stamp_robot_ns) <= budget)
+            .cloned();
+        if fresh.is_some() {
+            self.healthy_since_ns.get_or_insert(now_ns);
+        } else {
+            self.healthy_since_ns = None;
+        }
+        match (shared.mode, &fresh) {
+            (DriveMode::Nominal, None) => {
+                let last_stamp = shared.latest.as_ref().map_or(0, |c| c.answers_stamp_robot_ns);
+                let delay = now_ns.saturating_sub(last_stamp);
+                shared.counters.fallback_engagements += 1;
+                shared.counters.max_engage_delay_ns = shared.counters.max_engage_delay_ns.max(delay);
+                let reason = format!("no command younger than the {} ms budget (newest is {:.0} ms old)", budget / 1_000_000, delay as f64 / 1e6);
+                tracing::warn!(tick = tick.tick, %reason, "FALLBACK");
+                Self::transition_to(&mut shared, &mut self.next_status_ns, now_ns, DriveMode::Fallback, reason);
+            }
+            (DriveMode::Fallback, Some(_)) => {
+                let healthy_ns = now_ns.saturating_sub(self.healthy_since_ns.unwrap_or(now_ns));
+                if !self.ever_nominal || healthy_ns >= self.config.recovery_ns {
+                    if self.ever_nominal {
+                        shared.counters.recoveries += 1;
+                    }
+                    self.ever_nominal = true;
+                    let reason = format!("commands fresh for {:.0} ms", healthy_ns as f64 / 1e6);
+                    Self::transition_to(&mut shared, &mut self.next_status_ns, now_ns, DriveMode::Nominal, reason);
+                }
+            }
+            _ => {}
+        }
+        let goal = shared.goal;
+        let actuation = match (shared.mode, fresh) {
+            (DriveMode::Nominal, Some(command)) => {
                 let id = (command.planner_session, command.seq);
-                let actuation = Actuation {
-                    velocity_base: command.velocity_base,
-                    mode: DriveMode::Nominal,
-                    answers_lidar_seq: Some(command.answers_lidar_seq),
-                };
                 if self.applied != Some(id) {
                     self.applied = Some(id);
                     shared.counters.commands_applied += 1;
                 }
                 shared.counters.ticks_driven_by_planner += 1;
-                self.ever_commanded = true;
-                actuation
-            }
-            None => {
-                shared.counters.ticks_without_command += 1;
-                if self.ever_commanded {
-                    if shared.mode == DriveMode::Nominal {
-                        shared.counters.fallback_engagements += 1;
-                        tracing::warn!(tick = tick.tick, "no fresh command: holding still");
+                shared.command_age.push(now_ns.saturating_sub(command.answers_stamp_robot_ns) as f64 / 1e6);
+                let mut velocity = command.velocity_base;
+                if let (true, Some(guard)) = (self.config.vet_nominal, self.guard.as_mut()) {
+                    let out = guard.filter(&pose, &velocity);
+                    if out.changed {
+                        shared.counters.guard_vetoes += 1;
                     }
+                    velocity = out.velocity_base;
+                }
+                self.last_good = Some((velocity, now_ns));
+                Actuation { velocity_base: velocity, mode: DriveMode::Nominal, answers_lidar_seq: Some(command.answers_lidar_seq) }
+            }
+            _ => {
+                shared.counters.ticks_without_command += 1;
+                if self.ever_nominal {
                     shared.counters.fallback_ticks += 1;
                 }
-                Actuation {
-                    velocity_base: Twist2::default(),
-                    mode: DriveMode::Fallback,
-                    answers_lidar_seq: None,
-                }
+                let velocity = match self.guard.as_mut() {
+                    Some(guard) => {
+                        let last = self.last_good.map(|(v, t)| (v, now_ns.saturating_sub(t) as f64 * 1e-9));
+                        let nominal = guard.nominal(&pose, goal, last);
+                        guard.filter(&pose, &nominal).velocity_base
+                    }
+                    None => Twist2::default(),
+                };
+                Actuation { velocity_base: velocity, mode: DriveMode::Fallback, answers_lidar_seq: None }
             }
         };
-        shared.mode = actuation.mode;
         if now_ns >= self.next_status_ns || tick.final_tick {
             self.next_status_ns = now_ns + self.config.status_period_ns;
             self.status_seq += 1;
@@ -349,33 +493,11 @@ impl Agent {
         Ok(actuation)
     }
 
-    fn wait_for_planner(&self) -> Result<bool, AgentError> {
-        let deadline = Instant::now() + self.config.lockstep_wait;
-        let listener = self.lidar_pub.matching_listener().wait().map_err(zerr)?;
-        if self
-            .lidar_pub
-            .matching_status()
-            .wait()
-            .map_err(zerr)?
-            .matching()
-        {
-            return Ok(true);
-        }
-        loop {
-            match listener.recv_deadline(deadline) {
-                Ok(Some(status)) if status.matching() => return Ok(true),
-                Ok(Some(_)) => continue,
-                Ok(None) => return Ok(false),
-                Err(e) => return Err(zerr(e)),
-            }
-        }
-    }
-
     fn wait_for_answer(&self, lidar_seq: u64) {
         let deadline = Instant::now() + self.config.lockstep_wait;
         let mut shared = lock(&self.shared);
         loop {
-            if shared.answered_lidar_seq.is_some_and(|s| s >= lidar_seq) {
+            if shared.arrived_answer_seq.is_some_and(|s| s >= lidar_seq) {
                 return;
             }
             let now = Instant::now();

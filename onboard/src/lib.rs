@@ -3,9 +3,11 @@
 #![warn(missing_docs)]
 
 pub mod agent;
+pub mod guard;
 pub mod hw_link;
 pub mod io;
 pub mod latency;
+pub mod link;
 pub mod validate;
 
 pub use agent::{Agent, AgentConfig, AgentError, VelocityLimits};

@@ -2,7 +2,9 @@
 //! over Zenoh (`hw/state`, `hw/actuate`) and talking to the planner over Zenoh.
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
+use onboard::guard::{GuardConfig, GuardDynamics, GuardNominal};
+use onboard::link::LinkFault;
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{KeyScheme, RobotId};
 use std::sync::atomic::AtomicBool;
@@ -15,31 +17,78 @@ struct Cli {
     command: Command,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum Kinematics {
+    SingleIntegrator,
+    Unicycle,
+    Bicycle,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FallbackNominal {
+    Stop,
+    DecayLast,
+    Goal,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Robot id ([A-Za-z0-9_-]).
+    #[arg(long)]
+    robot: RobotId,
+    /// Key prefix.
+    #[arg(long, default_value = "cbf")]
+    prefix: String,
+    /// Kinematics (for the guard and the limits).
+    #[arg(long, value_enum, default_value = "single-integrator")]
+    dynamics: Kinematics,
+    /// |vx| (or |v|) limit, m/s.
+    #[arg(long, default_value_t = 0.5)]
+    max_vx: f64,
+    /// |vy| limit, m/s (single integrator).
+    #[arg(long, default_value_t = 0.5)]
+    max_vy: f64,
+    /// |omega| limit, rad/s.
+    #[arg(long, default_value_t = 1.0)]
+    max_omega: f64,
+    /// Footprint radius, m.
+    #[arg(long, default_value_t = 0.25)]
+    radius_m: f64,
+    /// Look-ahead distance of the guard (unicycle, bicycle), m.
+    #[arg(long, default_value_t = 0.15)]
+    lookahead_m: f64,
+    /// Wheelbase (bicycle), m.
+    #[arg(long, default_value_t = 0.33)]
+    wheelbase_m: f64,
+    /// Steering limit (bicycle), degrees.
+    #[arg(long, default_value_t = 23.0)]
+    max_steer_deg: f64,
+    /// Latency budget: a command older than this (robot clock) hands over to the guard, ms.
+    #[arg(long, default_value_t = 250)]
+    budget_ms: u64,
+    /// Healthy time before NOMINAL returns, ms.
+    #[arg(long, default_value_t = 500)]
+    recovery_ms: u64,
+    /// The guard's nominal in FALLBACK.
+    #[arg(long, value_enum, default_value = "goal")]
+    fallback: FallbackNominal,
+    /// Do not vet NOMINAL commands with the guard.
+    #[arg(long)]
+    no_vet: bool,
+    /// Scripted link fault, e.g. outage@5+3, delay@0+30:400, loss@0+20:0.3:5-80 (repeatable).
+    #[arg(long, value_parser = LinkFault::parse)]
+    fault: Vec<LinkFault>,
+    /// Seed of the fault draws.
+    #[arg(long, default_value_t = 0)]
+    fault_seed: u64,
+    #[command(flatten)]
+    zenoh: zconfig::ZenohArgs,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run the agent for one robot.
-    Run {
-        /// Robot id ([A-Za-z0-9_-]).
-        #[arg(long)]
-        robot: RobotId,
-        /// Key prefix.
-        #[arg(long, default_value = "cbf")]
-        prefix: String,
-        /// |vx| limit, m/s.
-        #[arg(long, default_value_t = 0.6)]
-        max_vx: f64,
-        /// |vy| limit, m/s.
-        #[arg(long, default_value_t = 0.6)]
-        max_vy: f64,
-        /// |omega| limit, rad/s.
-        #[arg(long, default_value_t = 1.0)]
-        max_omega: f64,
-        /// A command older than this (robot clock) is not applied, ms.
-        #[arg(long, default_value_t = 500)]
-        command_timeout_ms: u64,
-        #[command(flatten)]
-        zenoh: zconfig::ZenohArgs,
-    },
+    Run(Box<RunArgs>),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -50,29 +99,44 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let Command::Run {
-        robot,
-        prefix,
-        max_vx,
-        max_vy,
-        max_omega,
-        command_timeout_ms,
-        zenoh,
-    } = Cli::parse().command;
-    let session = zenoh::open(zenoh.to_config()?)
+    let Command::Run(a) = Cli::parse().command;
+    let session = zenoh::open(a.zenoh.to_config()?)
         .wait()
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
-    let mut config = AgentConfig::new(robot.clone());
-    config.keys = KeyScheme::new(&prefix).context("--prefix")?;
-    config.limits = VelocityLimits {
-        vx_mps: max_vx,
-        vy_mps: max_vy,
-        omega_radps: max_omega,
+    let mut config = AgentConfig::new(a.robot.clone());
+    config.keys = KeyScheme::new(&a.prefix).context("--prefix")?;
+    let dynamics = match a.dynamics {
+        Kinematics::SingleIntegrator => GuardDynamics::SingleIntegrator,
+        Kinematics::Unicycle => GuardDynamics::Unicycle,
+        Kinematics::Bicycle => {
+            GuardDynamics::Bicycle { wheelbase_m: a.wheelbase_m, max_steer_rad: a.max_steer_deg.to_radians() }
+        }
     };
-    config.command_timeout_ns = command_timeout_ms * 1_000_000;
-    let mut link = ZenohHwLink::new(&session, &config.keys, &robot)?;
+    config.limits = match a.dynamics {
+        Kinematics::SingleIntegrator => VelocityLimits { vx_mps: a.max_vx, vy_mps: a.max_vy, omega_radps: 0.0 },
+        _ => VelocityLimits { vx_mps: a.max_vx, vy_mps: 0.0, omega_radps: a.max_omega },
+    };
+    config.latency_budget_ns = a.budget_ms * 1_000_000;
+    config.recovery_ns = a.recovery_ms * 1_000_000;
+    config.vet_nominal = !a.no_vet;
+    config.link_faults = a.fault.clone();
+    config.fault_seed = a.fault_seed;
+    config.guard = Some(GuardConfig {
+        dynamics,
+        robot_radius_m: a.radius_m,
+        max_speed_mps: [a.max_vx, a.max_vy],
+        max_omega_radps: a.max_omega,
+        lookahead_m: a.lookahead_m,
+        nominal: match a.fallback {
+            FallbackNominal::Stop => GuardNominal::Stop,
+            FallbackNominal::DecayLast => GuardNominal::DecayLast,
+            FallbackNominal::Goal => GuardNominal::Goal,
+        },
+        ..GuardConfig::default()
+    });
+    let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot)?;
     let mut agent = Agent::new(&session, config)?;
-    eprintln!("onboard: robot {robot} ready");
+    eprintln!("onboard: robot {} ready", a.robot);
     let stop = AtomicBool::new(false);
     agent.run(&mut link, &stop)?;
     Ok(())

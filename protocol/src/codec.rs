@@ -225,7 +225,10 @@ impl WireMessage for RobotStatus {
     const KIND: u8 = 4;
     const NAME: &'static str = "RobotStatus";
     fn first_non_finite(&self) -> Option<&'static str> {
-        (!latency_ok(&self.latency_ms)).then_some("latency_ms")
+        if !latency_ok(&self.latency_ms) {
+            return Some("latency_ms");
+        }
+        (!latency_ok(&self.command_age_ms)).then_some("command_age_ms")
     }
 }
 

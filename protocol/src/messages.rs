@@ -112,13 +112,13 @@ pub struct VelocityCommand {
     /// Planner figures.
     pub diagnostics: CommandDiagnostics,
 }
-
 /// Who drives the robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DriveMode {
     /// Offboard commands, validated.
     Nominal,
-    /// No fresh command: the robot holds still (the fallback guard later drives here).
+    /// No command younger than the latency budget: the onboard guard drives.
     Fallback,
 }
 
@@ -162,6 +162,15 @@ pub struct AgentCounters {
     pub fallback_engagements: u64,
     /// Control ticks spent in FALLBACK after the first command arrived.
     pub fallback_ticks: u64,
+    /// Transitions back to NOMINAL after a FALLBACK.
+    pub recoveries: u64,
+    /// Largest time from the sensor stamp of the last fresh command to the FALLBACK
+    /// engagement it caused, robot clock, ns (at most the budget plus one control tick).
+    pub max_engage_delay_ns: u64,
+    /// Commands the guard changed in NOMINAL mode (vetting against the newest local scan).
+    pub guard_vetoes: u64,
+    /// Messages the scripted link impairment dropped (both directions).
+    pub impairment_dropped: u64,
 }
 
 impl AgentCounters {
@@ -191,6 +200,21 @@ pub struct RobotStatus {
     pub counters: AgentCounters,
     /// Sensor published -> its command received, wall clock.
     pub latency_ms: LatencySummaryMs,
+    /// Age of the applied command (now - its echoed sensor stamp), robot clock, ms.
+    pub command_age_ms: LatencySummaryMs,
+    /// The most recent mode transition.
+    pub last_transition: Option<ModeTransition>,
+}
+
+/// A change of drive mode and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModeTransition {
+    /// Robot clock at the switch, ns.
+    pub stamp_robot_ns: u64,
+    /// The new mode.
+    pub to: DriveMode,
+    /// Why, in words.
+    pub reason: String,
 }
 
 /// A goal for the planner.

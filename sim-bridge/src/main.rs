@@ -42,6 +42,10 @@ enum Command {
         /// Write a per-tick CSV trace of every robot to this file.
         #[arg(long, value_name = "FILE.csv")]
         trace: Option<PathBuf>,
+        /// Add a scripted link fault, e.g. outage@5+3, delay@0+30:400, jitter@2+10:150-350,
+        /// loss@0+20:0.3:5-80, ramp@4+6:0-500, crash@6+2, optionally /up or /down (repeatable).
+        #[arg(long, value_parser = onboard::link::LinkFault::parse)]
+        fault: Vec<onboard::link::LinkFault>,
         /// Seconds to wait for the agents and the planner to appear.
         #[arg(long, default_value_t = 20.0)]
         peer_wait_s: f64,
@@ -58,17 +62,7 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    let Command::Run {
-        scenario,
-        json,
-        realtime,
-        sim_only,
-        seed,
-        prefix,
-        trace,
-        peer_wait_s,
-        zenoh,
-    } = Cli::parse().command;
+let Command::Run { scenario, json, realtime, sim_only, seed, prefix, trace, fault, peer_wait_s, zenoh } = Cli::parse().command;
     let scenario = match Scenario::from_file(&scenario) {
         Ok(s) => s,
         Err(e) => {
@@ -99,6 +93,7 @@ fn main() -> ExitCode {
         peer_wait: Duration::from_secs_f64(peer_wait_s.max(0.0)),
         seed,
         trace,
+        faults: fault,
         ..RunOptions::default()
     };
     match run(&scenario, &options) {

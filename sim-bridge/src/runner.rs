@@ -8,6 +8,8 @@ use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
 use crate::world::World;
 use nalgebra::{DVector, Vector2};
 use offboard::{Dynamics, PlannerConfig, PlannerNode, RobotModel};
+use onboard::guard::{GuardConfig, GuardDynamics};
+use onboard::link::{FaultKind, LinkFault};
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{
     decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry,
@@ -55,6 +57,8 @@ pub struct RunOptions {
     pub seed: Option<u64>,
     /// Writes one CSV line per robot and tick (time, pose, applied velocity, mode, clearance).
     pub trace: Option<std::path::PathBuf>,
+    /// Link faults added to the scenario's `[[link.faults]]`.
+    pub faults: Vec<LinkFault>,
 }
 
 impl Default for RunOptions {
@@ -68,6 +72,7 @@ impl Default for RunOptions {
             peer_wait: Duration::from_secs(20),
             seed: None,
             trace: None,
+            faults: Vec::new(),
         }
     }
 }
@@ -107,8 +112,8 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
     }
 }
 
-/// The agent configuration for one robot of a scenario.
-pub fn agent_config_for(keys: &KeyScheme, robot: &RobotSpec) -> AgentConfig {
+/// The agent configuration for one robot of a scenario: limits, budget, guard, faults.
+pub fn agent_config_for(keys: &KeyScheme, scenario: &Scenario, robot: &RobotSpec, faults: &[LinkFault], seed: u64) -> AgentConfig {
     let mut c = AgentConfig::new(robot.id.clone());
     c.keys = keys.clone();
     c.limits = match robot.dynamics {
@@ -123,6 +128,31 @@ pub fn agent_config_for(keys: &KeyScheme, robot: &RobotSpec) -> AgentConfig {
             omega_radps: robot.max_omega_radps,
         },
     };
+    let link = &scenario.link;
+    c.latency_budget_ns = (link.budget_ms * 1e6).round() as u64;
+    c.recovery_ns = (link.recovery_ms * 1e6).round() as u64;
+    c.vet_nominal = link.vet_nominal;
+    c.link_faults = faults.iter().filter(|f| f.kind != FaultKind::PlannerCrash).copied().collect();
+    c.fault_seed = seed;
+    c.guard = Some(GuardConfig {
+        dynamics: match robot.dynamics {
+            Dynamics::SingleIntegrator => GuardDynamics::SingleIntegrator,
+            Dynamics::Unicycle => GuardDynamics::Unicycle,
+            Dynamics::Bicycle => GuardDynamics::Bicycle {
+                wheelbase_m: robot.wheelbase_m,
+                max_steer_rad: robot.max_steer_deg.to_radians(),
+            },
+        },
+        robot_radius_m: robot.radius_m,
+        max_speed_mps: robot.max_speed_mps,
+        max_omega_radps: robot.max_omega_radps,
+        lookahead_m: robot.lookahead_m,
+        alpha: scenario.planner.controller.alpha,
+        nominal: link.fallback,
+        // A car's lidar sits low: its floor is far below the band anyway, obstacles are low.
+        z_min_m: if robot.lidar == LidarPreset::Car { 0.05 } else { 0.15 },
+        ..GuardConfig::default()
+    });
     c
 }
 
@@ -137,33 +167,48 @@ fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
 struct LocalRoles {
     stop: Arc<AtomicBool>,
     agents: Vec<JoinHandle<()>>,
-    planners: Vec<PlannerNode>,
+    planners: Vec<Option<PlannerNode>>,
+    planner_configs: Vec<(protocol::RobotId, PlannerConfig)>,
+    planner_session: Option<zenoh::Session>,
+    keys: KeyScheme,
     sessions: Vec<zenoh::Session>,
+}
+
+/// All faults of a run: the scenario's, then the command line's.
+fn all_faults(scenario: &Scenario, options: &RunOptions) -> Vec<LinkFault> {
+    scenario.link.faults.iter().chain(&options.faults).copied().collect()
+}
+
+fn robot_seed(seed: u64, index: usize) -> u64 {
+    seed.wrapping_mul(1_000_003).wrapping_add(index as u64)
 }
 
 impl LocalRoles {
     fn start(scenario: &Scenario, options: &RunOptions) -> Result<(Self, ZenohArgs), RunError> {
+        let setup = |e: std::io::Error| RunError::Setup(e.to_string());
         let mut agent_eps = options.agent_listen.clone();
         while agent_eps.len() < scenario.robots.len() {
-            agent_eps
-                .push(zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?);
+            agent_eps.push(zconfig::free_local_endpoint().map_err(setup)?);
         }
-        let planner_ep =
-            zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?;
+        let planner_ep = zconfig::free_local_endpoint().map_err(setup)?;
         let stop = Arc::new(AtomicBool::new(false));
         let mut roles = LocalRoles {
             stop: stop.clone(),
             agents: Vec::new(),
             planners: Vec::new(),
+            planner_configs: Vec::new(),
+            planner_session: None,
+            keys: options.keys.clone(),
             sessions: Vec::new(),
         };
-        for (robot, ep) in scenario.robots.iter().zip(&agent_eps) {
+        let faults = all_faults(scenario, options);
+        let seed = options.seed.unwrap_or(scenario.seed);
+        for (i, (robot, ep)) in scenario.robots.iter().zip(&agent_eps).enumerate() {
             let session = open(&ZenohArgs::endpoints(std::slice::from_ref(ep), &[]))?;
-            let config = agent_config_for(&options.keys, robot);
-            let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
-                .map_err(|e| RunError::Setup(e.to_string()))?;
-            let mut agent =
-                Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
+            let config = agent_config_for(&options.keys, scenario, robot, &faults, robot_seed(seed, i) ^ 0x5eed);
+            let mut link =
+                ZenohHwLink::new(&session, &options.keys, &robot.id).map_err(|e| RunError::Setup(e.to_string()))?;
+            let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
             let stop = stop.clone();
             let handle = std::thread::Builder::new()
                 .name(format!("agent-{}", robot.id))
@@ -172,28 +217,42 @@ impl LocalRoles {
                         tracing::error!(error = %e, "agent stopped");
                     }
                 })
-                .map_err(|e| RunError::Setup(e.to_string()))?;
+                .map_err(setup)?;
             roles.agents.push(handle);
             roles.sessions.push(session);
         }
-        let planner_session = open(&ZenohArgs::endpoints(
-            std::slice::from_ref(&planner_ep),
-            &agent_eps,
-        ))?;
+        roles.planner_session =
+            Some(open(&ZenohArgs::endpoints(std::slice::from_ref(&planner_ep), &agent_eps))?);
         for robot in &scenario.robots {
-            let node = PlannerNode::spawn(
-                &planner_session,
-                &options.keys,
-                &robot.id,
-                planner_config_for(scenario, robot),
-            )
-            .map_err(|e| RunError::Setup(e.to_string()))?;
-            roles.planners.push(node);
+            roles.planner_configs.push((robot.id.clone(), planner_config_for(scenario, robot)));
+            roles.planners.push(None);
         }
-        roles.sessions.push(planner_session);
+        roles.restart_planners()?;
         let mut connect = agent_eps;
         connect.push(planner_ep);
         Ok((roles, ZenohArgs::endpoints(&[], &connect)))
+    }
+
+    /// The planner process dies: every node stops and its Zenoh entities vanish.
+    fn crash_planners(&mut self) {
+        for p in self.planners.iter_mut() {
+            if let Some(node) = p.take() {
+                node.stop();
+            }
+        }
+    }
+
+    /// A new planner (new session ids, fresh tracks) for every robot without one.
+    fn restart_planners(&mut self) -> Result<(), RunError> {
+        let Some(session) = &self.planner_session else { return Ok(()) };
+        for (slot, (id, config)) in self.planners.iter_mut().zip(&self.planner_configs) {
+            if slot.is_none() {
+                let node = PlannerNode::spawn(session, &self.keys, id, config.clone())
+                    .map_err(|e| RunError::Setup(e.to_string()))?;
+                *slot = Some(node);
+            }
+        }
+        Ok(())
     }
 }
 
@@ -203,10 +262,8 @@ impl Drop for LocalRoles {
         for a in self.agents.drain(..) {
             let _ = a.join();
         }
-        for p in self.planners.drain(..) {
-            p.stop();
-        }
-        for s in self.sessions.drain(..) {
+        self.crash_planners();
+        for s in self.sessions.drain(..).chain(self.planner_session.take()) {
             let _ = s.close().wait();
         }
     }
@@ -230,6 +287,9 @@ struct SimRobot {
     time_to_goal_s: Option<f64>,
     missing_actuations: u64,
     recent_positions: VecDeque<[f64; 2]>,
+    mode: DriveMode,
+    ever_nominal: bool,
+    min_clearance_fallback_m: f64,
     state_pub: zenoh::pubsub::Publisher<'static>,
     goal_pub: zenoh::pubsub::Publisher<'static>,
 }
@@ -242,10 +302,13 @@ impl SimRobot {
         );
         dx.hypot(dy)
     }
-
     fn observe(&mut self, world: &World, t_s: f64) {
         let c = world.clearance(self.position, self.spec.radius_m);
         self.min_clearance_m = self.min_clearance_m.min(c);
+        // The mode of the tick that led here.
+        if self.mode == DriveMode::Fallback && self.ever_nominal {
+            self.min_clearance_fallback_m = self.min_clearance_fallback_m.min(c);
+        }
         if c < 0.0 {
             self.collision_ticks += 1;
         }
@@ -411,7 +474,7 @@ fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) ->
 /// Runs a scenario to its end and summarises it.
 pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunError> {
     let wall_start = Instant::now();
-    let (local, sim_args) = match options.roles {
+    let (mut local, sim_args) = match options.roles {
         Roles::InProcess => {
             let (roles, args) = LocalRoles::start(scenario, options)?;
             (Some(roles), args)
@@ -419,18 +482,24 @@ pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunErro
         Roles::SimOnly => (None, options.zenoh.clone()),
     };
     let session = open(&sim_args)?;
-    let result = simulate(&session, scenario, options, wall_start);
+    let result = simulate(&session, scenario, options, wall_start, local.as_mut());
     drop(local);
     let _ = session.close().wait();
     result
 }
-
 fn simulate(
     session: &zenoh::Session,
     scenario: &Scenario,
     options: &RunOptions,
     wall_start: Instant,
+    mut local: Option<&mut LocalRoles>,
 ) -> Result<Summary, RunError> {
+    let crashes: Vec<LinkFault> =
+        all_faults(scenario, options).into_iter().filter(|f| f.kind == FaultKind::PlannerCrash).collect();
+    if !crashes.is_empty() && local.is_none() {
+        tracing::warn!("planner_crash faults need the in-process roles; ignored with --sim-only");
+    }
+    let mut planner_down = false;
     let keys = &options.keys;
     let needed: Vec<(String, String)> = scenario
         .robots
@@ -489,7 +558,7 @@ fn simulate(
         robots.push(SimRobot {
             spec: spec.clone(),
             lidar,
-            rng: ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(i as u64)),
+            rng: ChaCha8Rng::seed_from_u64(robot_seed(seed, i)),
             position: spec.start,
             yaw_rad: spec.start_yaw_deg.to_radians(),
             velocity_base: Twist2::default(),
@@ -500,6 +569,9 @@ fn simulate(
             time_to_goal_s: None,
             missing_actuations: 0,
             recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
+            mode: DriveMode::Fallback,
+            ever_nominal: false,
+            min_clearance_fallback_m: f64::INFINITY,
             state_pub,
             goal_pub,
         });
@@ -544,6 +616,17 @@ fn simulate(
         let now_ns = clock.now_ns();
         let t_s = now_ns as f64 * 1e-9;
         world.set_time(t_s);
+        if let Some(roles) = local.as_deref_mut() {
+            let crashed = crashes.iter().any(|f| f.active(t_s));
+            if crashed && !planner_down {
+                tracing::info!(t_s, "planner crash");
+                roles.crash_planners();
+            } else if !crashed && planner_down {
+                tracing::info!(t_s, "planner restart");
+                roles.restart_planners()?;
+            }
+            planner_down = crashed;
+        }
         for r in robots.iter_mut() {
             r.observe(&world, t_s);
         }
@@ -617,6 +700,8 @@ fn simulate(
             };
             if act.tick == tick || (!lockstep && act.tick + 1 == tick) {
                 robots[i].set_velocity(act.velocity_base, now_ns);
+                robots[i].mode = act.mode;
+                robots[i].ever_nominal |= act.mode == DriveMode::Nominal;
                 modes[i] = act.mode;
                 answered[i] |= act.tick == tick;
             }
@@ -718,6 +803,17 @@ fn simulate(
             lockstep_timeouts: c.lockstep_timeouts,
             missing_actuations: r.missing_actuations,
             stuck: r.stuck(),
+            max_engage_delay_ms: c.max_engage_delay_ns as f64 / 1e6,
+            min_clearance_in_fallback_m: if r.min_clearance_fallback_m.is_finite() { r.min_clearance_fallback_m } else { 1e9 },
+            recoveries: c.recoveries,
+            end_mode: r.mode,
+            guard_vetoes: c.guard_vetoes,
+            impairment_dropped: c.impairment_dropped,
+            command_age_ms: status.as_ref().map_or(LatencyMs::default(), |s| LatencyMs {
+                p50: s.command_age_ms.p50,
+                p99: s.command_age_ms.p99,
+                max: s.command_age_ms.max,
+            }),
         });
     }
     for s in &summaries {
@@ -739,6 +835,29 @@ fn simulate(
                 "robot {}: min clearance {:.3} m is below the expected {:.3} m",
                 s.id, s.min_clearance_m, scenario.expect.min_clearance_m
             ));
+        }
+        // The invariant of the fallback: engagement within the budget plus one control tick.
+        let engage_limit_ms = scenario.link.budget_ms + dt_s * 1e3 + 1e-6;
+        if s.max_engage_delay_ms > engage_limit_ms {
+            failures.push(format!(
+                "robot {}: FALLBACK engaged {:.1} ms after the last fresh command's stamp, over budget + one tick ({engage_limit_ms:.1} ms)",
+                s.id, s.max_engage_delay_ms
+            ));
+        }
+        let e = &scenario.expect;
+        if e.min_fallback_engagements.is_some_and(|n| s.fallback_engagements < n) {
+            failures.push(format!("robot {}: {} FALLBACK engagements, expected at least {}", s.id, s.fallback_engagements, e.min_fallback_engagements.unwrap_or(0)));
+        }
+        if e.max_fallback_engagements.is_some_and(|n| s.fallback_engagements > n) {
+            failures.push(format!("robot {}: {} FALLBACK engagements (flapping), expected at most {}", s.id, s.fallback_engagements, e.max_fallback_engagements.unwrap_or(0)));
+        }
+        if e.min_fallback_time_s.is_some_and(|t| s.fallback_time_s < t) {
+            failures.push(format!("robot {}: {:.2} s in FALLBACK, expected at least {:.2} s", s.id, s.fallback_time_s, e.min_fallback_time_s.unwrap_or(0.0)));
+        }
+        if let Some(mode) = e.end_mode {
+            if s.end_mode != mode {
+                failures.push(format!("robot {}: ended in {:?}, expected {mode:?}", s.id, s.end_mode));
+            }
         }
         if let Some(expected) = scenario.expect.stuck {
             if s.stuck != expected {

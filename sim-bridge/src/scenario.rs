@@ -37,9 +37,67 @@ pub struct Scenario {
     /// Planner settings for every robot (robot limits come from the robot entries).
     #[serde(default)]
     pub planner: PlannerOverrides,
+    /// The link between each robot and its planner: budget, fallback, scripted faults.
+    #[serde(default)]
+    pub link: LinkSpec,
     /// What must hold.
     #[serde(default)]
     pub expect: Expect,
+}
+
+/// The guard's nominal in FALLBACK.
+pub use onboard::guard::GuardNominal;
+
+/// `[link]`: the latency budget, the fallback, and scripted faults (`[[link.faults]]`).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkSpec {
+    /// A command older than this (robot clock) hands the robot to its guard, ms.
+    #[serde(default = "default_budget", deserialize_with = "positive")]
+    pub budget_ms: f64,
+    /// Fresh commands for this long before NOMINAL returns, ms.
+    #[serde(default = "default_recovery", deserialize_with = "non_negative")]
+    pub recovery_ms: f64,
+    /// What the guard drives toward in FALLBACK: `stop`, `decay_last` or `goal`.
+    #[serde(default = "default_fallback")]
+    pub fallback: GuardNominal,
+    /// The guard also vets NOMINAL commands against the newest local scan.
+    #[serde(default = "yes")]
+    pub vet_nominal: bool,
+    /// Scripted faults, each `{ kind, start_s, duration_s, direction, ... }`.
+    #[serde(default)]
+    pub faults: Vec<onboard::link::LinkFault>,
+}
+
+impl Default for LinkSpec {
+    fn default() -> Self {
+        Self {
+            budget_ms: default_budget(),
+            recovery_ms: default_recovery(),
+            fallback: default_fallback(),
+            vet_nominal: true,
+            faults: Vec::new(),
+        }
+    }
+}
+
+fn default_budget() -> f64 {
+    250.0
+}
+fn default_recovery() -> f64 {
+    500.0
+}
+fn default_fallback() -> GuardNominal {
+    GuardNominal::Goal
+}
+
+fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(serde::de::Error::custom(format!("must be a number >= 0, got {v}")))
+    }
 }
 
 fn default_control_rate() -> f64 {
@@ -216,6 +274,18 @@ pub struct Expect {
     /// The run must end with every robot stuck short of its goal (a trap), if set.
     #[serde(default)]
     pub stuck: Option<bool>,
+    /// At least this many FALLBACK engagements per robot.
+    #[serde(default)]
+    pub min_fallback_engagements: Option<u64>,
+    /// At most this many FALLBACK engagements per robot (no flapping).
+    #[serde(default)]
+    pub max_fallback_engagements: Option<u64>,
+    /// The mode every robot must end in: `nominal` or `fallback`.
+    #[serde(default)]
+    pub end_mode: Option<protocol::DriveMode>,
+    /// Every robot spends at least this long in FALLBACK, s.
+    #[serde(default)]
+    pub min_fallback_time_s: Option<f64>,
 }
 
 impl Default for Expect {
@@ -225,6 +295,10 @@ impl Default for Expect {
             min_clearance_m: 0.0,
             max_collision_ticks: 0,
             stuck: None,
+            min_fallback_engagements: None,
+            max_fallback_engagements: None,
+            end_mode: None,
+            min_fallback_time_s: None,
         }
     }
 }
@@ -432,6 +506,11 @@ impl Scenario {
                     Some(format!("world.obstacles[{i}].{field}")),
                     format!("a {:?} obstacle needs `{field}`", o.shape).to_lowercase(),
                 ));
+            }
+        }
+        for (i, f) in self.link.faults.iter().enumerate() {
+            if let Err(message) = f.validate() {
+                return Err(malformed(path, text, at("[[link.faults]]", i), Some(format!("link.faults[{i}]")), message));
             }
         }
         for (i, r) in self.robots.iter().enumerate() {

@@ -75,6 +75,21 @@ pub struct RobotSummary {
     pub missing_actuations: u64,
     /// Short of its goal and moving less than 5 cm over the last 3 s (e.g. in a trap).
     pub stuck: bool,
+    /// Largest time from the sensor stamp of the last fresh command to FALLBACK, robot
+    /// clock, ms (at most the budget plus one control tick).
+    pub max_engage_delay_ms: f64,
+    /// Smallest clearance while the guard drove (1e9 if it never did), metres.
+    pub min_clearance_in_fallback_m: f64,
+    /// FALLBACK -> NOMINAL transitions.
+    pub recoveries: u64,
+    /// The mode at the end of the run.
+    pub end_mode: protocol::DriveMode,
+    /// Planner commands the guard changed in NOMINAL.
+    pub guard_vetoes: u64,
+    /// Messages the scripted link impairment dropped.
+    pub impairment_dropped: u64,
+    /// Age of the applied command (robot clock: now - echoed sensor stamp), ms.
+    pub command_age_ms: LatencyMs,
 }
 
 /// The whole run.
