@@ -39,7 +39,7 @@ fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()),
+                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error".into()),
         )
         .with_writer(std::io::stderr)
         .init();

@@ -16,8 +16,8 @@ use crate::link::{Impairment, LinkFault};
 pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
-    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, ModeTransition, RobotId, RobotStatus,
-    Topic, Twist2, VelocityCommand,
+    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, ModeTransition,
+    RobotId, RobotStatus, Topic, Twist2, VelocityCommand,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -132,7 +132,10 @@ impl Shared {
     fn on_arrival(&mut self, bytes: Vec<u8>) {
         if let Ok(c) = decode::<VelocityCommand>(&bytes, &self.decode_limits) {
             // Only an answer to a frame this agent really published counts.
-            if self.validator.is_published(c.answers_lidar_seq, c.answers_stamp_robot_ns) {
+            if self
+                .validator
+                .is_published(c.answers_lidar_seq, c.answers_stamp_robot_ns)
+            {
                 self.arrived_answer_seq = self.arrived_answer_seq.max(Some(c.answers_lidar_seq));
             }
         }
@@ -174,7 +177,9 @@ type SharedCell = Arc<(Mutex<Shared>, Condvar)>;
 
 fn lock(cell: &SharedCell) -> MutexGuard<'_, Shared> {
     // A panic elsewhere must not stop the robot's control loop: take the data as it is.
-    cell.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    cell.0
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// The onboard agent of one robot.
@@ -248,14 +253,16 @@ impl Agent {
         let (cell, robot, limits) = (shared.clone(), id.to_string(), config.decode_limits);
         let goal_sub = session
             .declare_subscriber(keys.key(id, Topic::Goal))
-            .callback(move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
-                Ok(g) if g.robot_id == robot => lock(&cell).goal = Some(g.goal_odom_m),
-                Ok(_) => lock(&cell).counters.rejected_wrong_robot += 1,
-                Err(e) => {
-                    lock(&cell).counters.rejected_decode += 1;
-                    tracing::warn!(error = %e, "goal rejected");
-                }
-            })
+            .callback(
+                move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
+                    Ok(g) if g.robot_id == robot => lock(&cell).goal = Some(g.goal_odom_m),
+                    Ok(_) => lock(&cell).counters.rejected_wrong_robot += 1,
+                    Err(e) => {
+                        lock(&cell).counters.rejected_decode += 1;
+                        tracing::warn!(error = %e, "goal rejected");
+                    }
+                },
+            )
             .wait()
             .map_err(zerr)?;
         let cell = shared.clone();
@@ -264,13 +271,20 @@ impl Agent {
             .declare_queryable(keys.key(id, Topic::AgentStats))
             .callback(move |query| {
                 let status = lock(&cell).status(&robot, 0);
-                if let Err(e) = query.reply(query.key_expr().clone(), encode(&status)).wait() {
+                if let Err(e) = query
+                    .reply(query.key_expr().clone(), encode(&status))
+                    .wait()
+                {
                     tracing::warn!(error = %e, "stats reply failed");
                 }
             })
             .wait()
             .map_err(zerr)?;
-        let token = session.liveliness().declare_token(keys.key(id, Topic::AliveAgent)).wait().map_err(zerr)?;
+        let token = session
+            .liveliness()
+            .declare_token(keys.key(id, Topic::AliveAgent))
+            .wait()
+            .map_err(zerr)?;
         Ok(Self {
             guard: config.guard.map(Guard::new),
             config,
@@ -313,7 +327,9 @@ impl Agent {
     }
 
     fn publish_lidar(&mut self, bytes: Vec<u8>, frame: (u64, u64)) -> Result<(), AgentError> {
-        lock(&self.shared).validator.note_published(frame.0, frame.1, Instant::now());
+        lock(&self.shared)
+            .validator
+            .note_published(frame.0, frame.1, Instant::now());
         self.lidar_pub.put(bytes).wait().map_err(zerr)
     }
 
@@ -352,7 +368,9 @@ impl Agent {
                 guard.update_scan(frame, &pose);
             }
             let tag = (frame.seq, frame.stamp_robot_ns);
-            let lidar_now = lock(&self.shared).impairment.send(now_ns, encode(frame), Some(tag));
+            let lidar_now = lock(&self.shared)
+                .impairment
+                .send(now_ns, encode(frame), Some(tag));
             if let Some(bytes) = lidar_now {
                 self.publish_lidar(bytes, tag)?;
                 newest_sent = newest_sent.max(Some(frame.seq));
@@ -370,7 +388,13 @@ impl Agent {
     /// Whether a planner subscribes to this robot's frames. The first time, in lock-step,
     /// wait (bounded) for one: a frame sent before it subscribed would only cost a timeout.
     fn planner_listening(&mut self) -> Result<bool, AgentError> {
-        if self.lidar_pub.matching_status().wait().map_err(zerr)?.matching() {
+        if self
+            .lidar_pub
+            .matching_status()
+            .wait()
+            .map_err(zerr)?
+            .matching()
+        {
             self.planner_seen = true;
             return Ok(true);
         }
@@ -379,7 +403,13 @@ impl Agent {
         }
         let deadline = Instant::now() + self.config.lockstep_wait;
         let listener = self.lidar_pub.matching_listener().wait().map_err(zerr)?;
-        if self.lidar_pub.matching_status().wait().map_err(zerr)?.matching() {
+        if self
+            .lidar_pub
+            .matching_status()
+            .wait()
+            .map_err(zerr)?
+            .matching()
+        {
             self.planner_seen = true;
             return Ok(true);
         }
@@ -398,10 +428,20 @@ impl Agent {
             }
         }
     }
-fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to: DriveMode, reason: String) {
+    fn transition_to(
+        shared: &mut Shared,
+        next_status_ns: &mut u64,
+        now_ns: u64,
+        to: DriveMode,
+        reason: String,
+    ) {
         tracing::info!(?to, %reason, "mode transition");
         shared.mode = to;
-        shared.last_transition = Some(ModeTransition { stamp_robot_ns: now_ns, to, reason });
+        shared.last_transition = Some(ModeTransition {
+            stamp_robot_ns: now_ns,
+            to,
+            reason,
+        });
         // Publish the transition right away with the status of this tick.
         *next_status_ns = now_ns;
     }
@@ -425,13 +465,27 @@ fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to:
         }
         match (shared.mode, &fresh) {
             (DriveMode::Nominal, None) => {
-                let last_stamp = shared.latest.as_ref().map_or(0, |c| c.answers_stamp_robot_ns);
+                let last_stamp = shared
+                    .latest
+                    .as_ref()
+                    .map_or(0, |c| c.answers_stamp_robot_ns);
                 let delay = now_ns.saturating_sub(last_stamp);
                 shared.counters.fallback_engagements += 1;
-                shared.counters.max_engage_delay_ns = shared.counters.max_engage_delay_ns.max(delay);
-                let reason = format!("no command younger than the {} ms budget (newest is {:.0} ms old)", budget / 1_000_000, delay as f64 / 1e6);
+                shared.counters.max_engage_delay_ns =
+                    shared.counters.max_engage_delay_ns.max(delay);
+                let reason = format!(
+                    "no command younger than the {} ms budget (newest is {:.0} ms old)",
+                    budget / 1_000_000,
+                    delay as f64 / 1e6
+                );
                 tracing::warn!(tick = tick.tick, %reason, "FALLBACK");
-                Self::transition_to(&mut shared, &mut self.next_status_ns, now_ns, DriveMode::Fallback, reason);
+                Self::transition_to(
+                    &mut shared,
+                    &mut self.next_status_ns,
+                    now_ns,
+                    DriveMode::Fallback,
+                    reason,
+                );
             }
             (DriveMode::Fallback, Some(_)) => {
                 let healthy_ns = now_ns.saturating_sub(self.healthy_since_ns.unwrap_or(now_ns));
@@ -441,7 +495,13 @@ fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to:
                     }
                     self.ever_nominal = true;
                     let reason = format!("commands fresh for {:.0} ms", healthy_ns as f64 / 1e6);
-                    Self::transition_to(&mut shared, &mut self.next_status_ns, now_ns, DriveMode::Nominal, reason);
+                    Self::transition_to(
+                        &mut shared,
+                        &mut self.next_status_ns,
+                        now_ns,
+                        DriveMode::Nominal,
+                        reason,
+                    );
                 }
             }
             _ => {}
@@ -455,7 +515,9 @@ fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to:
                     shared.counters.commands_applied += 1;
                 }
                 shared.counters.ticks_driven_by_planner += 1;
-                shared.command_age.push(now_ns.saturating_sub(command.answers_stamp_robot_ns) as f64 / 1e6);
+                shared
+                    .command_age
+                    .push(now_ns.saturating_sub(command.answers_stamp_robot_ns) as f64 / 1e6);
                 let mut velocity = command.velocity_base;
                 if let (true, Some(guard)) = (self.config.vet_nominal, self.guard.as_mut()) {
                     let out = guard.filter(&pose, &velocity);
@@ -465,7 +527,11 @@ fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to:
                     velocity = out.velocity_base;
                 }
                 self.last_good = Some((velocity, now_ns));
-                Actuation { velocity_base: velocity, mode: DriveMode::Nominal, answers_lidar_seq: Some(command.answers_lidar_seq) }
+                Actuation {
+                    velocity_base: velocity,
+                    mode: DriveMode::Nominal,
+                    answers_lidar_seq: Some(command.answers_lidar_seq),
+                }
             }
             _ => {
                 shared.counters.ticks_without_command += 1;
@@ -474,13 +540,19 @@ fn transition_to(shared: &mut Shared, next_status_ns: &mut u64, now_ns: u64, to:
                 }
                 let velocity = match self.guard.as_mut() {
                     Some(guard) => {
-                        let last = self.last_good.map(|(v, t)| (v, now_ns.saturating_sub(t) as f64 * 1e-9));
+                        let last = self
+                            .last_good
+                            .map(|(v, t)| (v, now_ns.saturating_sub(t) as f64 * 1e-9));
                         let nominal = guard.nominal(&pose, goal, last);
                         guard.filter(&pose, &nominal).velocity_base
                     }
                     None => Twist2::default(),
                 };
-                Actuation { velocity_base: velocity, mode: DriveMode::Fallback, answers_lidar_seq: None }
+                Actuation {
+                    velocity_base: velocity,
+                    mode: DriveMode::Fallback,
+                    answers_lidar_seq: None,
+                }
             }
         };
         if now_ns >= self.next_status_ns || tick.final_tick {

@@ -8,7 +8,10 @@
 
 use nalgebra::{Point2, Rotation3, Vector2, Vector3};
 use protocol::{LidarFrame, Pose2, Twist2};
-use safety::{CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint, KinematicBicycle, LookAhead, SafetyFilter};
+use safety::{
+    CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
+    KinematicBicycle, LookAhead, SafetyFilter,
+};
 use serde::{Deserialize, Serialize};
 
 /// The robot's kinematics as the guard needs them.
@@ -118,16 +121,28 @@ impl Guard {
     /// A guard with these settings.
     pub fn new(config: GuardConfig) -> Self {
         let (input_box, weights, hard) = match config.dynamics {
-            GuardDynamics::SingleIntegrator => {
-                (InputBox::symmetric(Vector2::from(config.max_speed_mps)), Vector2::new(1.0, 1.0), Vec::new())
-            }
+            GuardDynamics::SingleIntegrator => (
+                InputBox::symmetric(Vector2::from(config.max_speed_mps)),
+                Vector2::new(1.0, 1.0),
+                Vec::new(),
+            ),
             GuardDynamics::Unicycle | GuardDynamics::Bicycle { .. } => {
                 let bicycle = matches!(config.dynamics, GuardDynamics::Bicycle { .. });
-                let v_min = if bicycle { 0.0 } else { -config.max_speed_mps[0] };
+                let v_min = if bicycle {
+                    0.0
+                } else {
+                    -config.max_speed_mps[0]
+                };
                 let hard = match config.dynamics {
-                    GuardDynamics::Bicycle { wheelbase_m, max_steer_rad } => {
-                        KinematicBicycle { wheelbase_m, max_steer_rad }.steering_constraints().to_vec()
+                    GuardDynamics::Bicycle {
+                        wheelbase_m,
+                        max_steer_rad,
+                    } => KinematicBicycle {
+                        wheelbase_m,
+                        max_steer_rad,
                     }
+                    .steering_constraints()
+                    .to_vec(),
                     _ => Vec::new(),
                 };
                 (
@@ -135,13 +150,20 @@ impl Guard {
                         lower: Vector2::new(-config.max_omega_radps, v_min),
                         upper: Vector2::new(config.max_omega_radps, config.max_speed_mps[0]),
                     },
-                    LookAhead { distance_m: config.lookahead_m }.weights(),
+                    LookAhead {
+                        distance_m: config.lookahead_m,
+                    }
+                    .weights(),
                     hard,
                 )
             }
         };
-        let filter = SafetyFilter::new(FilterSettings::default().with_input_box(input_box).with_weights(weights))
-            .with_hard_constraints(hard);
+        let filter = SafetyFilter::new(
+            FilterSettings::default()
+                .with_input_box(input_box)
+                .with_weights(weights),
+        )
+        .with_hard_constraints(hard);
         Self {
             config,
             filter,
@@ -181,35 +203,68 @@ impl Guard {
         }
         let (s, c) = odom_from_base.yaw_rad.sin_cos();
         self.obstacles_odom.clear();
-        self.obstacles_odom.extend(self.nearest.iter().filter(|(d2, _)| d2.is_finite()).map(|(_, [x, y])| {
-            Point2::new(odom_from_base.x_m + c * x - s * y, odom_from_base.y_m + s * x + c * y)
-        }));
+        self.obstacles_odom
+            .extend(
+                self.nearest
+                    .iter()
+                    .filter(|(d2, _)| d2.is_finite())
+                    .map(|(_, [x, y])| {
+                        Point2::new(
+                            odom_from_base.x_m + c * x - s * y,
+                            odom_from_base.y_m + s * x + c * y,
+                        )
+                    }),
+            );
     }
 
     /// The guard's own nominal for `pose`, base frame.
-    pub fn nominal(&self, pose: &Pose2, goal: Option<[f64; 2]>, last: Option<(Twist2, f64)>) -> Twist2 {
+    pub fn nominal(
+        &self,
+        pose: &Pose2,
+        goal: Option<[f64; 2]>,
+        last: Option<(Twist2, f64)>,
+    ) -> Twist2 {
         match (self.config.nominal, goal, last) {
-            (GuardNominal::Stop, _, _) | (GuardNominal::Goal, None, _) | (GuardNominal::DecayLast, _, None) => Twist2::default(),
+            (GuardNominal::Stop, _, _)
+            | (GuardNominal::Goal, None, _)
+            | (GuardNominal::DecayLast, _, None) => Twist2::default(),
             (GuardNominal::DecayLast, _, Some((v, age_s))) => {
                 let k = (-age_s.max(0.0) / self.config.decay_s.max(1e-3)).exp();
-                Twist2 { vx_mps: v.vx_mps * k, vy_mps: v.vy_mps * k, omega_radps: v.omega_radps * k }
+                Twist2 {
+                    vx_mps: v.vx_mps * k,
+                    vy_mps: v.vy_mps * k,
+                    omega_radps: v.omega_radps * k,
+                }
             }
             (GuardNominal::Goal, Some(g), _) => {
                 let p = Point2::new(pose.x_m, pose.y_m);
                 let goal = Point2::from(g);
                 let speed = Vector2::from(self.config.max_speed_mps);
-                let clf = ClfNominal { gains: Vector2::repeat(self.config.clf_gain), max_speed_mps: speed };
+                let clf = ClfNominal {
+                    gains: Vector2::repeat(self.config.clf_gain),
+                    max_speed_mps: speed,
+                };
                 match self.config.dynamics {
                     GuardDynamics::SingleIntegrator => {
                         let u = clf.command(&p, &goal);
                         let (s, c) = pose.yaw_rad.sin_cos();
-                        Twist2 { vx_mps: c * u.x + s * u.y, vy_mps: -s * u.x + c * u.y, omega_radps: 0.0 }
+                        Twist2 {
+                            vx_mps: c * u.x + s * u.y,
+                            vy_mps: -s * u.x + c * u.y,
+                            omega_radps: 0.0,
+                        }
                     }
                     _ => {
-                        let la = LookAhead { distance_m: self.config.lookahead_m };
+                        let la = LookAhead {
+                            distance_m: self.config.lookahead_m,
+                        };
                         let q = la.point(&p, pose.yaw_rad);
                         let u = la.inputs_for(pose.yaw_rad, &clf.command(&q, &goal));
-                        Twist2 { vx_mps: u.y, vy_mps: 0.0, omega_radps: u.x }
+                        Twist2 {
+                            vx_mps: u.y,
+                            vy_mps: 0.0,
+                            omega_radps: u.x,
+                        }
                     }
                 }
             }
@@ -226,16 +281,34 @@ impl Guard {
         let u_nom = match self.config.dynamics {
             GuardDynamics::SingleIntegrator => {
                 for o in &self.obstacles_odom {
-                    let b = CircleBarrier { centre_odom: *o, radius_m: keep_out };
-                    self.constraints.push(b.single_integrator_constraint(&p, self.config.alpha));
+                    let b = CircleBarrier {
+                        centre_odom: *o,
+                        radius_m: keep_out,
+                    };
+                    self.constraints
+                        .push(b.single_integrator_constraint(&p, self.config.alpha));
                 }
-                Vector2::new(c * nominal.vx_mps - s * nominal.vy_mps, s * nominal.vx_mps + c * nominal.vy_mps)
+                Vector2::new(
+                    c * nominal.vx_mps - s * nominal.vy_mps,
+                    s * nominal.vx_mps + c * nominal.vy_mps,
+                )
             }
             _ => {
-                let la = LookAhead { distance_m: self.config.lookahead_m };
+                let la = LookAhead {
+                    distance_m: self.config.lookahead_m,
+                };
                 for o in &self.obstacles_odom {
-                    let b = CircleBarrier { centre_odom: *o, radius_m: keep_out + la.distance_m };
-                    self.constraints.push(la.constraint(&b, &p, theta, &Vector2::zeros(), self.config.alpha));
+                    let b = CircleBarrier {
+                        centre_odom: *o,
+                        radius_m: keep_out + la.distance_m,
+                    };
+                    self.constraints.push(la.constraint(
+                        &b,
+                        &p,
+                        theta,
+                        &Vector2::zeros(),
+                        self.config.alpha,
+                    ));
                 }
                 Vector2::new(nominal.omega_radps, nominal.vx_mps)
             }
@@ -248,12 +321,25 @@ impl Guard {
                 let (vx, vy) = (c * u.x + s * u.y, -s * u.x + c * u.y);
                 let [lx, ly] = self.config.max_speed_mps;
                 // Scaling toward zero keeps every constraint with h >= 0.
-                let k = (lx / vx.abs().max(1e-12)).min(ly / vy.abs().max(1e-12)).min(1.0);
-                Twist2 { vx_mps: vx * k, vy_mps: vy * k, omega_radps: 0.0 }
+                let k = (lx / vx.abs().max(1e-12))
+                    .min(ly / vy.abs().max(1e-12))
+                    .min(1.0);
+                Twist2 {
+                    vx_mps: vx * k,
+                    vy_mps: vy * k,
+                    omega_radps: 0.0,
+                }
             }
-            _ => Twist2 { vx_mps: u.y, vy_mps: 0.0, omega_radps: u.x },
+            _ => Twist2 {
+                vx_mps: u.y,
+                vy_mps: 0.0,
+                omega_radps: u.x,
+            },
         };
-        GuardOutput { velocity_base, changed }
+        GuardOutput {
+            velocity_base,
+            changed,
+        }
     }
 }
 
@@ -276,7 +362,10 @@ mod tests {
             robot_id: "g1".into(),
             seq: 1,
             stamp_robot_ns: 0,
-            base_from_lidar: Pose3 { translation_m: [0.0, 0.0, 1.2], rpy_rad: [0.0; 3] },
+            base_from_lidar: Pose3 {
+                translation_m: [0.0, 0.0, 1.2],
+                rpy_rad: [0.0; 3],
+            },
             points_lidar_m: points,
         }
     }
@@ -293,11 +382,25 @@ mod tests {
 
     #[test]
     fn guard_brakes_before_a_wall_in_closed_loop() {
-        let mut g = Guard::new(GuardConfig { nominal: GuardNominal::Stop, ..GuardConfig::default() });
+        let mut g = Guard::new(GuardConfig {
+            nominal: GuardNominal::Stop,
+            ..GuardConfig::default()
+        });
         g.update_scan(&wall_frame(1.0), &Pose2::default());
         let mut x = 0.0;
         for _ in 0..500 {
-            let out = g.filter(&Pose2 { x_m: x, y_m: 0.0, yaw_rad: 0.0 }, &Twist2 { vx_mps: 0.5, vy_mps: 0.0, omega_radps: 0.0 });
+            let out = g.filter(
+                &Pose2 {
+                    x_m: x,
+                    y_m: 0.0,
+                    yaw_rad: 0.0,
+                },
+                &Twist2 {
+                    vx_mps: 0.5,
+                    vy_mps: 0.0,
+                    omega_radps: 0.0,
+                },
+            );
             x += out.velocity_base.vx_mps * 0.02;
         }
         // Footprint 0.25 + margin 0.03 from the wall at 1.0.
@@ -310,8 +413,22 @@ mod tests {
         let pose = Pose2::default();
         assert!(g.nominal(&pose, Some([1.0, 0.0]), None).vx_mps > 0.0);
         assert_eq!(g.nominal(&pose, None, None), Twist2::default());
-        let g = Guard::new(GuardConfig { nominal: GuardNominal::DecayLast, ..GuardConfig::default() });
-        let v = g.nominal(&pose, None, Some((Twist2 { vx_mps: 0.4, vy_mps: 0.0, omega_radps: 0.0 }, 0.5)));
+        let g = Guard::new(GuardConfig {
+            nominal: GuardNominal::DecayLast,
+            ..GuardConfig::default()
+        });
+        let v = g.nominal(
+            &pose,
+            None,
+            Some((
+                Twist2 {
+                    vx_mps: 0.4,
+                    vy_mps: 0.0,
+                    omega_radps: 0.0,
+                },
+                0.5,
+            )),
+        );
         assert!((v.vx_mps - 0.4 * (-1.0f64).exp()).abs() < 1e-12);
     }
 }

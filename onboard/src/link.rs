@@ -83,7 +83,10 @@ impl LinkFault {
     }
 
     fn applies(&self, up: bool) -> bool {
-        matches!((self.direction, up), (Direction::Both, _) | (Direction::Up, true) | (Direction::Down, false))
+        matches!(
+            (self.direction, up),
+            (Direction::Both, _) | (Direction::Up, true) | (Direction::Down, false)
+        )
     }
 
     /// Checks ranges; names the field at fault.
@@ -94,13 +97,17 @@ impl LinkFault {
         }
         match self.kind {
             FaultKind::Delay { delay_ms } if !ok(delay_ms) => Err("delay_ms must be >= 0".into()),
-            FaultKind::Jitter { min_ms, max_ms } | FaultKind::Loss { min_ms, max_ms, .. } if !(ok(min_ms) && ok(max_ms) && min_ms <= max_ms) => {
+            FaultKind::Jitter { min_ms, max_ms } | FaultKind::Loss { min_ms, max_ms, .. }
+                if !(ok(min_ms) && ok(max_ms) && min_ms <= max_ms) =>
+            {
                 Err("need 0 <= min_ms <= max_ms".into())
             }
             FaultKind::Loss { probability, .. } if !(0.0..=1.0).contains(&probability) => {
                 Err("probability must be in [0, 1]".into())
             }
-            FaultKind::DelayRamp { from_ms, to_ms } if !(ok(from_ms) && ok(to_ms)) => Err("ramp delays must be >= 0".into()),
+            FaultKind::DelayRamp { from_ms, to_ms } if !(ok(from_ms) && ok(to_ms)) => {
+                Err("ramp delays must be >= 0".into())
+            }
             _ => Ok(()),
         }
     }
@@ -109,7 +116,8 @@ impl LinkFault {
     /// `delay@0+30:400`, `jitter@2+10:150-350`, `loss@0+20:0.3:5-80`, `ramp@4+6:0-500/down`,
     /// `crash@6+2`.
     pub fn parse(text: &str) -> Result<Self, String> {
-        let err = || format!("bad fault {text:?}: expected KIND@START+DURATION[:ARGS][/up|down|both]");
+        let err =
+            || format!("bad fault {text:?}: expected KIND@START+DURATION[:ARGS][/up|down|both]");
         let (body, direction) = match text.rsplit_once('/') {
             Some((b, "up")) => (b, Direction::Up),
             Some((b, "down")) => (b, Direction::Down),
@@ -132,7 +140,9 @@ impl LinkFault {
         let kind = match kind {
             "outage" => FaultKind::Outage,
             "crash" => FaultKind::PlannerCrash,
-            "delay" => FaultKind::Delay { delay_ms: num(parts.next().ok_or_else(err)?)? },
+            "delay" => FaultKind::Delay {
+                delay_ms: num(parts.next().ok_or_else(err)?)?,
+            },
             "jitter" => {
                 let (min_ms, max_ms) = range(parts.next())?;
                 FaultKind::Jitter { min_ms, max_ms }
@@ -143,7 +153,11 @@ impl LinkFault {
                     Some(r) => range(Some(r))?,
                     None => (0.0, 0.0),
                 };
-                FaultKind::Loss { probability, min_ms, max_ms }
+                FaultKind::Loss {
+                    probability,
+                    min_ms,
+                    max_ms,
+                }
             }
             "ramp" => {
                 let (from_ms, to_ms) = range(parts.next())?;
@@ -151,8 +165,15 @@ impl LinkFault {
             }
             _ => return Err(err()),
         };
-        let fault = LinkFault { kind, start_s: num(start)?, duration_s: num(duration)?, direction };
-        fault.validate().map_err(|e| format!("bad fault {text:?}: {e}"))?;
+        let fault = LinkFault {
+            kind,
+            start_s: num(start)?,
+            duration_s: num(duration)?,
+            direction,
+        };
+        fault
+            .validate()
+            .map_err(|e| format!("bad fault {text:?}: {e}"))?;
         Ok(fault)
     }
 }
@@ -166,12 +187,15 @@ pub enum Verdict {
     Drop,
 }
 
+/// A lidar frame's (sequence number, robot-clock stamp), kept with its held bytes.
+pub type FrameTag = Option<(u64, u64)>;
+
 /// The seeded impairment of one robot's link, with the messages it holds.
 #[derive(Debug)]
 pub struct Impairment {
     faults: Vec<LinkFault>,
     rng: ChaCha8Rng,
-    held_up: VecDeque<(u64, Vec<u8>, Option<(u64, u64)>)>,
+    held_up: VecDeque<(u64, Vec<u8>, FrameTag)>,
     held_down: VecDeque<(u64, Vec<u8>)>,
     /// Messages dropped so far.
     pub dropped: u64,
@@ -180,32 +204,54 @@ pub struct Impairment {
 impl Impairment {
     /// An impairment following `faults`, drawing from `seed`.
     pub fn new(faults: Vec<LinkFault>, seed: u64) -> Self {
-        Self { faults, rng: ChaCha8Rng::seed_from_u64(seed), held_up: VecDeque::new(), held_down: VecDeque::new(), dropped: 0 }
+        Self {
+            faults,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            held_up: VecDeque::new(),
+            held_down: VecDeque::new(),
+            dropped: 0,
+        }
     }
 
     /// Whether any fault is scripted.
     pub fn is_empty(&self) -> bool {
-        self.faults.iter().all(|f| f.kind == FaultKind::PlannerCrash)
+        self.faults
+            .iter()
+            .all(|f| f.kind == FaultKind::PlannerCrash)
     }
 
     /// The fate of a message sent at `now_ns` in direction `up`.
     pub fn judge(&mut self, now_ns: u64, up: bool) -> Verdict {
         let t_s = now_ns as f64 * 1e-9;
         let mut delay_ms: f64 = 0.0;
-        for f in self.faults.iter().filter(|f| f.applies(up) && f.active(t_s)) {
+        for f in self
+            .faults
+            .iter()
+            .filter(|f| f.applies(up) && f.active(t_s))
+        {
             match f.kind {
                 FaultKind::Outage => return Verdict::Drop,
                 FaultKind::PlannerCrash => {}
                 FaultKind::Delay { delay_ms: d } => delay_ms = delay_ms.max(d),
-                FaultKind::Jitter { min_ms, max_ms } => delay_ms = delay_ms.max(self.rng.random_range(min_ms..=max_ms)),
-                FaultKind::Loss { probability, min_ms, max_ms } => {
+                FaultKind::Jitter { min_ms, max_ms } => {
+                    delay_ms = delay_ms.max(self.rng.random_range(min_ms..=max_ms))
+                }
+                FaultKind::Loss {
+                    probability,
+                    min_ms,
+                    max_ms,
+                } => {
                     if self.rng.random_bool(probability) {
                         return Verdict::Drop;
                     }
                     delay_ms = delay_ms.max(self.rng.random_range(min_ms..=max_ms));
                 }
                 FaultKind::DelayRamp { from_ms, to_ms } => {
-                    let f_t = if f.duration_s > 0.0 { (t_s - f.start_s) / f.duration_s } else { 1.0 };
+                    let f_t = if f.duration_s > 0.0 {
+                        (t_s - f.start_s) / f.duration_s
+                    } else {
+                        1.0
+                    };
                     delay_ms = delay_ms.max(from_ms + f_t * (to_ms - from_ms));
                 }
             }
@@ -215,7 +261,12 @@ impl Impairment {
 
     /// Offers an outgoing message (`frame` is a lidar frame's (seq, stamp), kept with it);
     /// returns it back at once when it may go now, else holds (or drops) it.
-    pub fn send(&mut self, now_ns: u64, bytes: Vec<u8>, frame: Option<(u64, u64)>) -> Option<Vec<u8>> {
+    pub fn send(
+        &mut self,
+        now_ns: u64,
+        bytes: Vec<u8>,
+        frame: Option<(u64, u64)>,
+    ) -> Option<Vec<u8>> {
         match self.judge(now_ns, true) {
             Verdict::Drop => {
                 self.dropped += 1;
@@ -230,7 +281,7 @@ impl Impairment {
     }
 
     /// Held outgoing messages due at `now_ns`, in order.
-    pub fn due_up(&mut self, now_ns: u64) -> Vec<(Vec<u8>, Option<(u64, u64)>)> {
+    pub fn due_up(&mut self, now_ns: u64) -> Vec<(Vec<u8>, FrameTag)> {
         let mut out = Vec::new();
         // Keep FIFO order, as a real link does: a message waits for those before it.
         while self.held_up.front().is_some_and(|(t, _, _)| *t <= now_ns) {
@@ -279,11 +330,32 @@ mod tests {
     fn parses_the_command_line_form() {
         assert_eq!(
             LinkFault::parse("outage@5+3").unwrap(),
-            LinkFault { kind: FaultKind::Outage, start_s: 5.0, duration_s: 3.0, direction: Direction::Both }
+            LinkFault {
+                kind: FaultKind::Outage,
+                start_s: 5.0,
+                duration_s: 3.0,
+                direction: Direction::Both
+            }
         );
-        assert_eq!(LinkFault::parse("delay@0+30:400/down").unwrap().kind, FaultKind::Delay { delay_ms: 400.0 });
-        assert_eq!(LinkFault::parse("loss@0+20:0.3:5-80").unwrap().kind, FaultKind::Loss { probability: 0.3, min_ms: 5.0, max_ms: 80.0 });
-        assert_eq!(LinkFault::parse("ramp@4+6:0-500").unwrap().kind, FaultKind::DelayRamp { from_ms: 0.0, to_ms: 500.0 });
+        assert_eq!(
+            LinkFault::parse("delay@0+30:400/down").unwrap().kind,
+            FaultKind::Delay { delay_ms: 400.0 }
+        );
+        assert_eq!(
+            LinkFault::parse("loss@0+20:0.3:5-80").unwrap().kind,
+            FaultKind::Loss {
+                probability: 0.3,
+                min_ms: 5.0,
+                max_ms: 80.0
+            }
+        );
+        assert_eq!(
+            LinkFault::parse("ramp@4+6:0-500").unwrap().kind,
+            FaultKind::DelayRamp {
+                from_ms: 0.0,
+                to_ms: 500.0
+            }
+        );
         assert!(LinkFault::parse("loss@0+20:1.5").is_err());
         assert!(LinkFault::parse("flood@0+1").is_err());
         assert!(LinkFault::parse("jitter@1+2:300-100").is_err());
@@ -292,8 +364,18 @@ mod tests {
     #[test]
     fn outage_drops_delay_holds_in_order() {
         let faults = vec![
-            LinkFault { kind: FaultKind::Outage, start_s: 1.0, duration_s: 1.0, direction: Direction::Both },
-            LinkFault { kind: FaultKind::Delay { delay_ms: 100.0 }, start_s: 3.0, duration_s: 1.0, direction: Direction::Down },
+            LinkFault {
+                kind: FaultKind::Outage,
+                start_s: 1.0,
+                duration_s: 1.0,
+                direction: Direction::Both,
+            },
+            LinkFault {
+                kind: FaultKind::Delay { delay_ms: 100.0 },
+                start_s: 3.0,
+                duration_s: 1.0,
+                direction: Direction::Down,
+            },
         ];
         let mut imp = Impairment::new(faults, 1);
         assert_eq!(imp.send(500 * MS, vec![1], Some((1, 0))), Some(vec![1]));
@@ -310,10 +392,21 @@ mod tests {
 
     #[test]
     fn loss_is_seeded_and_near_its_rate() {
-        let fault = LinkFault { kind: FaultKind::Loss { probability: 0.3, min_ms: 0.0, max_ms: 0.0 }, start_s: 0.0, duration_s: 100.0, direction: Direction::Both };
+        let fault = LinkFault {
+            kind: FaultKind::Loss {
+                probability: 0.3,
+                min_ms: 0.0,
+                max_ms: 0.0,
+            },
+            start_s: 0.0,
+            duration_s: 100.0,
+            direction: Direction::Both,
+        };
         let run = |seed| {
             let mut imp = Impairment::new(vec![fault], seed);
-            (0..10_000).map(|i| imp.judge(i * MS, true) == Verdict::Drop).collect::<Vec<_>>()
+            (0..10_000)
+                .map(|i| imp.judge(i * MS, true) == Verdict::Drop)
+                .collect::<Vec<_>>()
         };
         let a = run(7);
         assert_eq!(a, run(7));

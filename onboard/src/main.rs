@@ -95,7 +95,7 @@ fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()),
+                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error".into()),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -108,13 +108,22 @@ fn main() -> anyhow::Result<()> {
     let dynamics = match a.dynamics {
         Kinematics::SingleIntegrator => GuardDynamics::SingleIntegrator,
         Kinematics::Unicycle => GuardDynamics::Unicycle,
-        Kinematics::Bicycle => {
-            GuardDynamics::Bicycle { wheelbase_m: a.wheelbase_m, max_steer_rad: a.max_steer_deg.to_radians() }
-        }
+        Kinematics::Bicycle => GuardDynamics::Bicycle {
+            wheelbase_m: a.wheelbase_m,
+            max_steer_rad: a.max_steer_deg.to_radians(),
+        },
     };
     config.limits = match a.dynamics {
-        Kinematics::SingleIntegrator => VelocityLimits { vx_mps: a.max_vx, vy_mps: a.max_vy, omega_radps: 0.0 },
-        _ => VelocityLimits { vx_mps: a.max_vx, vy_mps: 0.0, omega_radps: a.max_omega },
+        Kinematics::SingleIntegrator => VelocityLimits {
+            vx_mps: a.max_vx,
+            vy_mps: a.max_vy,
+            omega_radps: 0.0,
+        },
+        _ => VelocityLimits {
+            vx_mps: a.max_vx,
+            vy_mps: 0.0,
+            omega_radps: a.max_omega,
+        },
     };
     config.latency_budget_ns = a.budget_ms * 1_000_000;
     config.recovery_ns = a.recovery_ms * 1_000_000;

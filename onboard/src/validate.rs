@@ -118,7 +118,9 @@ impl CommandValidator {
 
     /// Whether `(seq, stamp)` names a lidar frame this agent published.
     pub fn is_published(&self, seq: u64, stamp_robot_ns: u64) -> bool {
-        self.published.iter().any(|f| f.seq == seq && f.stamp_robot_ns == stamp_robot_ns)
+        self.published
+            .iter()
+            .any(|f| f.seq == seq && f.stamp_robot_ns == stamp_robot_ns)
     }
 
     /// Validates raw bytes received on the command key.

@@ -58,11 +58,22 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error".into()),
+                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error".into()),
         )
         .with_writer(std::io::stderr)
         .init();
-let Command::Run { scenario, json, realtime, sim_only, seed, prefix, trace, fault, peer_wait_s, zenoh } = Cli::parse().command;
+    let Command::Run {
+        scenario,
+        json,
+        realtime,
+        sim_only,
+        seed,
+        prefix,
+        trace,
+        fault,
+        peer_wait_s,
+        zenoh,
+    } = Cli::parse().command;
     let scenario = match Scenario::from_file(&scenario) {
         Ok(s) => s,
         Err(e) => {

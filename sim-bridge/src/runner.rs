@@ -113,7 +113,13 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
 }
 
 /// The agent configuration for one robot of a scenario: limits, budget, guard, faults.
-pub fn agent_config_for(keys: &KeyScheme, scenario: &Scenario, robot: &RobotSpec, faults: &[LinkFault], seed: u64) -> AgentConfig {
+pub fn agent_config_for(
+    keys: &KeyScheme,
+    scenario: &Scenario,
+    robot: &RobotSpec,
+    faults: &[LinkFault],
+    seed: u64,
+) -> AgentConfig {
     let mut c = AgentConfig::new(robot.id.clone());
     c.keys = keys.clone();
     c.limits = match robot.dynamics {
@@ -132,7 +138,11 @@ pub fn agent_config_for(keys: &KeyScheme, scenario: &Scenario, robot: &RobotSpec
     c.latency_budget_ns = (link.budget_ms * 1e6).round() as u64;
     c.recovery_ns = (link.recovery_ms * 1e6).round() as u64;
     c.vet_nominal = link.vet_nominal;
-    c.link_faults = faults.iter().filter(|f| f.kind != FaultKind::PlannerCrash).copied().collect();
+    c.link_faults = faults
+        .iter()
+        .filter(|f| f.kind != FaultKind::PlannerCrash)
+        .copied()
+        .collect();
     c.fault_seed = seed;
     c.guard = Some(GuardConfig {
         dynamics: match robot.dynamics {
@@ -150,7 +160,11 @@ pub fn agent_config_for(keys: &KeyScheme, scenario: &Scenario, robot: &RobotSpec
         alpha: scenario.planner.controller.alpha,
         nominal: link.fallback,
         // A car's lidar sits low: its floor is far below the band anyway, obstacles are low.
-        z_min_m: if robot.lidar == LidarPreset::Car { 0.05 } else { 0.15 },
+        z_min_m: if robot.lidar == LidarPreset::Car {
+            0.05
+        } else {
+            0.15
+        },
         ..GuardConfig::default()
     });
     c
@@ -176,7 +190,13 @@ struct LocalRoles {
 
 /// All faults of a run: the scenario's, then the command line's.
 fn all_faults(scenario: &Scenario, options: &RunOptions) -> Vec<LinkFault> {
-    scenario.link.faults.iter().chain(&options.faults).copied().collect()
+    scenario
+        .link
+        .faults
+        .iter()
+        .chain(&options.faults)
+        .copied()
+        .collect()
 }
 
 fn robot_seed(seed: u64, index: usize) -> u64 {
@@ -205,10 +225,17 @@ impl LocalRoles {
         let seed = options.seed.unwrap_or(scenario.seed);
         for (i, (robot, ep)) in scenario.robots.iter().zip(&agent_eps).enumerate() {
             let session = open(&ZenohArgs::endpoints(std::slice::from_ref(ep), &[]))?;
-            let config = agent_config_for(&options.keys, scenario, robot, &faults, robot_seed(seed, i) ^ 0x5eed);
-            let mut link =
-                ZenohHwLink::new(&session, &options.keys, &robot.id).map_err(|e| RunError::Setup(e.to_string()))?;
-            let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
+            let config = agent_config_for(
+                &options.keys,
+                scenario,
+                robot,
+                &faults,
+                robot_seed(seed, i) ^ 0x5eed,
+            );
+            let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
+                .map_err(|e| RunError::Setup(e.to_string()))?;
+            let mut agent =
+                Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
             let stop = stop.clone();
             let handle = std::thread::Builder::new()
                 .name(format!("agent-{}", robot.id))
@@ -221,10 +248,14 @@ impl LocalRoles {
             roles.agents.push(handle);
             roles.sessions.push(session);
         }
-        roles.planner_session =
-            Some(open(&ZenohArgs::endpoints(std::slice::from_ref(&planner_ep), &agent_eps))?);
+        roles.planner_session = Some(open(&ZenohArgs::endpoints(
+            std::slice::from_ref(&planner_ep),
+            &agent_eps,
+        ))?);
         for robot in &scenario.robots {
-            roles.planner_configs.push((robot.id.clone(), planner_config_for(scenario, robot)));
+            roles
+                .planner_configs
+                .push((robot.id.clone(), planner_config_for(scenario, robot)));
             roles.planners.push(None);
         }
         roles.restart_planners()?;
@@ -244,7 +275,9 @@ impl LocalRoles {
 
     /// A new planner (new session ids, fresh tracks) for every robot without one.
     fn restart_planners(&mut self) -> Result<(), RunError> {
-        let Some(session) = &self.planner_session else { return Ok(()) };
+        let Some(session) = &self.planner_session else {
+            return Ok(());
+        };
         for (slot, (id, config)) in self.planners.iter_mut().zip(&self.planner_configs) {
             if slot.is_none() {
                 let node = PlannerNode::spawn(session, &self.keys, id, config.clone())
@@ -494,8 +527,10 @@ fn simulate(
     wall_start: Instant,
     mut local: Option<&mut LocalRoles>,
 ) -> Result<Summary, RunError> {
-    let crashes: Vec<LinkFault> =
-        all_faults(scenario, options).into_iter().filter(|f| f.kind == FaultKind::PlannerCrash).collect();
+    let crashes: Vec<LinkFault> = all_faults(scenario, options)
+        .into_iter()
+        .filter(|f| f.kind == FaultKind::PlannerCrash)
+        .collect();
     if !crashes.is_empty() && local.is_none() {
         tracing::warn!("planner_crash faults need the in-process roles; ignored with --sim-only");
     }
@@ -804,7 +839,11 @@ fn simulate(
             missing_actuations: r.missing_actuations,
             stuck: r.stuck(),
             max_engage_delay_ms: c.max_engage_delay_ns as f64 / 1e6,
-            min_clearance_in_fallback_m: if r.min_clearance_fallback_m.is_finite() { r.min_clearance_fallback_m } else { 1e9 },
+            min_clearance_in_fallback_m: if r.min_clearance_fallback_m.is_finite() {
+                r.min_clearance_fallback_m
+            } else {
+                1e9
+            },
             recoveries: c.recoveries,
             end_mode: r.mode,
             guard_vetoes: c.guard_vetoes,
@@ -845,18 +884,40 @@ fn simulate(
             ));
         }
         let e = &scenario.expect;
-        if e.min_fallback_engagements.is_some_and(|n| s.fallback_engagements < n) {
-            failures.push(format!("robot {}: {} FALLBACK engagements, expected at least {}", s.id, s.fallback_engagements, e.min_fallback_engagements.unwrap_or(0)));
+        if e.min_fallback_engagements
+            .is_some_and(|n| s.fallback_engagements < n)
+        {
+            failures.push(format!(
+                "robot {}: {} FALLBACK engagements, expected at least {}",
+                s.id,
+                s.fallback_engagements,
+                e.min_fallback_engagements.unwrap_or(0)
+            ));
         }
-        if e.max_fallback_engagements.is_some_and(|n| s.fallback_engagements > n) {
-            failures.push(format!("robot {}: {} FALLBACK engagements (flapping), expected at most {}", s.id, s.fallback_engagements, e.max_fallback_engagements.unwrap_or(0)));
+        if e.max_fallback_engagements
+            .is_some_and(|n| s.fallback_engagements > n)
+        {
+            failures.push(format!(
+                "robot {}: {} FALLBACK engagements (flapping), expected at most {}",
+                s.id,
+                s.fallback_engagements,
+                e.max_fallback_engagements.unwrap_or(0)
+            ));
         }
         if e.min_fallback_time_s.is_some_and(|t| s.fallback_time_s < t) {
-            failures.push(format!("robot {}: {:.2} s in FALLBACK, expected at least {:.2} s", s.id, s.fallback_time_s, e.min_fallback_time_s.unwrap_or(0.0)));
+            failures.push(format!(
+                "robot {}: {:.2} s in FALLBACK, expected at least {:.2} s",
+                s.id,
+                s.fallback_time_s,
+                e.min_fallback_time_s.unwrap_or(0.0)
+            ));
         }
         if let Some(mode) = e.end_mode {
             if s.end_mode != mode {
-                failures.push(format!("robot {}: ended in {:?}, expected {mode:?}", s.id, s.end_mode));
+                failures.push(format!(
+                    "robot {}: ended in {:?}, expected {mode:?}",
+                    s.id, s.end_mode
+                ));
             }
         }
         if let Some(expected) = scenario.expect.stuck {

@@ -96,7 +96,9 @@ fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     if v.is_finite() && v >= 0.0 {
         Ok(v)
     } else {
-        Err(serde::de::Error::custom(format!("must be a number >= 0, got {v}")))
+        Err(serde::de::Error::custom(format!(
+            "must be a number >= 0, got {v}"
+        )))
     }
 }
 
@@ -510,7 +512,13 @@ impl Scenario {
         }
         for (i, f) in self.link.faults.iter().enumerate() {
             if let Err(message) = f.validate() {
-                return Err(malformed(path, text, at("[[link.faults]]", i), Some(format!("link.faults[{i}]")), message));
+                return Err(malformed(
+                    path,
+                    text,
+                    at("[[link.faults]]", i),
+                    Some(format!("link.faults[{i}]")),
+                    message,
+                ));
             }
         }
         for (i, r) in self.robots.iter().enumerate() {

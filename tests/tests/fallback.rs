@@ -12,20 +12,32 @@ use tests::{scenario_path, within};
 use zenoh::Wait;
 
 fn run_with(scenario: Scenario, options: RunOptions) -> Summary {
-    within(Duration::from_secs(180), move || run(&scenario, &options).expect("run completes"))
+    within(Duration::from_secs(180), move || {
+        run(&scenario, &options).expect("run completes")
+    })
 }
 
 fn assert_invariants(s: &Summary, budget_ms: f64, context: &str) {
     for r in &s.robots {
         assert_eq!(r.collision_ticks, 0, "{context}: {}", s.human());
         assert!(r.min_clearance_m >= 0.0, "{context}: {}", s.human());
-        assert!(r.max_engage_delay_ms <= budget_ms + 20.0 + 1e-6, "{context}: engaged after {} ms", r.max_engage_delay_ms);
+        assert!(
+            r.max_engage_delay_ms <= budget_ms + 20.0 + 1e-6,
+            "{context}: engaged after {} ms",
+            r.max_engage_delay_ms
+        );
     }
 }
 
 #[test]
 fn every_link_scenario_passes() {
-    for name in ["outage_during_approach", "delay_over_budget", "jitter_at_budget", "lossy_wifi", "planner_crash"] {
+    for name in [
+        "outage_during_approach",
+        "delay_over_budget",
+        "jitter_at_budget",
+        "lossy_wifi",
+        "planner_crash",
+    ] {
         let scenario = Scenario::from_file(&scenario_path(&format!("link/{name}.toml"))).unwrap();
         let budget = scenario.link.budget_ms;
         let s = run_with(scenario, RunOptions::default());
@@ -34,10 +46,19 @@ fn every_link_scenario_passes() {
         let r = &s.robots[0];
         match name {
             "outage_during_approach" | "planner_crash" => {
-                assert!(r.fallback_engagements >= 1 && r.recoveries >= 1, "{name}: {}", s.human());
-                assert!(r.min_clearance_in_fallback_m >= 0.0 && r.min_clearance_in_fallback_m < 1e9, "{name}");
+                assert!(
+                    r.fallback_engagements >= 1 && r.recoveries >= 1,
+                    "{name}: {}",
+                    s.human()
+                );
+                assert!(
+                    r.min_clearance_in_fallback_m >= 0.0 && r.min_clearance_in_fallback_m < 1e9,
+                    "{name}"
+                );
             }
-            "delay_over_budget" => assert_eq!(r.ticks_driven_by_planner, 0, "never NOMINAL: {}", s.human()),
+            "delay_over_budget" => {
+                assert_eq!(r.ticks_driven_by_planner, 0, "never NOMINAL: {}", s.human())
+            }
             _ => {}
         }
     }
@@ -47,14 +68,25 @@ fn every_link_scenario_passes() {
 #[test]
 fn hysteresis_stops_flapping() {
     let text = std::fs::read_to_string(scenario_path("link/jitter_at_budget.toml")).unwrap();
-    let with = run_with(Scenario::from_toml("with.toml", &text).unwrap(), RunOptions::default());
+    let with = run_with(
+        Scenario::from_toml("with.toml", &text).unwrap(),
+        RunOptions::default(),
+    );
     let without = run_with(
-        Scenario::from_toml("without.toml", &text.replace("recovery_ms = 500", "recovery_ms = 0")).unwrap(),
+        Scenario::from_toml(
+            "without.toml",
+            &text.replace("recovery_ms = 500", "recovery_ms = 0"),
+        )
+        .unwrap(),
         RunOptions::default(),
     );
     let (a, b) = (&with.robots[0], &without.robots[0]);
     assert!(a.fallback_engagements <= 4, "{}", with.human());
-    assert!(b.fallback_engagements >= 2 * a.fallback_engagements.max(3), "no flapping to prevent? {}", without.human());
+    assert!(
+        b.fallback_engagements >= 2 * a.fallback_engagements.max(3),
+        "no flapping to prevent? {}",
+        without.human()
+    );
     assert_invariants(&with, 250.0, "with hysteresis");
     assert_invariants(&without, 250.0, "without hysteresis");
 }
@@ -62,7 +94,10 @@ fn hysteresis_stops_flapping() {
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
     fn range(&mut self, a: f64, b: f64) -> f64 {
@@ -80,44 +115,81 @@ fn random_fault(rng: &mut Lcg) -> LinkFault {
     };
     let kind = match (rng.next() * 6.0) as u32 {
         0 => FaultKind::Outage,
-        1 => FaultKind::Delay { delay_ms: rng.range(50.0, 600.0) },
-        2 => FaultKind::Jitter { min_ms: rng.range(0.0, 100.0), max_ms: rng.range(100.0, 400.0) },
-        3 => FaultKind::Loss { probability: rng.range(0.1, 0.8), min_ms: 0.0, max_ms: rng.range(0.0, 100.0) },
-        4 => FaultKind::DelayRamp { from_ms: 0.0, to_ms: rng.range(100.0, 800.0) },
+        1 => FaultKind::Delay {
+            delay_ms: rng.range(50.0, 600.0),
+        },
+        2 => FaultKind::Jitter {
+            min_ms: rng.range(0.0, 100.0),
+            max_ms: rng.range(100.0, 400.0),
+        },
+        3 => FaultKind::Loss {
+            probability: rng.range(0.1, 0.8),
+            min_ms: 0.0,
+            max_ms: rng.range(0.0, 100.0),
+        },
+        4 => FaultKind::DelayRamp {
+            from_ms: 0.0,
+            to_ms: rng.range(100.0, 800.0),
+        },
         _ => FaultKind::PlannerCrash,
     };
-    LinkFault { kind, start_s, duration_s, direction }
+    LinkFault {
+        kind,
+        start_s,
+        duration_s,
+        direction,
+    }
 }
 
 /// Contract: over seeded random worlds and random fault schedules (200 by default, set
 /// CBF_FALLBACK_TRIALS), no run has a collision tick and every engagement comes within the
-/// budget plus one control tick.
+/// budget plus one control tick. Runs go four at a time: they mostly wait on sessions.
 #[test]
 fn random_worlds_and_faults_stay_safe() {
-    let trials: u64 = std::env::var("CBF_FALLBACK_TRIALS").ok().and_then(|v| v.parse().ok()).unwrap_or(200);
-    let mut rng = Lcg(0xfa11_bac4);
-    let mut engaged = 0;
-    for trial in 0..trials {
-        let mut obstacles = String::new();
-        for _ in 0..1 + (rng.next() * 3.0) as usize {
-            let (x, y, r) = (rng.range(1.0, 3.0), rng.range(-0.6, 0.6), rng.range(0.1, 0.3));
-            obstacles += &format!("[[world.obstacles]]\nshape = \"circle\"\ncentre = [{x}, {y}]\nradius = {r}\nheight = 1.2\n\n");
+    let trials: u64 = std::env::var("CBF_FALLBACK_TRIALS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
+    let next = std::sync::atomic::AtomicU64::new(0);
+    let engaged = std::sync::atomic::AtomicU64::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..4 {
+            scope.spawn(|| loop {
+                let trial = next.fetch_add(1, Ordering::Relaxed);
+                if trial >= trials {
+                    break;
+                }
+                let mut rng = Lcg(0xfa11_bac4 ^ trial.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+                let mut obstacles = String::new();
+                for _ in 0..1 + (rng.next() * 3.0) as usize {
+                    let (x, y, r) = (rng.range(1.0, 3.0), rng.range(-0.6, 0.6), rng.range(0.1, 0.3));
+                    obstacles += &format!(
+                        "[[world.obstacles]]\nshape = \"circle\"\ncentre = [{x}, {y}]\nradius = {r}\nheight = 1.2\n\n"
+                    );
+                }
+                let fallback = ["stop", "decay_last", "goal"][(rng.next() * 3.0) as usize];
+                let text = format!(
+                    "name = \"fault-{trial}\"\nduration_s = 10.0\nseed = {trial}\n\n{obstacles}\
+                     [[robots]]\nid = \"g1\"\ndynamics = \"single_integrator\"\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n\n\
+                     [link]\nbudget_ms = 250\nfallback = \"{fallback}\"\n"
+                );
+                let faults: Vec<LinkFault> = (0..1 + (rng.next() * 2.0) as usize).map(|_| random_fault(&mut rng)).collect();
+                let scenario = Scenario::from_toml("random.toml", &text).unwrap();
+                let options = RunOptions { faults: faults.clone(), ..RunOptions::default() };
+                let s = run_with(scenario, options);
+                assert_invariants(&s, 250.0, &format!("trial {trial}, faults {faults:?}\n{text}"));
+                if s.robots[0].fallback_engagements > 0 {
+                    engaged.fetch_add(1, Ordering::Relaxed);
+                }
+            });
         }
-        let fallback = ["stop", "decay_last", "goal"][(rng.next() * 3.0) as usize];
-        let text = format!(
-            "name = \"fault-{trial}\"\nduration_s = 10.0\nseed = {trial}\n\n{obstacles}\
-             [[robots]]\nid = \"g1\"\ndynamics = \"single_integrator\"\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n\n\
-             [link]\nbudget_ms = 250\nfallback = \"{fallback}\"\n"
-        );
-        let faults: Vec<LinkFault> = (0..1 + (rng.next() * 2.0) as usize).map(|_| random_fault(&mut rng)).collect();
-        let scenario = Scenario::from_toml("random.toml", &text).unwrap();
-        let options = RunOptions { faults: faults.clone(), ..RunOptions::default() };
-        let s = run_with(scenario, options);
-        assert_invariants(&s, 250.0, &format!("trial {trial}, faults {faults:?}\n{text}"));
-        engaged += usize::from(s.robots[0].fallback_engagements > 0);
-    }
+    });
+    let engaged = engaged.load(Ordering::Relaxed);
     // The campaign must really exercise the fallback.
-    assert!(engaged as u64 >= trials / 3, "only {engaged} of {trials} runs engaged the guard");
+    assert!(
+        engaged >= trials / 3,
+        "only {engaged} of {trials} runs engaged the guard"
+    );
 }
 
 /// Contract: commands replayed from a dead planner session, and commands published on
@@ -126,11 +198,16 @@ fn random_worlds_and_faults_stay_safe() {
 fn stale_sessions_and_other_robots_keys_never_drive() {
     let scenario = Scenario::from_file(&scenario_path("link/planner_crash.toml")).unwrap();
     let agent_ep = zconfig::free_local_endpoint().unwrap();
-    let options = RunOptions { agent_listen: vec![agent_ep.clone()], ..RunOptions::default() };
+    let options = RunOptions {
+        agent_listen: vec![agent_ep.clone()],
+        ..RunOptions::default()
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let rogue_stop = stop.clone();
     let rogue = std::thread::spawn(move || {
-        let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep]).to_config().unwrap();
+        let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep])
+            .to_config()
+            .unwrap();
         let session = zenoh::open(config).wait().unwrap();
         let keys = KeyScheme::default();
         let g1 = RobotId::new("g1").unwrap();
@@ -143,12 +220,20 @@ fn stale_sessions_and_other_robots_keys_never_drive() {
             .with(zenoh::handlers::RingChannel::new(64))
             .wait()
             .unwrap();
-        let replay = session.declare_publisher(keys.key(&g1, Topic::Cmd)).wait().unwrap();
-        let other = session.declare_publisher(keys.key(&g2, Topic::Cmd)).wait().unwrap();
+        let replay = session
+            .declare_publisher(keys.key(&g1, Topic::Cmd))
+            .wait()
+            .unwrap();
+        let other = session
+            .declare_publisher(keys.key(&g2, Topic::Cmd))
+            .wait()
+            .unwrap();
         let mut recorded = Vec::new();
         while !rogue_stop.load(Ordering::Relaxed) {
             match recorder.recv_timeout(Duration::from_millis(20)) {
-                Ok(Some(sample)) if recorded.len() < 1000 => recorded.push(sample.payload().to_bytes().into_owned()),
+                Ok(Some(sample)) if recorded.len() < 1000 => {
+                    recorded.push(sample.payload().to_bytes().into_owned())
+                }
                 Ok(Some(_)) => {}
                 Ok(None) => {}
                 Err(_) => break,
@@ -170,7 +255,11 @@ fn stale_sessions_and_other_robots_keys_never_drive() {
     let r = &summary.robots[0];
     assert!(summary.passed, "{}", summary.human());
     assert!(recorded > 20, "the rogue saw only {recorded} commands");
-    assert!(r.rejected.out_of_order > 0, "replays not refused: {:?}", r.rejected);
+    assert!(
+        r.rejected.out_of_order > 0,
+        "replays not refused: {:?}",
+        r.rejected
+    );
     assert_eq!(r.rejected.wrong_robot, 0, "g2's key reached g1");
     assert_invariants(&summary, 250.0, "replay");
 }

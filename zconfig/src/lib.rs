@@ -22,6 +22,10 @@ pub struct ZenohArgs {
     /// Turn multicast scouting on (off by default: endpoints are explicit).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Turn gossip scouting on (off by default: with it, peers learn each other's endpoints
+    /// and may connect around the links you configured, e.g. around a proxy).
+    #[arg(long)]
+    pub gossip: bool,
 }
 
 /// Why a Zenoh configuration could not be built.
@@ -85,6 +89,9 @@ impl ZenohArgs {
                 "scouting/multicast/enabled",
                 self.multicast_scouting.to_string(),
             )?;
+        }
+        if self.zenoh_config.is_none() || self.gossip {
+            set("scouting/gossip/enabled", self.gossip.to_string())?;
         }
         if !self.listen.is_empty() || (self.zenoh_config.is_none() && !self.connect.is_empty()) {
             set("listen/endpoints", json_list(&self.listen))?;
