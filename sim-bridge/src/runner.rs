@@ -59,6 +59,8 @@ pub struct RunOptions {
     pub trace: Option<std::path::PathBuf>,
     /// Link faults added to the scenario's `[[link.faults]]`.
     pub faults: Vec<LinkFault>,
+    /// In-process: the endpoint the planner listens on (a free port if None).
+    pub planner_listen: Option<String>,
 }
 
 impl Default for RunOptions {
@@ -73,6 +75,7 @@ impl Default for RunOptions {
             seed: None,
             trace: None,
             faults: Vec::new(),
+            planner_listen: None,
         }
     }
 }
@@ -210,7 +213,10 @@ impl LocalRoles {
         while agent_eps.len() < scenario.robots.len() {
             agent_eps.push(zconfig::free_local_endpoint().map_err(setup)?);
         }
-        let planner_ep = zconfig::free_local_endpoint().map_err(setup)?;
+        let planner_ep = match &options.planner_listen {
+            Some(ep) => ep.clone(),
+            None => zconfig::free_local_endpoint().map_err(setup)?,
+        };
         let stop = Arc::new(AtomicBool::new(false));
         let mut roles = LocalRoles {
             stop: stop.clone(),

@@ -198,14 +198,17 @@ fn random_worlds_and_faults_stay_safe() {
 fn stale_sessions_and_other_robots_keys_never_drive() {
     let scenario = Scenario::from_file(&scenario_path("link/planner_crash.toml")).unwrap();
     let agent_ep = zconfig::free_local_endpoint().unwrap();
+    let planner_ep = zconfig::free_local_endpoint().unwrap();
     let options = RunOptions {
         agent_listen: vec![agent_ep.clone()],
+        planner_listen: Some(planner_ep.clone()),
         ..RunOptions::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
     let rogue_stop = stop.clone();
     let rogue = std::thread::spawn(move || {
-        let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep])
+        // Connected to both: it hears the planner and reaches the robot.
+        let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep, planner_ep])
             .to_config()
             .unwrap();
         let session = zenoh::open(config).wait().unwrap();

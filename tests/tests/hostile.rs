@@ -17,7 +17,9 @@ fn command(robot: &str, vx: f64, answers: u64) -> Vec<u8> {
         robot_id: robot.into(),
         planner_session: 666,
         seq: 1,
-        answers_stamp_robot_ns: 0,
+        // Not the stamp of any frame (frames are stamped on 20 ms ticks): forged answers
+        // cannot end a lock-step wait for a real frame.
+        answers_stamp_robot_ns: 12_345,
         answers_lidar_seq: answers,
         velocity_base: Twist2 {
             vx_mps: vx,
