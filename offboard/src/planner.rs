@@ -362,18 +362,10 @@ impl RobotPlanner {
         };
         let velocity = match robot.dynamics {
             Dynamics::SingleIntegrator => {
-                // Odometry frame -> base frame, then scale toward zero if a base axis exceeds
-                // its limit: for h >= 0, a.u >= -alpha h (<= 0) also holds for s u, 0 <= s <= 1.
-                let u = result.u;
-                let (s, c) = theta.sin_cos();
-                let (vx, vy) = (c * u.x + s * u.y, -s * u.x + c * u.y);
-                let [lx, ly] = robot.max_speed_mps;
-                let scale = (lx / vx.abs().max(1e-12))
-                    .min(ly / vy.abs().max(1e-12))
-                    .min(1.0);
+                let v = safety::odom_velocity_to_base_within(&result.u, theta, robot.max_speed_mps);
                 Twist2 {
-                    vx_mps: vx * scale,
-                    vy_mps: vy * scale,
+                    vx_mps: v.x,
+                    vy_mps: v.y,
                     omega_radps: 0.0,
                 }
             }

@@ -318,15 +318,10 @@ impl Guard {
         let u = result.u;
         let velocity_base = match self.config.dynamics {
             GuardDynamics::SingleIntegrator => {
-                let (vx, vy) = (c * u.x + s * u.y, -s * u.x + c * u.y);
-                let [lx, ly] = self.config.max_speed_mps;
-                // Scaling toward zero keeps every constraint with h >= 0.
-                let k = (lx / vx.abs().max(1e-12))
-                    .min(ly / vy.abs().max(1e-12))
-                    .min(1.0);
+                let v = safety::odom_velocity_to_base_within(&u, theta, self.config.max_speed_mps);
                 Twist2 {
-                    vx_mps: vx * k,
-                    vy_mps: vy * k,
+                    vx_mps: v.x,
+                    vy_mps: v.y,
                     omega_radps: 0.0,
                 }
             }

@@ -92,13 +92,7 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    zconfig::init_logging();
     let Command::Run(a) = Cli::parse().command;
     let session = zenoh::open(a.zenoh.to_config()?)
         .wait()

@@ -160,6 +160,23 @@ mod bicycle_tests {
     }
 }
 
+/// A single-integrator velocity from the odometry frame into the base frame (heading
+/// `yaw`), scaled toward zero until each base axis is within `limits`. Scaling keeps every
+/// barrier constraint that holds with h >= 0: a.u >= -alpha h (<= 0) also holds for s u,
+/// 0 <= s <= 1.
+pub fn odom_velocity_to_base_within(
+    u_odom: &Vector2<f64>,
+    yaw: f64,
+    limits: [f64; 2],
+) -> Vector2<f64> {
+    let (s, c) = yaw.sin_cos();
+    let (vx, vy) = (c * u_odom.x + s * u_odom.y, -s * u_odom.x + c * u_odom.y);
+    let k = (limits[0] / vx.abs().max(1e-12))
+        .min(limits[1] / vy.abs().max(1e-12))
+        .min(1.0);
+    Vector2::new(vx * k, vy * k)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

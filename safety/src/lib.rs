@@ -11,7 +11,9 @@ pub mod pid;
 
 pub use barrier::{CircleBarrier, FrontalPriority, InputConstraint, LookAhead, PolygonBarrier};
 pub use clf::ClfNominal;
-pub use dynamics::{ControlAffine, KinematicBicycle, SingleIntegrator, Unicycle};
+pub use dynamics::{
+    odom_velocity_to_base_within, ControlAffine, KinematicBicycle, SingleIntegrator, Unicycle,
+};
 pub use filter::{FilterOutcome, FilterResult, FilterSettings, InputBox, QpBackend, SafetyFilter};
 pub use nalgebra::{Point2, Vector2};
 pub use pid::{HeadingDistancePid, Pid, PositionPid};

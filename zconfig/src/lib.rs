@@ -1,5 +1,5 @@
-//! Shared Zenoh connection flags (`--listen`, `--connect`, `--config`, `--mode`) for the
-//! three binaries, and the one function that turns them into a `zenoh::Config`.
+//! Shared Zenoh connection flags (`--listen`, `--connect`, `--zenoh-config`, `--mode`) for the
+//! three binaries, the one function that turns them into a `zenoh::Config`, and their logging.
 #![warn(missing_docs)]
 
 use std::path::PathBuf;
@@ -106,6 +106,17 @@ impl ZenohArgs {
         }
         Ok(config)
     }
+}
+
+/// Logging for the three binaries: to stderr, `RUST_LOG` if set, else warnings (with two
+/// noisy Zenoh start-up messages about options we turn off on purpose kept at error).
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+            "warn,zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error".into()
+        }))
+        .with_writer(std::io::stderr)
+        .init();
 }
 
 /// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago.
