@@ -16,6 +16,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the perception pipeline on one frame (CSV `x,y,z`, base frame) and print what it found.
+    Perceive {
+        /// The frame.
+        #[arg(long, value_name = "FILE")]
+        frame: PathBuf,
+        /// Planner configuration whose `[perception]` section is used.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Run the pipeline this many times and report the time per frame.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        /// Print one JSON object laid out like the perception fixture's expected file.
+        #[arg(long)]
+        json: bool,
+    },
     /// Plan for one robot until killed (or for --duration-s).
     Run {
         /// Robot id.
@@ -37,13 +52,21 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     zconfig::init_logging();
-    let Command::Run {
-        robot,
-        prefix,
-        config,
-        duration_s,
-        zenoh,
-    } = Cli::parse().command;
+    let (robot, prefix, config, duration_s, zenoh) = match Cli::parse().command {
+        Command::Perceive {
+            frame,
+            config,
+            repeat,
+            json,
+        } => return perceive(&frame, config.as_deref(), repeat, json),
+        Command::Run {
+            robot,
+            prefix,
+            config,
+            duration_s,
+            zenoh,
+        } => (robot, prefix, config, duration_s, zenoh),
+    };
     let planner_config = match &config {
         Some(path) => PlannerConfig::from_file(path)?,
         None => PlannerConfig::default(),
@@ -61,5 +84,90 @@ fn main() -> anyhow::Result<()> {
         },
     }
     node.stop();
+    Ok(())
+}
+
+/// `offboard perceive`: the pipeline on one frame, as text or as fixture-shaped JSON.
+fn perceive(
+    frame: &std::path::Path,
+    config: Option<&std::path::Path>,
+    repeat: usize,
+    json: bool,
+) -> anyhow::Result<()> {
+    use offboard::perception::{perceive, read_csv_frame};
+    let perception = match config {
+        Some(path) => PlannerConfig::from_file(path)?.perception,
+        None => PlannerConfig::default().perception,
+    };
+    let text =
+        std::fs::read_to_string(frame).with_context(|| format!("reading {}", frame.display()))?;
+    let points = read_csv_frame(&text).map_err(|e| anyhow::anyhow!("{}: {e}", frame.display()))?;
+    let mut times_us = Vec::with_capacity(repeat.max(1));
+    let mut out = perceive(&points, &perception);
+    for _ in 0..repeat.max(1) {
+        let t0 = std::time::Instant::now();
+        out = perceive(std::hint::black_box(&points), &perception);
+        times_us.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    times_us.sort_by(f64::total_cmp);
+    let pick = |pct: f64| {
+        times_us
+            [((pct / 100.0 * times_us.len() as f64).ceil() as usize).clamp(1, times_us.len()) - 1]
+    };
+    let circle = |c: &offboard::Circle| [c.cx, c.cy, c.r];
+    if json {
+        let clusters: Vec<serde_json::Value> = out
+            .clusters
+            .iter()
+            .map(|c| {
+                serde_json::json!({
+                    "n": c.n,
+                    "centroid": c.centroid,
+                    "box_circle": circle(&c.box_circle),
+                    "mec": circle(&c.mec),
+                    // The wrapping the planner uses today (the box method).
+                    "obstacle": circle(&c.box_circle),
+                })
+            })
+            .collect();
+        let value = serde_json::json!({
+            "counts": out.counts,
+            "floor_plane": out.floor_plane.map(|p| serde_json::json!({"normal": p.normal, "d": p.d})),
+            "clusters": clusters,
+            "time_us": {"p50": pick(50.0), "p99": pick(99.0)},
+        });
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        let c = out.counts;
+        println!(
+            "{}: {} points -> voxel {} -> crop {} -> non-floor {} -> {} clusters",
+            frame.display(),
+            c.input,
+            c.voxel,
+            c.crop,
+            c.nonfloor,
+            c.clusters
+        );
+        match out.floor_plane {
+            Some(p) => println!(
+                "floor plane: normal [{:.5}, {:.5}, {:.5}], d {:.5}",
+                p.normal[0], p.normal[1], p.normal[2], p.d
+            ),
+            None => println!("floor plane: none found (z = 0 assumed)"),
+        }
+        for k in &out.clusters {
+            println!(
+                "  cluster n {:3}  centroid ({:.3}, {:.3}, {:.3})  box ({:.3}, {:.3}) r {:.3}  mec ({:.3}, {:.3}) r {:.3}",
+                k.n, k.centroid[0], k.centroid[1], k.centroid[2], k.box_circle.cx, k.box_circle.cy, k.box_circle.r, k.mec.cx, k.mec.cy, k.mec.r
+            );
+        }
+        if repeat > 1 {
+            println!(
+                "time per frame over {repeat} runs: p50 {:.1} us, p99 {:.1} us",
+                pick(50.0),
+                pick(99.0)
+            );
+        }
+    }
     Ok(())
 }

@@ -83,6 +83,8 @@ pub struct ClusterSummary {
     pub centroid: [f64; 3],
     /// Box-method circle: centre of the x-y bounding box, radius to a corner.
     pub box_circle: Circle,
+    /// Minimum enclosing circle of the cluster's x-y points (exact).
+    pub mec: Circle,
 }
 
 /// Points per stage.
@@ -391,6 +393,17 @@ pub fn perceive(points_base: &[[f64; 3]], cfg: &PerceptionConfig) -> PerceptionO
                 n,
                 centroid: [c[0] / n as f64, c[1] / n as f64, c[2] / n as f64],
                 box_circle: box_circle(&nonfloor, members),
+                mec: {
+                    let xy: Vec<[f64; 2]> = members
+                        .iter()
+                        .map(|&i| [nonfloor[i][0], nonfloor[i][1]])
+                        .collect();
+                    min_enclosing_circle(&xy).unwrap_or(Circle {
+                        cx: c[0] / n as f64,
+                        cy: c[1] / n as f64,
+                        r: 0.0,
+                    })
+                },
             }
         })
         .collect();
@@ -420,6 +433,96 @@ pub fn circle_to_odom(c: &Circle, odom_from_base: &Pose2) -> Circle {
         cy: odom_from_base.y_m + s * c.cx + co * c.cy,
         r: c.r,
     }
+}
+
+/// The minimum enclosing circle of x-y points (exact: Welzl's incremental construction).
+/// O(n) expected; the input order is fixed, so the result is deterministic.
+pub fn min_enclosing_circle(points: &[[f64; 2]]) -> Option<Circle> {
+    let contains =
+        |c: &Circle, p: &[f64; 2]| (p[0] - c.cx).hypot(p[1] - c.cy) <= c.r * (1.0 + 1e-12) + 1e-12;
+    let two = |a: &[f64; 2], b: &[f64; 2]| Circle {
+        cx: (a[0] + b[0]) / 2.0,
+        cy: (a[1] + b[1]) / 2.0,
+        r: (a[0] - b[0]).hypot(a[1] - b[1]) / 2.0,
+    };
+    let three = |a: &[f64; 2], b: &[f64; 2], c: &[f64; 2]| {
+        let (bx, by, cx, cy) = (b[0] - a[0], b[1] - a[1], c[0] - a[0], c[1] - a[1]);
+        let d = 2.0 * (bx * cy - by * cx);
+        if d.abs() < 1e-18 {
+            // Collinear: the circle on the farthest pair.
+            let pairs = [two(a, b), two(a, c), two(b, c)];
+            return pairs.into_iter().fold(
+                Circle {
+                    cx: 0.0,
+                    cy: 0.0,
+                    r: -1.0,
+                },
+                |m, p| if p.r > m.r { p } else { m },
+            );
+        }
+        let (b2, c2) = (bx * bx + by * by, cx * cx + cy * cy);
+        let ux = (cy * b2 - by * c2) / d;
+        let uy = (bx * c2 - cx * b2) / d;
+        Circle {
+            cx: a[0] + ux,
+            cy: a[1] + uy,
+            r: ux.hypot(uy),
+        }
+    };
+    let first = points.first()?;
+    let mut c = Circle {
+        cx: first[0],
+        cy: first[1],
+        r: 0.0,
+    };
+    for i in 1..points.len() {
+        if contains(&c, &points[i]) {
+            continue;
+        }
+        c = Circle {
+            cx: points[i][0],
+            cy: points[i][1],
+            r: 0.0,
+        };
+        for j in 0..i {
+            if contains(&c, &points[j]) {
+                continue;
+            }
+            c = two(&points[i], &points[j]);
+            for k in 0..j {
+                if !contains(&c, &points[k]) {
+                    c = three(&points[i], &points[j], &points[k]);
+                }
+            }
+        }
+    }
+    Some(c)
+}
+
+/// Reads a frame from CSV (`x,y,z` per line, metres; blank lines and `#` comments skipped).
+/// Errors name the line.
+pub fn read_csv_frame(text: &str) -> Result<Vec<[f64; 3]>, String> {
+    let mut points = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let parsed: Result<Vec<f64>, _> = fields.iter().map(|f| f.parse::<f64>()).collect();
+        match parsed {
+            Ok(v) if v.len() == 3 => points.push([v[0], v[1], v[2]]),
+            // A header line (x,y,z) is allowed at the top.
+            Err(_) if points.is_empty() && n == 0 => continue,
+            _ => {
+                return Err(format!(
+                    "line {}: expected `x,y,z` (three numbers), got {line:?}",
+                    n + 1
+                ))
+            }
+        }
+    }
+    Ok(points)
 }
 
 #[cfg(test)]
@@ -454,6 +557,30 @@ mod tests {
         assert!(c.r > 0.2 && c.r < 0.35, "{c:?}");
         let plane = out.floor_plane.unwrap();
         assert!(plane.normal[2] > 0.999 && plane.d.abs() < 1e-6);
+    }
+
+    #[test]
+    fn enclosing_circle_by_hand() {
+        let c = min_enclosing_circle(&[[0.0, 0.0], [2.0, 0.0], [1.0, 0.1]]).unwrap();
+        assert!((c.cx - 1.0).abs() < 1e-12 && c.cy.abs() < 1e-12 && (c.r - 1.0).abs() < 1e-12);
+        // An equilateral triangle: the circumcircle.
+        let h = 3f64.sqrt() / 2.0;
+        let c = min_enclosing_circle(&[[0.0, 0.0], [1.0, 0.0], [0.5, h]]).unwrap();
+        assert!((c.r - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+        assert!(min_enclosing_circle(&[]).is_none());
+    }
+
+    #[test]
+    fn csv_errors_name_the_line() {
+        assert_eq!(
+            read_csv_frame("x,y,z\n1,2,3\n").unwrap(),
+            vec![[1.0, 2.0, 3.0]]
+        );
+        let e = read_csv_frame("1,2,3\n4,5\n").unwrap_err();
+        assert!(e.starts_with("line 2:"), "{e}");
+        assert!(read_csv_frame("1,2,3\n4,nan?,6\n")
+            .unwrap_err()
+            .starts_with("line 2:"));
     }
 
     #[test]

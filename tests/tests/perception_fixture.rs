@@ -1,0 +1,94 @@
+//! Contract: `offboard perceive` with `config/perception/reference.toml` reproduces the
+//! reference frame of `../shared/fixtures/perception` exactly (stage counts) and its floor
+//! plane (1e-3) and circles (box method and minimum enclosing circle, 1e-4 m).
+
+use std::process::Command;
+use tests::{binary, repo_root};
+
+#[test]
+fn reference_frame_is_reproduced() {
+    let fixtures = repo_root().join("../shared/fixtures/perception");
+    let expected: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures.join("expected_0000.json")).unwrap(),
+    )
+    .unwrap();
+    let out = Command::new(binary("offboard"))
+        .args(["perceive", "--json", "--frame"])
+        .arg(fixtures.join("frame_0000.csv"))
+        .arg("--config")
+        .arg(repo_root().join("config/perception/reference.toml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in ["input", "voxel", "crop", "nonfloor", "clusters"] {
+        assert_eq!(got["counts"][key], expected["counts"][key], "count {key}");
+    }
+    let close = |a: &serde_json::Value, b: &serde_json::Value, tol: f64, what: &str| {
+        let (a, b) = (a.as_array().unwrap(), b.as_array().unwrap());
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (x, y) in a.iter().zip(b) {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!((x - y).abs() <= tol, "{what}: {x} vs {y}");
+        }
+    };
+    close(
+        &got["floor_plane"]["normal"],
+        &expected["floor_plane"]["normal"],
+        1e-3,
+        "floor normal",
+    );
+    let d = (got["floor_plane"]["d"].as_f64().unwrap()
+        - expected["floor_plane"]["d"].as_f64().unwrap())
+    .abs();
+    assert!(d <= 1e-3, "floor d off by {d}");
+    let (gc, ec) = (
+        got["clusters"].as_array().unwrap(),
+        expected["clusters"].as_array().unwrap(),
+    );
+    assert_eq!(gc.len(), ec.len());
+    for (i, (g, e)) in gc.iter().zip(ec).enumerate() {
+        assert_eq!(g["n"], e["n"], "cluster {i} size");
+        close(
+            &g["centroid"],
+            &e["centroid"],
+            1e-6,
+            &format!("cluster {i} centroid"),
+        );
+        close(
+            &g["box_circle"],
+            &e["box_circle"],
+            1e-4,
+            &format!("cluster {i} box circle"),
+        );
+        close(
+            &g["mec"],
+            &e["mec"],
+            1e-4,
+            &format!("cluster {i} enclosing circle"),
+        );
+    }
+}
+
+#[test]
+fn a_bad_frame_file_names_the_line() {
+    let dir = std::env::temp_dir().join(format!("perceive-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.csv");
+    std::fs::write(&path, "0.1,0.2,0.3\n0.4,0.5\n").unwrap();
+    let out = Command::new(binary("offboard"))
+        .args(["perceive", "--frame"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("bad.csv") && stderr.contains("line 2"),
+        "{stderr}"
+    );
+}
