@@ -94,7 +94,8 @@ pub struct ControllerConfig {
     pub alpha: f64,
     /// Extra keep-out distance beyond obstacle radius plus robot radius, metres.
     pub safety_margin_m: f64,
-    /// Within this distance of the goal the planner commands zero, metres.
+    /// Goal tolerance when the goal message gives none, metres; the planner stops at half the
+    /// tolerance.
     pub goal_tolerance_m: f64,
     /// Unicycle and bicycle barrier.
     pub unicycle_barrier: UnicycleBarrier,
