@@ -401,33 +401,12 @@ impl Agent {
         if self.planner_seen {
             return Ok(false);
         }
+        // Whatever the wait gives, do not wait again: a missing planner costs one wait.
+        self.planner_seen = true;
         let deadline = Instant::now() + self.config.lockstep_wait;
-        let listener = self.lidar_pub.matching_listener().wait().map_err(zerr)?;
-        if self
-            .lidar_pub
-            .matching_status()
-            .wait()
-            .map_err(zerr)?
-            .matching()
-        {
-            self.planner_seen = true;
-            return Ok(true);
-        }
-        loop {
-            match listener.recv_deadline(deadline) {
-                Ok(Some(status)) if status.matching() => {
-                    self.planner_seen = true;
-                    return Ok(true);
-                }
-                Ok(Some(_)) => continue,
-                Ok(None) => {
-                    self.planner_seen = true;
-                    return Ok(false);
-                }
-                Err(e) => return Err(zerr(e)),
-            }
-        }
+        zconfig::wait_for_subscriber(&self.lidar_pub, deadline).map_err(zerr)
     }
+
     fn transition_to(
         shared: &mut Shared,
         next_status_ns: &mut u64,

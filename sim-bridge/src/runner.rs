@@ -474,25 +474,6 @@ fn wait_for_tokens(
     }
 }
 
-/// Waits (bounded) until `publisher` has a matching subscriber.
-fn wait_matching(
-    publisher: &zenoh::pubsub::Publisher<'_>,
-    deadline: Instant,
-) -> Result<bool, RunError> {
-    let listener = publisher.matching_listener().wait().map_err(zerr)?;
-    if publisher.matching_status().wait().map_err(zerr)?.matching() {
-        return Ok(true);
-    }
-    loop {
-        match listener.recv_deadline(deadline) {
-            Ok(Some(status)) if status.matching() => return Ok(true),
-            Ok(Some(_)) => continue,
-            Ok(None) => return Ok(false),
-            Err(e) => return Err(zerr(e)),
-        }
-    }
-}
-
 fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) -> Option<M> {
     let replies = session
         .get(key.as_str())
@@ -580,13 +561,13 @@ fn simulate(
             .wait()
             .map_err(zerr)?;
         let deadline = Instant::now() + options.peer_wait;
-        if !wait_matching(&state_pub, deadline)? {
+        if !zconfig::wait_for_subscriber(&state_pub, deadline).map_err(zerr)? {
             return Err(RunError::MissingPeer(format!(
                 "no agent subscribes to {}",
                 keys.key(&spec.id, Topic::HwState)
             )));
         }
-        if !wait_matching(&goal_pub, deadline)? {
+        if !zconfig::wait_for_subscriber(&goal_pub, deadline).map_err(zerr)? {
             return Err(RunError::MissingPeer(format!(
                 "no planner subscribes to {}",
                 keys.key(&spec.id, Topic::Goal)

@@ -119,6 +119,27 @@ pub fn init_logging() {
         .init();
 }
 
+/// Waits until `publisher` has a matching subscriber or `deadline` passes; true if matched.
+/// The listener is declared before the status is read, so a subscription arriving in
+/// between is not missed.
+pub fn wait_for_subscriber(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    deadline: std::time::Instant,
+) -> Result<bool, zenoh::Error> {
+    use zenoh::Wait;
+    let listener = publisher.matching_listener().wait()?;
+    if publisher.matching_status().wait()?.matching() {
+        return Ok(true);
+    }
+    loop {
+        match listener.recv_deadline(deadline)? {
+            Some(status) if status.matching() => return Ok(true),
+            Some(_) => continue,
+            None => return Ok(false),
+        }
+    }
+}
+
 /// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago.
 pub fn free_local_endpoint() -> std::io::Result<String> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
