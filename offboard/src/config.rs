@@ -199,7 +199,7 @@ impl PlannerConfig {
     /// Checks ranges; returns the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool); 10] = [
+        let checks: [(&'static str, bool); 9] = [
             ("robot.radius_m", pos(self.robot.radius_m)),
             (
                 "robot.max_speed_mps",
@@ -222,10 +222,6 @@ impl PlannerConfig {
                 self.controller.safety_margin_m.is_finite()
                     && self.controller.safety_margin_m >= 0.0,
             ),
-            (
-                "perception.voxel_leaf",
-                pos(self.perception.voxel_leaf) && pos(self.perception.cluster_tol),
-            ),
         ];
         for (field, ok) in checks {
             if !ok {
@@ -235,6 +231,6 @@ impl PlannerConfig {
                 ));
             }
         }
-        Ok(())
+        self.perception.validate()
     }
 }

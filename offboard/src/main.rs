@@ -16,7 +16,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the perception pipeline on one frame (CSV `x,y,z`, base frame) and print what it found.
+    /// Run the perception pipeline on one frame (CSV `x,y,z` or PCD, base frame) and print what it found.
     Perceive {
         /// The frame.
         #[arg(long, value_name = "FILE")]
@@ -94,26 +94,44 @@ fn perceive(
     repeat: usize,
     json: bool,
 ) -> anyhow::Result<()> {
-    use offboard::perception::{perceive, read_csv_frame};
+    use offboard::perception::{read_frame, Pipeline};
     let perception = match config {
         Some(path) => PlannerConfig::from_file(path)?.perception,
         None => PlannerConfig::default().perception,
     };
-    let text =
-        std::fs::read_to_string(frame).with_context(|| format!("reading {}", frame.display()))?;
-    let points = read_csv_frame(&text).map_err(|e| anyhow::anyhow!("{}: {e}", frame.display()))?;
-    let mut times_us = Vec::with_capacity(repeat.max(1));
-    let mut out = perceive(&points, &perception);
-    for _ in 0..repeat.max(1) {
+    let points = read_frame(frame)?;
+    let mut pipeline = Pipeline::new(perception);
+    // The frame is in the base frame with the lidar above its origin (the fixture's
+    // convention).
+    let sensor_xy = [0.0, 0.0];
+    let runs = repeat.max(1);
+    let mut times_us = Vec::with_capacity(runs);
+    let mut stage_ns: [Vec<u64>; 4] = Default::default();
+    let mut out = pipeline.process(&points, sensor_xy);
+    for _ in 0..runs {
         let t0 = std::time::Instant::now();
-        out = perceive(std::hint::black_box(&points), &perception);
+        out = pipeline.process(std::hint::black_box(&points), sensor_xy);
         times_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        let t = out.times_ns;
+        for (v, x) in stage_ns
+            .iter_mut()
+            .zip([t.voxel_crop, t.floor, t.cluster, t.wrap])
+        {
+            v.push(x);
+        }
     }
     times_us.sort_by(f64::total_cmp);
     let pick = |pct: f64| {
         times_us
             [((pct / 100.0 * times_us.len() as f64).ceil() as usize).clamp(1, times_us.len()) - 1]
     };
+    let stage_p50_us: Vec<f64> = stage_ns
+        .iter_mut()
+        .map(|v| {
+            v.sort_unstable();
+            v[v.len() / 2] as f64 / 1e3
+        })
+        .collect();
     let circle = |c: &offboard::Circle| [c.cx, c.cy, c.r];
     if json {
         let clusters: Vec<serde_json::Value> = out
@@ -122,11 +140,12 @@ fn perceive(
             .map(|c| {
                 serde_json::json!({
                     "n": c.n,
+                    "outliers": c.outliers,
                     "centroid": c.centroid,
                     "box_circle": circle(&c.box_circle),
                     "mec": circle(&c.mec),
-                    // The wrapping the planner uses today (the box method).
-                    "obstacle": circle(&c.box_circle),
+                    "obstacle": circle(&c.obstacle),
+                    "hull": c.hull,
                 })
             })
             .collect();
@@ -134,15 +153,26 @@ fn perceive(
             "counts": out.counts,
             "floor_plane": out.floor_plane.map(|p| serde_json::json!({"normal": p.normal, "d": p.d})),
             "clusters": clusters,
-            "time_us": {"p50": pick(50.0), "p99": pick(99.0)},
+            "time_us": {
+                "p50": pick(50.0),
+                "p99": pick(99.0),
+                "runs": runs,
+                "stages_p50": {
+                    "voxel_crop": stage_p50_us[0],
+                    "floor": stage_p50_us[1],
+                    "cluster": stage_p50_us[2],
+                    "wrap": stage_p50_us[3],
+                },
+            },
         });
         println!("{}", serde_json::to_string_pretty(&value)?);
     } else {
         let c = out.counts;
         println!(
-            "{}: {} points -> voxel {} -> crop {} -> non-floor {} -> {} clusters",
+            "{}: {} points ({} invalid) -> voxel {} -> crop {} -> non-floor {} -> {} clusters",
             frame.display(),
             c.input,
+            c.invalid,
             c.voxel,
             c.crop,
             c.nonfloor,
@@ -157,15 +187,19 @@ fn perceive(
         }
         for k in &out.clusters {
             println!(
-                "  cluster n {:3}  centroid ({:.3}, {:.3}, {:.3})  box ({:.3}, {:.3}) r {:.3}  mec ({:.3}, {:.3}) r {:.3}",
-                k.n, k.centroid[0], k.centroid[1], k.centroid[2], k.box_circle.cx, k.box_circle.cy, k.box_circle.r, k.mec.cx, k.mec.cy, k.mec.r
+                "  cluster n {:3}  centroid ({:.3}, {:.3}, {:.3})  box ({:.3}, {:.3}) r {:.3}  mec ({:.3}, {:.3}) r {:.3}  obstacle ({:.3}, {:.3}) r {:.3}",
+                k.n, k.centroid[0], k.centroid[1], k.centroid[2], k.box_circle.cx, k.box_circle.cy, k.box_circle.r, k.mec.cx, k.mec.cy, k.mec.r, k.obstacle.cx, k.obstacle.cy, k.obstacle.r
             );
         }
         if repeat > 1 {
             println!(
-                "time per frame over {repeat} runs: p50 {:.1} us, p99 {:.1} us",
+                "time per frame over {repeat} runs: p50 {:.1} us, p99 {:.1} us (stages p50: voxel+crop {:.1}, floor {:.1}, cluster {:.1}, wrap {:.1} us)",
                 pick(50.0),
-                pick(99.0)
+                pick(99.0),
+                stage_p50_us[0],
+                stage_p50_us[1],
+                stage_p50_us[2],
+                stage_p50_us[3]
             );
         }
     }

@@ -150,6 +150,13 @@ impl PlannerNode {
             .express(true)
             .wait()
             .map_err(zerr)?;
+        // Viewers only: never allowed to slow the command path.
+        let obstacles_pub = session
+            .declare_publisher(keys.key(robot_id, Topic::Obstacles))
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::DataLow)
+            .wait()
+            .map_err(zerr)?;
         let (stats_c, rid) = (stats.clone(), id.clone());
         let queryable = session
             .declare_queryable(keys.key(robot_id, Topic::PlannerStats))
@@ -208,6 +215,10 @@ impl PlannerNode {
                     if let Err(e) = cmd_pub.put(encode(&out.command)).wait() {
                         tracing::warn!(error = %e, "command publish failed");
                     }
+                    let list = obstacle_list(&id, &frame, &out.obstacles);
+                    if let Err(e) = obstacles_pub.put(encode(&list)).wait() {
+                        tracing::debug!(error = %e, "obstacles publish failed");
+                    }
                     let mut s = lock(&stats_c);
                     s.frames += 1;
                     s.commands += 1;
@@ -240,6 +251,37 @@ impl PlannerNode {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+/// The wire form of one frame's obstacles.
+pub fn obstacle_list(
+    robot_id: &str,
+    frame: &LidarFrame,
+    obstacles: &[crate::planner::PerceivedObstacle],
+) -> protocol::ObstacleList {
+    protocol::ObstacleList {
+        robot_id: robot_id.to_owned(),
+        stamp_robot_ns: frame.stamp_robot_ns,
+        lidar_seq: frame.seq,
+        obstacles: obstacles
+            .iter()
+            .map(|o| protocol::TrackedObstacle {
+                track_id: o.track_id,
+                centre_odom_m: [o.circle.cx, o.circle.cy],
+                radius_m: o.circle.r,
+                velocity_odom_mps: [o.velocity.x, o.velocity.y],
+                velocity_cov: [
+                    o.velocity_cov[(0, 0)],
+                    o.velocity_cov[(0, 1)],
+                    o.velocity_cov[(1, 0)],
+                    o.velocity_cov[(1, 1)],
+                ],
+                updates: o.updates,
+                remembered: o.remembered,
+                hull_odom_m: o.hull.clone(),
+            })
+            .collect(),
     }
 }
 

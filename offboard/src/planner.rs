@@ -2,8 +2,8 @@
 //! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
-use crate::perception::{circle_to_odom, lidar_to_base, perceive, Circle};
-use crate::tracking::{Tracker, TrackerConfig};
+use crate::perception::{circle_to_odom, lidar_to_base, point_to_odom, Circle, Pipeline};
+use crate::tracking::{Detection, Tracker, TrackerConfig};
 use nalgebra::{Point2, Vector2};
 use protocol::{
     CommandDiagnostics, FilterReport, Goal, LidarFrame, Pose2, Twist2, VelocityCommand,
@@ -15,7 +15,7 @@ use safety::{
 use std::time::Instant;
 
 /// A perceived obstacle, odometry frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PerceivedObstacle {
     /// Wrapping circle (not inflated).
     pub circle: Circle,
@@ -23,6 +23,14 @@ pub struct PerceivedObstacle {
     pub velocity: Vector2<f64>,
     /// Track id.
     pub track_id: u64,
+    /// Velocity covariance, m^2/s^2.
+    pub velocity_cov: nalgebra::Matrix2<f64>,
+    /// Kept from memory (not seen in this frame).
+    pub remembered: bool,
+    /// Kalman updates the track has had.
+    pub updates: u32,
+    /// Convex outline, odometry frame (with the hull wrapping only).
+    pub hull: Vec<[f64; 2]>,
 }
 
 /// What one planning step produced.
@@ -47,6 +55,7 @@ pub struct RobotPlanner {
     session: u64,
     seq: u64,
     points_base: Vec<[f64; 3]>,
+    pipeline: Pipeline,
     tracker: Tracker,
     position_pid: PositionPid,
     heading_pid: HeadingDistancePid,
@@ -112,7 +121,11 @@ impl RobotPlanner {
             session,
             seq: 0,
             points_base: Vec::new(),
-            tracker: Tracker::new(TrackerConfig::default()),
+            pipeline: Pipeline::new(config.perception.clone()),
+            tracker: Tracker::new(TrackerConfig {
+                memory_s: config.perception.memory_s,
+                ..TrackerConfig::default()
+            }),
             position_pid: PositionPid {
                 x: pid(c.pid_gains, speed[0]),
                 y: pid(c.pid_gains, speed[1]),
@@ -144,34 +157,46 @@ impl RobotPlanner {
             &frame.base_from_lidar,
             &mut self.points_base,
         );
-        let perception = perceive(&self.points_base, &self.config.perception);
-        let centroids: Vec<Vector2<f64>> = perception
+        let mount = frame.base_from_lidar.translation_m;
+        let perception = self
+            .pipeline
+            .process(&self.points_base, [mount[0], mount[1]]);
+        let detections: Vec<Detection> = perception
             .clusters
             .iter()
             .map(|c| {
-                let o = circle_to_odom(
-                    &Circle {
-                        cx: c.centroid[0],
-                        cy: c.centroid[1],
-                        r: 0.0,
-                    },
-                    odom_from_base,
-                );
-                Vector2::new(o.cx, o.cy)
+                let [x, y] = point_to_odom([c.centroid[0], c.centroid[1]], odom_from_base);
+                Detection {
+                    centroid: Vector2::new(x, y),
+                    circle: circle_to_odom(&c.obstacle, odom_from_base),
+                }
             })
             .collect();
         let t_s = frame.stamp_robot_ns as f64 * 1e-9;
-        let track_idx = self.tracker.update(t_s, &centroids);
-        let min_updates = TrackerConfig::default().min_updates;
-        let obstacles: Vec<PerceivedObstacle> = perception
-            .clusters
+        let view = self
+            .config
+            .perception
+            .view(odom_from_base, [mount[0], mount[1]]);
+        let track_idx = self.tracker.update(t_s, &detections, |c| view.sees(c));
+        let min_updates = self.tracker.config().min_updates;
+        let hulls: Vec<Option<&Vec<[f64; 2]>>> = {
+            let mut h = vec![None; self.tracker.tracks().len()];
+            for (c, &ti) in perception.clusters.iter().zip(&track_idx) {
+                if let Some(slot) = h.get_mut(ti) {
+                    *slot = c.hull.as_ref();
+                }
+            }
+            h
+        };
+        let obstacles: Vec<PerceivedObstacle> = self
+            .tracker
+            .tracks()
             .iter()
-            .zip(&track_idx)
-            .map(|(c, &ti)| {
-                let track = &self.tracker.tracks()[ti];
+            .zip(&hulls)
+            .map(|(track, hull)| {
                 let v = track.velocity(min_updates);
                 PerceivedObstacle {
-                    circle: circle_to_odom(&c.box_circle, odom_from_base),
+                    circle: track.circle,
                     velocity: if self.config.controller.obstacle_velocity
                         && v.norm() >= VELOCITY_DEADBAND_MPS
                     {
@@ -180,6 +205,16 @@ impl RobotPlanner {
                         Vector2::zeros()
                     },
                     track_id: track.id,
+                    velocity_cov: track.velocity_covariance(),
+                    remembered: track.remembered,
+                    updates: track.updates,
+                    hull: hull
+                        .map(|h| {
+                            h.iter()
+                                .map(|p| point_to_odom(*p, odom_from_base))
+                                .collect()
+                        })
+                        .unwrap_or_default(),
                 }
             })
             .collect();

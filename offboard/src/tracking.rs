@@ -1,10 +1,17 @@
-//! Obstacle tracks across frames: gated nearest-neighbour association of cluster centroids
-//! and a constant-velocity Kalman filter per track, giving velocities for moving obstacles.
+//! Obstacle tracks across frames, odometry frame: gated optimal (Hungarian) association of
+//! cluster centroids, a constant-velocity Kalman filter per track, and blind-zone memory.
+//!
+//! Memory: a track that goes unseen while its area is out of the lidar's view (the blind
+//! zone near a tall robot's feet, NOTES.md) is kept for `memory_s`; one whose area is in
+//! view and empty is dropped after `max_unseen_s`.
 
+use crate::perception::Circle;
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
+use pathfinding::prelude::{kuhn_munkres_min, Matrix};
 
 /// Tracker settings. Defaults: 0.5 m gate, process noise 0.5 m/s^2, measurement noise
-/// 0.05 m, a track is dropped after 0.5 s unseen and reports velocity after 3 updates.
+/// 0.05 m, a visible track is dropped after 0.5 s unseen, a track in the blind zone after
+/// 5 s, and velocity is reported after 3 updates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackerConfig {
     /// Largest association distance, metres.
@@ -13,8 +20,10 @@ pub struct TrackerConfig {
     pub accel_noise: f64,
     /// Centroid measurement noise, metres.
     pub meas_noise_m: f64,
-    /// Unseen for longer than this, a track is dropped, seconds.
+    /// Unseen for longer than this while its area is in view, a track is dropped, seconds.
     pub max_unseen_s: f64,
+    /// Unseen for longer than this while out of view (blind zone), a track is dropped.
+    pub memory_s: f64,
     /// Updates before a track's velocity is trusted.
     pub min_updates: u32,
 }
@@ -26,9 +35,19 @@ impl Default for TrackerConfig {
             accel_noise: 0.5,
             meas_noise_m: 0.05,
             max_unseen_s: 0.5,
+            memory_s: 5.0,
             min_updates: 3,
         }
     }
+}
+
+/// One detection for the tracker, odometry frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Detection {
+    /// Point centroid (what the Kalman filter tracks).
+    pub centroid: Vector2<f64>,
+    /// The wrapping circle.
+    pub circle: Circle,
 }
 
 /// One track, odometry frame.
@@ -36,7 +55,7 @@ impl Default for TrackerConfig {
 pub struct Track {
     /// Stable id.
     pub id: u64,
-    /// State [x, y, vx, vy].
+    /// State [x, y, vx, vy] of the centroid.
     pub state: Vector4<f64>,
     /// Covariance.
     pub covariance: Matrix4<f64>,
@@ -44,16 +63,25 @@ pub struct Track {
     pub updates: u32,
     /// Last update, robot clock seconds.
     pub last_seen_s: f64,
+    /// The last wrapping circle seen.
+    pub circle: Circle,
+    /// Not seen in the latest frame (kept from memory).
+    pub remembered: bool,
 }
 
 impl Track {
-    /// The velocity estimate once trusted, else zero.
+    /// The velocity estimate once trusted (and while seen), else zero.
     pub fn velocity(&self, min_updates: u32) -> Vector2<f64> {
-        if self.updates >= min_updates {
+        if self.updates >= min_updates && !self.remembered {
             Vector2::new(self.state[2], self.state[3])
         } else {
             Vector2::zeros()
         }
+    }
+
+    /// The velocity covariance (2x2, m^2/s^2).
+    pub fn velocity_covariance(&self) -> Matrix2<f64> {
+        self.covariance.fixed_view::<2, 2>(2, 2).into_owned()
     }
 }
 
@@ -65,6 +93,9 @@ pub struct Tracker {
     next_id: u64,
     last_time_s: Option<f64>,
 }
+
+/// Association costs are integers (micrometres) for the Hungarian solver.
+const UM_PER_M: f64 = 1e6;
 
 impl Tracker {
     /// An empty tracker.
@@ -80,9 +111,21 @@ impl Tracker {
         &self.tracks
     }
 
-    /// Predicts to `time_s`, associates `centroids` (odometry frame) and updates. Returns,
-    /// per centroid, the index of its track in `tracks()`.
-    pub fn update(&mut self, time_s: f64, centroids: &[Vector2<f64>]) -> Vec<usize> {
+    /// The settings.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.config
+    }
+
+    /// Predicts to `time_s`, associates `detections` (odometry frame) and updates; tracks
+    /// not seen are kept or dropped by `in_view` (whether a circle's area is visible now).
+    /// Returns, per detection, the index of its track in `tracks()` (`usize::MAX` for a
+    /// detection with non-finite values, which is ignored).
+    pub fn update(
+        &mut self,
+        time_s: f64,
+        detections: &[Detection],
+        in_view: impl Fn(&Circle) -> bool,
+    ) -> Vec<usize> {
         let dt = self.last_time_s.map_or(0.0, |t| (time_s - t).max(0.0));
         self.last_time_s = Some(time_s);
         let f = Matrix4::new(
@@ -94,32 +137,28 @@ impl Tracker {
             dt4, 0.0, dt3, 0.0, 0.0, dt4, 0.0, dt3, dt3, 0.0, dt2, 0.0, 0.0, dt3, 0.0, dt2,
         ) * q;
         for t in &mut self.tracks {
-            t.state = f * t.state;
-            t.covariance = f * t.covariance * f.transpose() + qm;
-        }
-        // Greedy association by distance within the gate.
-        let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
-        for (ci, c) in centroids.iter().enumerate() {
-            for (ti, t) in self.tracks.iter().enumerate() {
-                let d = (Vector2::new(t.state[0], t.state[1]) - c).norm();
-                if d <= self.config.gate_m {
-                    pairs.push((d, ci, ti));
-                }
+            if t.remembered {
+                // Remembered obstacles stay where they were last seen.
+                t.covariance += qm;
+            } else {
+                t.state = f * t.state;
+                t.covariance = f * t.covariance * f.transpose() + qm;
             }
         }
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut track_of = vec![usize::MAX; centroids.len()];
-        let mut taken = vec![false; self.tracks.len()];
-        for (_, ci, ti) in pairs {
-            if track_of[ci] == usize::MAX && !taken[ti] {
-                track_of[ci] = ti;
-                taken[ti] = true;
-            }
-        }
+        let track_of = self.associate(detections);
         let h = Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
         let r = Matrix2::identity() * self.config.meas_noise_m.powi(2);
-        for (ci, c) in centroids.iter().enumerate() {
-            match track_of[ci] {
+        let mut seen = vec![false; self.tracks.len()];
+        let mut track_of: Vec<usize> = track_of;
+        for (di, det) in detections.iter().enumerate() {
+            let c = det.centroid;
+            let finite = c.iter().all(|v| v.is_finite())
+                && [det.circle.cx, det.circle.cy, det.circle.r]
+                    .iter()
+                    .all(|v| v.is_finite());
+            match track_of[di] {
+                // A non-finite detection is ignored (it has no track).
+                _ if !finite => track_of[di] = usize::MAX,
                 usize::MAX => {
                     let mut covariance = Matrix4::identity() * self.config.meas_noise_m.powi(2);
                     covariance[(2, 2)] = 1.0;
@@ -130,12 +169,23 @@ impl Tracker {
                         covariance,
                         updates: 1,
                         last_seen_s: time_s,
+                        circle: det.circle,
+                        remembered: false,
                     });
+                    seen.push(true);
                     self.next_id += 1;
-                    track_of[ci] = self.tracks.len() - 1;
+                    track_of[di] = self.tracks.len() - 1;
                 }
                 ti => {
                     let t = &mut self.tracks[ti];
+                    if t.remembered {
+                        // Back in view after a gap: restart the velocity estimate.
+                        t.state = Vector4::new(c.x, c.y, 0.0, 0.0);
+                        t.covariance = Matrix4::identity() * self.config.meas_noise_m.powi(2);
+                        t.covariance[(2, 2)] = 1.0;
+                        t.covariance[(3, 3)] = 1.0;
+                        t.updates = 0;
+                    }
                     let innovation = c - h * t.state;
                     let s = h * t.covariance * h.transpose() + r;
                     if let Some(s_inv) = s.try_inverse() {
@@ -145,14 +195,30 @@ impl Tracker {
                     }
                     t.updates += 1;
                     t.last_seen_s = time_s;
+                    t.circle = det.circle;
+                    t.remembered = false;
+                    seen[ti] = true;
                 }
             }
         }
-        // Drop stale tracks, keeping the indices handed out valid.
+        // Unseen tracks: remembered while out of view, dropped once their area is seen empty.
+        let cfg = self.config;
         let keep: Vec<bool> = self
             .tracks
-            .iter()
-            .map(|t| time_s - t.last_seen_s <= self.config.max_unseen_s)
+            .iter_mut()
+            .zip(&seen)
+            .map(|(t, &s)| {
+                if s {
+                    return true;
+                }
+                t.remembered = true;
+                let unseen = time_s - t.last_seen_s;
+                if in_view(&t.circle) {
+                    unseen <= cfg.max_unseen_s
+                } else {
+                    unseen <= cfg.memory_s
+                }
+            })
             .collect();
         let mut remap = vec![usize::MAX; self.tracks.len()];
         let mut next = 0;
@@ -167,7 +233,46 @@ impl Tracker {
             i += 1;
             keep[i - 1]
         });
-        track_of.iter().map(|&t| remap[t]).collect()
+        track_of
+            .iter()
+            .map(|&t| remap.get(t).copied().unwrap_or(usize::MAX))
+            .collect()
+    }
+
+    /// Optimal assignment of detections to predicted tracks within the gate (Hungarian
+    /// algorithm over distance, each detection may instead start a track at the gate's cost).
+    fn associate(&self, detections: &[Detection]) -> Vec<usize> {
+        let (nd, nt) = (detections.len(), self.tracks.len());
+        let mut track_of = vec![usize::MAX; nd];
+        if nd == 0 || nt == 0 {
+            return track_of;
+        }
+        let gate_um = (self.config.gate_m * UM_PER_M).round() as i64;
+        let forbidden = gate_um.saturating_mul(4).saturating_add(1);
+        let cols = nt + nd;
+        let mut weights = Vec::with_capacity(nd * cols);
+        for (di, d) in detections.iter().enumerate() {
+            for t in &self.tracks {
+                let dist = (Vector2::new(t.state[0], t.state[1]) - d.centroid).norm();
+                weights.push(if dist.is_finite() && dist <= self.config.gate_m {
+                    (dist * UM_PER_M).round() as i64
+                } else {
+                    forbidden
+                });
+            }
+            // Each detection's own "new track" column.
+            weights.extend((0..nd).map(|k| if k == di { gate_um } else { forbidden }));
+        }
+        let Ok(matrix) = Matrix::from_vec(nd, cols, weights) else {
+            return track_of;
+        };
+        let (_, assignment) = kuhn_munkres_min(&matrix);
+        for (di, &col) in assignment.iter().enumerate() {
+            if col < nt && matrix[(di, col)] < forbidden {
+                track_of[di] = col;
+            }
+        }
+        track_of
     }
 }
 
@@ -175,15 +280,23 @@ impl Tracker {
 mod tests {
     use super::*;
 
+    fn det(x: f64, y: f64) -> Detection {
+        Detection {
+            centroid: Vector2::new(x, y),
+            circle: Circle {
+                cx: x,
+                cy: y,
+                r: 0.2,
+            },
+        }
+    }
+
     #[test]
     fn estimates_a_constant_velocity() {
         let mut tracker = Tracker::new(TrackerConfig::default());
         for k in 0..40 {
             let t = k as f64 * 0.05;
-            let idx = tracker.update(
-                t,
-                &[Vector2::new(1.0 + 0.4 * t, 2.0), Vector2::new(-1.0, 0.0)],
-            );
+            let idx = tracker.update(t, &[det(1.0 + 0.4 * t, 2.0), det(-1.0, 0.0)], |_| true);
             assert_eq!(idx.len(), 2);
         }
         let moving = &tracker.tracks()[0];
@@ -192,10 +305,61 @@ mod tests {
             "{:?}",
             moving.state
         );
+        assert!(moving.velocity_covariance()[(0, 0)] < 0.05);
         assert!(tracker.tracks()[1].velocity(3).norm() < 0.05);
         assert_eq!(tracker.tracks().len(), 2);
-        // Unseen tracks go.
-        tracker.update(3.0, &[]);
+        // Unseen tracks in view go.
+        tracker.update(3.0, &[], |_| true);
         assert!(tracker.tracks().is_empty());
+    }
+
+    #[test]
+    fn optimal_assignment_beats_greedy() {
+        // Greedy would give detection A (0.3 from both) the nearer track and leave B
+        // outside the gate; the optimal assignment keeps both tracks.
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        tracker.update(0.0, &[det(0.0, 0.0), det(0.6, 0.0)], |_| true);
+        let ids: Vec<u64> = tracker.tracks().iter().map(|t| t.id).collect();
+        let idx = tracker.update(0.05, &[det(0.32, 0.0), det(0.95, 0.0)], |_| true);
+        assert_eq!(tracker.tracks().len(), 2, "{:?}", tracker.tracks());
+        assert_eq!(tracker.tracks()[idx[0]].id, ids[0]);
+        assert_eq!(tracker.tracks()[idx[1]].id, ids[1]);
+    }
+
+    #[test]
+    fn blind_zone_memory_keeps_then_drops() {
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        for k in 0..5 {
+            tracker.update(k as f64 * 0.05, &[det(1.0, 0.0)], |_| true);
+        }
+        // Out of view for 3 s: remembered, not moving.
+        for k in 5..65 {
+            tracker.update(k as f64 * 0.05, &[], |_| false);
+        }
+        assert_eq!(tracker.tracks().len(), 1);
+        assert!(tracker.tracks()[0].remembered);
+        assert_eq!(tracker.tracks()[0].velocity(3), Vector2::zeros());
+        // Back in view and empty: dropped.
+        tracker.update(3.3, &[], |_| true);
+        assert!(tracker.tracks().is_empty());
+        // Out of view for longer than the memory: dropped too.
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        tracker.update(0.0, &[det(1.0, 0.0)], |_| true);
+        tracker.update(4.9, &[], |_| false);
+        assert_eq!(tracker.tracks().len(), 1);
+        tracker.update(5.1, &[], |_| false);
+        assert!(tracker.tracks().is_empty());
+    }
+
+    #[test]
+    fn hostile_detections_do_not_panic() {
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        tracker.update(0.0, &[det(0.0, 0.0)], |_| true);
+        let idx = tracker.update(0.05, &[det(f64::NAN, 0.0), det(1e300, -1e300)], |_| true);
+        assert_eq!(idx, vec![usize::MAX, 1]);
+        assert!(tracker
+            .tracks()
+            .iter()
+            .all(|t| t.state.iter().all(|v| v.is_finite())));
     }
 }

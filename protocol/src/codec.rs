@@ -268,6 +268,23 @@ impl WireMessage for HwActuation {
     }
 }
 
+impl WireMessage for ObstacleList {
+    const KIND: u8 = 9;
+    const NAME: &'static str = "ObstacleList";
+    fn first_non_finite(&self) -> Option<&'static str> {
+        self.obstacles
+            .iter()
+            .any(|o| {
+                !(finite(&o.centre_odom_m)
+                    && o.radius_m.is_finite()
+                    && finite(&o.velocity_odom_mps)
+                    && finite(&o.velocity_cov)
+                    && o.hull_odom_m.iter().all(|p| finite(p)))
+            })
+            .then_some("obstacles")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

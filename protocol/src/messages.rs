@@ -294,3 +294,37 @@ pub struct HwActuation {
     /// Lidar sequence number the applied command answers, if a command is applied.
     pub answers_lidar_seq: Option<u64>,
 }
+
+/// One tracked obstacle, odometry frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrackedObstacle {
+    /// Track id, stable while the track lives.
+    pub track_id: u64,
+    /// Centre of the wrapping circle, metres.
+    pub centre_odom_m: [f64; 2],
+    /// Radius of the wrapping circle (its margin included, robot radius not), metres.
+    pub radius_m: f64,
+    /// Tracked velocity, m/s (zero until trusted or while remembered).
+    pub velocity_odom_mps: [f64; 2],
+    /// Velocity covariance, row-major 2x2, m^2/s^2.
+    pub velocity_cov: [f64; 4],
+    /// Kalman updates received.
+    pub updates: u32,
+    /// Not seen in this frame: kept from memory (blind zone).
+    pub remembered: bool,
+    /// Convex outline, counter-clockwise, metres (empty unless the hull wrapping is on).
+    pub hull_odom_m: Vec<[f64; 2]>,
+}
+
+/// The planner's obstacles for one robot after one lidar frame, planner -> viewers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObstacleList {
+    /// Robot.
+    pub robot_id: String,
+    /// Stamp of the lidar frame, robot clock, nanoseconds.
+    pub stamp_robot_ns: u64,
+    /// Sequence number of the lidar frame.
+    pub lidar_seq: u64,
+    /// The obstacles.
+    pub obstacles: Vec<TrackedObstacle>,
+}

@@ -1,0 +1,1403 @@
+//! Lidar points -> obstacles, as pure functions over point slices (no I/O): frame transform,
+//! crop box and voxel grid, floor removal, x-y clustering, outlier filter and shape wrapping.
+//!
+//! Configuration (TOML section `[perception]`), defaults in brackets:
+//! - `voxel_leaf` [0.05 m]: world-aligned grid, index = floor(p / leaf), centroid per voxel;
+//! - `crop_min` [-2, -2.5, -0.2], `crop_max` [4, 2.5, 1.8]: base frame, inclusive, metres;
+//! - `crop_first` [true]: crop before the voxel grid (cells touching the box are kept whole,
+//!   then the centroids are cropped exactly, so the result equals voxel-then-crop); false
+//!   runs the voxel grid over the whole frame first, which is what `counts.voxel` of the
+//!   reference fixture counts;
+//! - `floor_band` [0.15 m], `floor_thresh` [0.04 m], `floor_max_tilt_deg` [10],
+//!   `ransac_hypotheses` [64], `ransac_seed` [7], `ransac_max_points` [256],
+//!   `ransac_confidence` [0.999], `ransac_min_hypotheses` [8]: RANSAC over the points below
+//!   the band with normals near +z (each hypothesis scored on at most `ransac_max_points`
+//!   evenly spread candidates; adaptive stop at the confidence, 1 = try all), PCA refit on
+//!   all inliers, then points at least `floor_thresh` above the plane are kept, so the plane
+//!   follows a tilting robot;
+//! - `cluster_tol` [0.15 m], `min_cluster` [4]: connected components of x-y distance;
+//! - `outlier_k` [3], `outlier_min_m` [0.1 m]: with d the x-y distances of a cluster's
+//!   points to its coordinate-wise median point, points with d > max(median(d) + k MAD(d),
+//!   outlier_min_m) are dropped (k = 0 disables), so one stray return cannot inflate a
+//!   circle while a real obstacle's far edge (within the spread of d) is kept;
+//! - `wrapping` [visibility]: `box`, `mec`, `hull` or `visibility` (see [`wrapping`]), with
+//!   `hidden_depth_ratio` [1.0], `hidden_depth_max_m` [1.0], `wrap_margin_m` [0.03 m];
+//! - `max_points` [2000000]: points beyond this in one frame are ignored and counted;
+//! - `blind_range_m` [2.0 m], `memory_s` [5 s]: obstacles unseen nearer than the blind range
+//!   (or outside the crop box) are remembered by the tracker for `memory_s`; once their
+//!   area is in view and empty they are dropped (see [`FieldOfView`]).
+
+// `!(x > y)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod frame_io;
+pub mod wrapping;
+
+pub use frame_io::{read_csv_frame, read_frame, read_pcd_frame, FrameReadError};
+pub use wrapping::{VisibilityParams, Wrapping};
+
+use nalgebra::{Matrix3, Point3, Rotation3, SymmetricEigen, Vector3};
+use protocol::{Pose2, Pose3};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::time::Instant;
+
+/// Pipeline parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerceptionConfig {
+    /// Voxel edge, metres; index = floor(p / leaf) per axis, centroid per voxel.
+    pub voxel_leaf: f64,
+    /// Crop box lower corner in the base frame, metres (inclusive).
+    pub crop_min: [f64; 3],
+    /// Crop box upper corner in the base frame, metres (inclusive).
+    pub crop_max: [f64; 3],
+    /// Crop before the voxel grid (same result, cheaper).
+    pub crop_first: bool,
+    /// Floor candidates are points with z below this, metres.
+    pub floor_band: f64,
+    /// Inlier distance to the plane, metres; kept points lie at least this far above it.
+    pub floor_thresh: f64,
+    /// Largest accepted floor tilt from horizontal, degrees.
+    pub floor_max_tilt_deg: f64,
+    /// RANSAC hypotheses.
+    pub ransac_hypotheses: u32,
+    /// RANSAC seed (deterministic).
+    pub ransac_seed: u64,
+    /// Candidates each RANSAC hypothesis is scored on, at most (evenly spread).
+    pub ransac_max_points: usize,
+    /// Adaptive RANSAC: stop when another hypothesis would beat the best with probability
+    /// below 1 - this (at least `ransac_min_hypotheses` tried); 1 tries them all.
+    pub ransac_confidence: f64,
+    /// Hypotheses always tried with adaptive RANSAC.
+    pub ransac_min_hypotheses: u32,
+    /// Points closer than this in x-y join one cluster, metres.
+    pub cluster_tol: f64,
+    /// Smaller clusters are dropped.
+    pub min_cluster: usize,
+    /// Outlier filter: median absolute deviations of the distance to the cluster's median
+    /// point beyond the median distance at which a point is dropped (0: off).
+    pub outlier_k: f64,
+    /// The outlier filter never drops points nearer than this to the median point, metres.
+    pub outlier_min_m: f64,
+    /// The outline the planner uses.
+    pub wrapping: Wrapping,
+    /// Assumed depth of a face seen head-on, as a fraction of its visible width.
+    pub hidden_depth_ratio: f64,
+    /// Assumed hidden depth at most, metres.
+    pub hidden_depth_max_m: f64,
+    /// Added to the radius of `box`, `mec`, `hull` and `visibility` obstacles, metres.
+    pub wrap_margin_m: f64,
+    /// Points beyond this many in one frame are ignored (and counted).
+    pub max_points: usize,
+    /// Nearer than this (x-y range from the lidar) the lidar may not see an obstacle: the
+    /// blind zone, metres. h tan(theta) for a lidar at height h whose lowest beam is theta
+    /// from the vertical covers obstacles of any height (humanoid: 1.2 tan 59 deg = 2.0 m).
+    pub blind_range_m: f64,
+    /// An obstacle unseen in the blind zone is remembered this long, seconds.
+    pub memory_s: f64,
+}
+
+impl Default for PerceptionConfig {
+    fn default() -> Self {
+        Self {
+            voxel_leaf: 0.05,
+            crop_min: [-2.0, -2.5, -0.2],
+            crop_max: [4.0, 2.5, 1.8],
+            crop_first: true,
+            floor_band: 0.15,
+            floor_thresh: 0.04,
+            floor_max_tilt_deg: 10.0,
+            ransac_hypotheses: 64,
+            ransac_seed: 7,
+            ransac_max_points: 256,
+            ransac_confidence: 0.999,
+            ransac_min_hypotheses: 8,
+            cluster_tol: 0.15,
+            min_cluster: 4,
+            outlier_k: 3.0,
+            outlier_min_m: 0.1,
+            wrapping: Wrapping::Visibility,
+            hidden_depth_ratio: 1.0,
+            hidden_depth_max_m: 1.0,
+            wrap_margin_m: 0.03,
+            max_points: 2_000_000,
+            blind_range_m: 2.0,
+            memory_s: 5.0,
+        }
+    }
+}
+
+/// Largest dense voxel index (cells over the crop box); bigger boxes use a hash map.
+const MAX_DENSE_VOXEL_CELLS: usize = 1 << 22;
+/// Largest dense clustering grid; bigger use a hash map.
+const MAX_DENSE_CLUSTER_CELLS: usize = 1 << 20;
+
+impl PerceptionConfig {
+    /// Checks ranges; returns the offending field (as `perception.<name>`).
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let box_ok = (0..3).all(|i| {
+            self.crop_min[i].is_finite()
+                && self.crop_max[i].is_finite()
+                && self.crop_min[i] < self.crop_max[i]
+        });
+        let checks: [(&'static str, bool, &str); 13] = [
+            (
+                "perception.voxel_leaf",
+                nonneg(self.voxel_leaf),
+                "a finite number >= 0 (0: no voxel grid)",
+            ),
+            (
+                "perception.crop_min",
+                box_ok,
+                "finite and below crop_max on every axis",
+            ),
+            (
+                "perception.floor_band",
+                self.floor_band.is_finite(),
+                "a finite number",
+            ),
+            (
+                "perception.floor_thresh",
+                pos(self.floor_thresh),
+                "a finite number > 0",
+            ),
+            (
+                "perception.floor_max_tilt_deg",
+                pos(self.floor_max_tilt_deg) && self.floor_max_tilt_deg < 90.0,
+                "in (0, 90)",
+            ),
+            (
+                "perception.ransac_hypotheses",
+                self.ransac_hypotheses >= 1,
+                "at least 1",
+            ),
+            (
+                "perception.ransac_max_points",
+                self.ransac_max_points >= 3,
+                "at least 3",
+            ),
+            (
+                "perception.ransac_confidence",
+                (0.0..=1.0).contains(&self.ransac_confidence),
+                "in [0, 1]",
+            ),
+            (
+                "perception.cluster_tol",
+                pos(self.cluster_tol),
+                "a finite number > 0",
+            ),
+            (
+                "perception.min_cluster",
+                self.min_cluster >= 1,
+                "at least 1",
+            ),
+            (
+                "perception.outlier_k",
+                nonneg(self.outlier_k) && nonneg(self.outlier_min_m),
+                "finite numbers >= 0 (outlier_k 0: off)",
+            ),
+            (
+                "perception.hidden_depth_ratio",
+                nonneg(self.hidden_depth_ratio)
+                    && nonneg(self.hidden_depth_max_m)
+                    && nonneg(self.wrap_margin_m),
+                "finite numbers >= 0 (also hidden_depth_max_m, wrap_margin_m)",
+            ),
+            (
+                "perception.blind_range_m",
+                nonneg(self.blind_range_m) && nonneg(self.memory_s),
+                "finite numbers >= 0 (also memory_s)",
+            ),
+        ];
+        for (field, ok, what) in checks {
+            if !ok {
+                return Err((field, format!("out of range (must be {what})")));
+            }
+        }
+        Ok(())
+    }
+
+    /// What the lidar sees with the robot at `odom_from_base` and the lidar at `sensor_xy`
+    /// (base frame).
+    pub fn view(&self, odom_from_base: &Pose2, sensor_xy: [f64; 2]) -> FieldOfView {
+        FieldOfView {
+            odom_from_base: *odom_from_base,
+            sensor_xy,
+            crop_min: [self.crop_min[0], self.crop_min[1]],
+            crop_max: [self.crop_max[0], self.crop_max[1]],
+            blind_range_m: self.blind_range_m,
+        }
+    }
+
+    fn visibility(&self) -> VisibilityParams {
+        VisibilityParams {
+            hidden_depth_ratio: self.hidden_depth_ratio,
+            hidden_depth_max_m: self.hidden_depth_max_m,
+            margin_m: self.wrap_margin_m,
+        }
+    }
+}
+
+/// Where the pipeline can see obstacles now: inside the crop box, beyond the blind range.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FieldOfView {
+    /// Robot pose.
+    pub odom_from_base: Pose2,
+    /// Lidar position, base frame.
+    pub sensor_xy: [f64; 2],
+    /// Crop box x-y, base frame.
+    pub crop_min: [f64; 2],
+    /// Crop box x-y, base frame.
+    pub crop_max: [f64; 2],
+    /// Blind range from the lidar.
+    pub blind_range_m: f64,
+}
+
+impl FieldOfView {
+    /// Whether all of `circle` (odometry frame) is in view.
+    pub fn sees(&self, circle: &Circle) -> bool {
+        let p = &self.odom_from_base;
+        let (s, c) = p.yaw_rad.sin_cos();
+        let (dx, dy) = (circle.cx - p.x_m, circle.cy - p.y_m);
+        let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+        let r = circle.r;
+        let in_box = bx - r >= self.crop_min[0]
+            && bx + r <= self.crop_max[0]
+            && by - r >= self.crop_min[1]
+            && by + r <= self.crop_max[1];
+        let range = (bx - self.sensor_xy[0]).hypot(by - self.sensor_xy[1]) - r;
+        in_box && range >= self.blind_range_m
+    }
+}
+
+/// A circle in the x-y plane, metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Circle {
+    /// Centre x.
+    pub cx: f64,
+    /// Centre y.
+    pub cy: f64,
+    /// Radius.
+    pub r: f64,
+}
+
+impl Circle {
+    /// Whether `p` lies inside, with `tol_m` slack.
+    pub fn contains(&self, p: [f64; 2], tol_m: f64) -> bool {
+        (p[0] - self.cx).hypot(p[1] - self.cy) <= self.r + tol_m
+    }
+}
+
+/// The floor plane n . p + d = 0, n unit with n_z > 0.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct FloorPlane {
+    /// Unit normal.
+    pub normal: [f64; 3],
+    /// Offset.
+    pub d: f64,
+}
+
+/// One cluster, base frame.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ClusterSummary {
+    /// Number of points kept (after the outlier filter).
+    pub n: usize,
+    /// Points the outlier filter dropped.
+    pub outliers: usize,
+    /// Centroid of the kept points.
+    pub centroid: [f64; 3],
+    /// Box-method circle: centre of the x-y bounding box, radius to a corner.
+    pub box_circle: Circle,
+    /// Minimum enclosing circle of the cluster's x-y points (exact).
+    pub mec: Circle,
+    /// The outline the configured wrapping gives, as a circle (margin included).
+    pub obstacle: Circle,
+    /// With `wrapping = "hull"`: the convex polygon, counter-clockwise (no margin).
+    pub hull: Option<Vec<[f64; 2]>>,
+}
+
+/// Points per stage.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct StageCounts {
+    /// Input points.
+    pub input: usize,
+    /// Points dropped before any stage: NaN or infinite coordinates, or beyond `max_points`.
+    pub invalid: usize,
+    /// Voxels formed (with `crop_first`, only those touching the crop box).
+    pub voxel: usize,
+    /// After the crop box.
+    pub crop: usize,
+    /// After floor removal.
+    pub nonfloor: usize,
+    /// Clusters kept.
+    pub clusters: usize,
+}
+
+/// Time spent per stage on the last frame, nanoseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct StageTimesNs {
+    /// Crop and voxel grid.
+    pub voxel_crop: u64,
+    /// Floor fit and removal.
+    pub floor: u64,
+    /// Clustering.
+    pub cluster: u64,
+    /// Outlier filter and wrapping.
+    pub wrap: u64,
+}
+
+/// What the pipeline found in one frame, base frame.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PerceptionOutput {
+    /// Stage counts.
+    pub counts: StageCounts,
+    /// Fitted floor, if enough floor candidates were seen.
+    pub floor_plane: Option<FloorPlane>,
+    /// Clusters sorted by centroid x, then y.
+    pub clusters: Vec<ClusterSummary>,
+    /// Stage times.
+    pub times_ns: StageTimesNs,
+}
+
+/// Rotation Rz(yaw) Ry(pitch) Rx(roll) and translation of a 3-D pose.
+fn pose3_parts(p: &Pose3) -> (Rotation3<f64>, Vector3<f64>) {
+    let [roll, pitch, yaw] = p.rpy_rad;
+    (
+        Rotation3::from_euler_angles(roll, pitch, yaw),
+        Vector3::from(p.translation_m),
+    )
+}
+
+/// Lidar-frame points into the base frame. Non-finite points are kept (and counted by the
+/// pipeline), so a hostile frame is visible in the counts.
+pub fn lidar_to_base(
+    points_lidar_m: &[[f32; 3]],
+    base_from_lidar: &Pose3,
+    out: &mut Vec<[f64; 3]>,
+) {
+    let (rot, t) = pose3_parts(base_from_lidar);
+    out.clear();
+    out.extend(points_lidar_m.iter().map(|p| {
+        let q = rot * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64) + t;
+        [q.x, q.y, q.z]
+    }));
+}
+
+/// A base-frame circle placed in the odometry frame with `odom_from_base`.
+pub fn circle_to_odom(c: &Circle, odom_from_base: &Pose2) -> Circle {
+    let [x, y] = point_to_odom([c.cx, c.cy], odom_from_base);
+    Circle {
+        cx: x,
+        cy: y,
+        r: c.r,
+    }
+}
+
+/// A base-frame x-y point in the odometry frame.
+pub fn point_to_odom(p: [f64; 2], odom_from_base: &Pose2) -> [f64; 2] {
+    let (s, co) = odom_from_base.yaw_rad.sin_cos();
+    [
+        odom_from_base.x_m + co * p[0] - s * p[1],
+        odom_from_base.y_m + s * p[0] + co * p[1],
+    ]
+}
+
+/// SplitMix64: a tiny deterministic generator for RANSAC sampling and shuffles.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+/// Where voxels are found by cell.
+enum VoxelIndex {
+    /// A dense array over the cells touching the crop box: cell -> voxel id + 1.
+    Dense {
+        kmin: [i64; 3],
+        dims: [usize; 3],
+        slot: Vec<u32>,
+        touched: Vec<u32>,
+        near: Vec<u32>,
+    },
+    /// Unbounded (voxel grid before the crop, or a crop box too large for a dense array).
+    Sparse(HashMap<[i64; 3], u32>),
+}
+
+/// The x-y grid used to find cluster neighbours.
+enum ClusterGrid {
+    Dense {
+        dims: [usize; 2],
+        start: Vec<u32>,
+        order: Vec<u32>,
+        cell_of: Vec<u32>,
+    },
+    Sparse(HashMap<(i64, i64), Vec<u32>>),
+}
+
+/// The perception pipeline with its scratch buffers: after warm-up, a frame allocates only
+/// its output (per cluster), never per point.
+pub struct Pipeline {
+    config: PerceptionConfig,
+    voxel_index: VoxelIndex,
+    sums: Vec<[f64; 4]>,
+    cropped: Vec<[f64; 3]>,
+    candidates: Vec<[f64; 3]>,
+    score_xyz: [Vec<f32>; 3],
+    nonfloor: Vec<[f64; 3]>,
+    grid: ClusterGrid,
+    parent: Vec<u32>,
+    label: Vec<u32>,
+    comp_of_root: Vec<u32>,
+    comp_start: Vec<u32>,
+    members: Vec<u32>,
+    xy: Vec<[f64; 2]>,
+    kept_xy: Vec<[f64; 2]>,
+    wrap_xy: Vec<[f64; 2]>,
+    hidden_xy: Vec<[f64; 2]>,
+    scratch_f: Vec<f64>,
+}
+
+impl Pipeline {
+    /// A pipeline for `config` (which should have passed [`PerceptionConfig::validate`]; out
+    /// of range values are clamped to something harmless rather than panicking).
+    pub fn new(config: PerceptionConfig) -> Self {
+        let leaf = config.voxel_leaf;
+        let voxel_index = (|| {
+            if !config.crop_first || !(leaf > 0.0) {
+                return None;
+            }
+            let mut kmin = [0i64; 3];
+            let mut dims = [0usize; 3];
+            let mut cells = 1usize;
+            for i in 0..3 {
+                let lo = (config.crop_min[i] / leaf).floor();
+                let hi = (config.crop_max[i] / leaf).floor();
+                if !(lo.is_finite() && hi.is_finite() && hi >= lo && hi - lo < 1e7) {
+                    return None;
+                }
+                kmin[i] = lo as i64;
+                dims[i] = (hi - lo) as usize + 1;
+                cells = cells.checked_mul(dims[i])?;
+            }
+            (cells <= MAX_DENSE_VOXEL_CELLS).then(|| VoxelIndex::Dense {
+                kmin,
+                dims,
+                slot: vec![0; cells],
+                touched: Vec::new(),
+                near: Vec::new(),
+            })
+        })()
+        .unwrap_or_else(|| VoxelIndex::Sparse(HashMap::new()));
+        let tol = config.cluster_tol;
+        let grid = (|| {
+            if !(tol > 0.0) {
+                return None;
+            }
+            let edge = tol * CELL_PER_TOL;
+            let nx = ((config.crop_max[0] - config.crop_min[0]) / edge).floor();
+            let ny = ((config.crop_max[1] - config.crop_min[1]) / edge).floor();
+            if !(nx.is_finite() && ny.is_finite() && nx >= 0.0 && ny >= 0.0) {
+                return None;
+            }
+            let dims = [nx as usize + 1, ny as usize + 1];
+            let cells = dims[0].checked_mul(dims[1])?;
+            (cells <= MAX_DENSE_CLUSTER_CELLS).then(|| ClusterGrid::Dense {
+                dims,
+                start: vec![0; cells + 1],
+                order: Vec::new(),
+                cell_of: Vec::new(),
+            })
+        })()
+        .unwrap_or_else(|| ClusterGrid::Sparse(HashMap::new()));
+        Self {
+            config,
+            voxel_index,
+            sums: Vec::new(),
+            cropped: Vec::new(),
+            candidates: Vec::new(),
+            score_xyz: [Vec::new(), Vec::new(), Vec::new()],
+            nonfloor: Vec::new(),
+            grid,
+            parent: Vec::new(),
+            label: Vec::new(),
+            comp_of_root: Vec::new(),
+            comp_start: Vec::new(),
+            members: Vec::new(),
+            xy: Vec::new(),
+            kept_xy: Vec::new(),
+            wrap_xy: Vec::new(),
+            hidden_xy: Vec::new(),
+            scratch_f: Vec::new(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PerceptionConfig {
+        &self.config
+    }
+
+    /// Runs the pipeline on base-frame points; `sensor_xy` is the lidar's x-y position in
+    /// the base frame (for the visibility-aware wrapping).
+    pub fn process(&mut self, points_base: &[[f64; 3]], sensor_xy: [f64; 2]) -> PerceptionOutput {
+        let t0 = Instant::now();
+        let limit = points_base.len().min(self.config.max_points);
+        let (invalid, voxels) = self.voxel_and_crop(&points_base[..limit]);
+        let t1 = Instant::now();
+        let floor_plane = self.fit_floor();
+        self.remove_floor(floor_plane.as_ref());
+        let t2 = Instant::now();
+        let components = self.cluster();
+        let t3 = Instant::now();
+        let mut clusters = self.wrap_clusters(components, sensor_xy);
+        clusters.sort_by(|a, b| {
+            a.centroid[0]
+                .total_cmp(&b.centroid[0])
+                .then(a.centroid[1].total_cmp(&b.centroid[1]))
+        });
+        let t4 = Instant::now();
+        let ns = |a: Instant, b: Instant| (b - a).as_nanos() as u64;
+        PerceptionOutput {
+            counts: StageCounts {
+                input: points_base.len(),
+                invalid: invalid + (points_base.len() - limit),
+                voxel: voxels,
+                crop: self.cropped.len(),
+                nonfloor: self.nonfloor.len(),
+                clusters: clusters.len(),
+            },
+            floor_plane,
+            clusters,
+            times_ns: StageTimesNs {
+                voxel_crop: ns(t0, t1),
+                floor: ns(t1, t2),
+                cluster: ns(t2, t3),
+                wrap: ns(t3, t4),
+            },
+        }
+    }
+
+    /// Fills `cropped`; returns (non-finite points, voxels formed).
+    fn voxel_and_crop(&mut self, points: &[[f64; 3]]) -> (usize, usize) {
+        let (min, max) = (self.config.crop_min, self.config.crop_max);
+        let inside = |p: &[f64; 3]| (0..3).all(|i| p[i] >= min[i] && p[i] <= max[i]);
+        let leaf = self.config.voxel_leaf;
+        self.cropped.clear();
+        let mut invalid = 0;
+        if !(leaf > 0.0) {
+            for p in points {
+                if !p.iter().all(|c| c.is_finite()) {
+                    invalid += 1;
+                } else if inside(p) {
+                    self.cropped.push(*p);
+                }
+            }
+            return (invalid, self.cropped.len());
+        }
+        self.sums.clear();
+        let sums = &mut self.sums;
+        match &mut self.voxel_index {
+            VoxelIndex::Dense {
+                kmin,
+                dims,
+                slot,
+                touched,
+                near,
+            } => {
+                // A cheap branch-free coordinate test first (one leaf of slack: the exact test
+                // is on the cell index below), so most points never reach the divisions.
+                let lo = [0, 1, 2].map(|i| (kmin[i] - 1) as f64 * leaf);
+                let hi = [0, 1, 2].map(|i| (kmin[i] + dims[i] as i64 + 1) as f64 * leaf);
+                near.clear();
+                near.resize(points.len(), 0);
+                let mut kept = 0usize;
+                for (i, p) in points.iter().enumerate() {
+                    near[kept] = i as u32;
+                    let inside = (p[0] >= lo[0])
+                        & (p[0] <= hi[0])
+                        & (p[1] >= lo[1])
+                        & (p[1] <= hi[1])
+                        & (p[2] >= lo[2])
+                        & (p[2] <= hi[2]);
+                    kept += usize::from(inside);
+                    let finite = p[0].is_finite() & p[1].is_finite() & p[2].is_finite();
+                    invalid += usize::from(!finite);
+                }
+                for &i in &near[..kept] {
+                    let p = &points[i as usize];
+                    let mut cell = 0usize;
+                    let mut outside = false;
+                    for i in 0..3 {
+                        let k = floor_i64(p[i] / leaf) - kmin[i];
+                        outside |= k < 0 || k >= dims[i] as i64;
+                        cell = cell * dims[i] + (k.max(0) as usize).min(dims[i] - 1);
+                    }
+                    if outside {
+                        continue;
+                    }
+                    let s = &mut slot[cell];
+                    if *s == 0 {
+                        sums.push([0.0; 4]);
+                        *s = sums.len() as u32;
+                        touched.push(cell as u32);
+                    }
+                    let acc = &mut sums[*s as usize - 1];
+                    acc[0] += p[0];
+                    acc[1] += p[1];
+                    acc[2] += p[2];
+                    acc[3] += 1.0;
+                }
+                for &c in touched.iter() {
+                    slot[c as usize] = 0;
+                }
+                touched.clear();
+            }
+            VoxelIndex::Sparse(map) => {
+                map.clear();
+                let crop_first = self.config.crop_first;
+                let (lo, hi): ([i64; 3], [i64; 3]) = (
+                    min.map(|v| floor_i64(v / leaf)),
+                    max.map(|v| floor_i64(v / leaf)),
+                );
+                for p in points {
+                    if !p.iter().all(|c| c.is_finite()) {
+                        invalid += 1;
+                        continue;
+                    }
+                    let key = [
+                        floor_i64(p[0] / leaf),
+                        floor_i64(p[1] / leaf),
+                        floor_i64(p[2] / leaf),
+                    ];
+                    if crop_first && (0..3).any(|i| key[i] < lo[i] || key[i] > hi[i]) {
+                        continue;
+                    }
+                    let id = *map.entry(key).or_insert_with(|| {
+                        sums.push([0.0; 4]);
+                        sums.len() as u32 - 1
+                    });
+                    let acc = &mut sums[id as usize];
+                    acc[0] += p[0];
+                    acc[1] += p[1];
+                    acc[2] += p[2];
+                    acc[3] += 1.0;
+                }
+            }
+        }
+        for s in &self.sums {
+            let c = [s[0] / s[3], s[1] / s[3], s[2] / s[3]];
+            if inside(&c) {
+                self.cropped.push(c);
+            }
+        }
+        (invalid, self.sums.len())
+    }
+
+    /// RANSAC on the cropped points below `floor_band` with normals within
+    /// `floor_max_tilt_deg` of +z, then a PCA refit on the best hypothesis' inliers.
+    fn fit_floor(&mut self) -> Option<FloorPlane> {
+        let cfg = &self.config;
+        self.candidates.clear();
+        self.candidates
+            .extend(self.cropped.iter().filter(|p| p[2] < cfg.floor_band));
+        let cand = &self.candidates;
+        if cand.len() < 3 {
+            return None;
+        }
+        // Hypotheses are scored on an evenly spread subset, in f32 (vectorises).
+        let stride = cand.len().div_ceil(cfg.ransac_max_points.max(3));
+        for (axis, v) in self.score_xyz.iter_mut().enumerate() {
+            v.clear();
+            v.extend(cand.iter().step_by(stride).map(|p| p[axis] as f32));
+        }
+        let [sx, sy, sz] = &self.score_xyz;
+        let cos_max = cfg.floor_max_tilt_deg.to_radians().cos();
+        let mut rng = SplitMix64(cfg.ransac_seed);
+        let mut best: Option<(u32, Vector3<f64>, f64)> = None;
+        let mut needed = f64::INFINITY;
+        for hypothesis in 0..cfg.ransac_hypotheses {
+            if f64::from(hypothesis) >= needed {
+                break;
+            }
+            let (i, j, k) = (
+                rng.below(cand.len()),
+                rng.below(cand.len()),
+                rng.below(cand.len()),
+            );
+            if i == j || j == k || i == k {
+                continue;
+            }
+            let (a, b, c) = (
+                Vector3::from(cand[i]),
+                Vector3::from(cand[j]),
+                Vector3::from(cand[k]),
+            );
+            let cross = (b - a).cross(&(c - a));
+            let norm = cross.norm();
+            if !(norm > 1e-9) {
+                continue;
+            }
+            let mut n = cross / norm;
+            if n.z < 0.0 {
+                n = -n;
+            }
+            if n.z < cos_max {
+                continue;
+            }
+            let d = -n.dot(&a);
+            let (nx, ny, nz, df, t) = (
+                n.x as f32,
+                n.y as f32,
+                n.z as f32,
+                d as f32,
+                cfg.floor_thresh as f32,
+            );
+            let m = sx.len().min(sy.len()).min(sz.len());
+            let (sx, sy, sz) = (&sx[..m], &sy[..m], &sz[..m]);
+            let mut inliers = 0u32;
+            for i in 0..m {
+                inliers += u32::from((nx * sx[i] + ny * sy[i] + nz * sz[i] + df).abs() < t);
+            }
+            if best.is_none_or(|(count, _, _)| inliers > count) {
+                best = Some((inliers, n, d));
+                // Adaptive RANSAC: enough hypotheses to draw one all-inlier sample with
+                // probability `ransac_confidence`, given the best inlier ratio so far.
+                let w = f64::from(inliers) / m.max(1) as f64;
+                let conf = cfg.ransac_confidence;
+                if conf > 0.0 && conf < 1.0 && w > 0.0 {
+                    needed = ((1.0 - conf).ln() / (1.0 - w.powi(3)).max(1e-12).ln())
+                        .max(f64::from(cfg.ransac_min_hypotheses));
+                }
+            }
+        }
+        let (_, n, d) = best?;
+        let mut count = 0usize;
+        let mut centroid = Vector3::zeros();
+        for p in cand {
+            let v = Vector3::from(*p);
+            if (n.dot(&v) + d).abs() < cfg.floor_thresh {
+                centroid += v;
+                count += 1;
+            }
+        }
+        if count < 3 {
+            return None;
+        }
+        centroid /= count as f64;
+        let mut cov = Matrix3::zeros();
+        for p in cand {
+            let v = Vector3::from(*p);
+            if (n.dot(&v) + d).abs() < cfg.floor_thresh {
+                let e = v - centroid;
+                cov += e * e.transpose();
+            }
+        }
+        let eig = SymmetricEigen::new(cov);
+        let (min_idx, _) = eig
+            .eigenvalues
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1))?;
+        let mut normal: Vector3<f64> = eig.eigenvectors.column(min_idx).into_owned();
+        if normal.z < 0.0 {
+            normal = -normal;
+        }
+        if !(normal.z >= cos_max) {
+            return None;
+        }
+        Some(FloorPlane {
+            normal: [normal.x, normal.y, normal.z],
+            d: -normal.dot(&centroid),
+        })
+    }
+
+    /// Keeps the cropped points at least `floor_thresh` above `plane` (or above z = 0).
+    fn remove_floor(&mut self, plane: Option<&FloorPlane>) {
+        let (n, d) = plane.map_or(([0.0, 0.0, 1.0], 0.0), |p| (p.normal, p.d));
+        let thresh = self.config.floor_thresh;
+        self.nonfloor.clear();
+        self.nonfloor.extend(
+            self.cropped
+                .iter()
+                .filter(|p| n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d >= thresh),
+        );
+    }
+
+    /// Connected components of "x-y distance <= cluster_tol" over `nonfloor`: fills
+    /// `members` (grouped) and `comp_start`; returns the number of components.
+    ///
+    /// Grid cells have edge tol / sqrt 2, so the points of one cell are all within tol of
+    /// each other and are joined at once; two cells up to two apart need one linking pair,
+    /// and none is searched when they are joined already.
+    fn cluster(&mut self) -> usize {
+        let n = self.nonfloor.len();
+        let tol = self.config.cluster_tol;
+        self.parent.clear();
+        self.parent.extend(0..n as u32);
+        let pts = &self.nonfloor;
+        let parent = &mut self.parent;
+        let tol2 = tol * tol;
+        // Joins two groups (each already connected) if any pair links them.
+        let link = |parent: &mut Vec<u32>, a: &[u32], b: &[u32]| {
+            let (ra, rb) = (find(parent, a[0]), find(parent, b[0]));
+            if ra == rb {
+                return;
+            }
+            for &i in a {
+                let p = &pts[i as usize];
+                for &j in b {
+                    let q = &pts[j as usize];
+                    let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                    if dx * dx + dy * dy <= tol2 {
+                        parent[ra.max(rb) as usize] = ra.min(rb);
+                        return;
+                    }
+                }
+            }
+        };
+        let cell_edge = tol * CELL_PER_TOL;
+        match &mut self.grid {
+            ClusterGrid::Dense {
+                dims,
+                start,
+                order,
+                cell_of,
+            } => {
+                let (x0, y0) = (self.config.crop_min[0], self.config.crop_min[1]);
+                let [nx, ny] = *dims;
+                cell_of.clear();
+                cell_of.extend(pts.iter().map(|p| {
+                    let cx = (floor_i64((p[0] - x0) / cell_edge).max(0) as usize).min(nx - 1);
+                    let cy = (floor_i64((p[1] - y0) / cell_edge).max(0) as usize).min(ny - 1);
+                    (cx * ny + cy) as u32
+                }));
+                start.iter_mut().for_each(|s| *s = 0);
+                for &c in cell_of.iter() {
+                    start[c as usize + 1] += 1;
+                }
+                for c in 1..start.len() {
+                    start[c] += start[c - 1];
+                }
+                order.clear();
+                order.resize(n, 0);
+                // Counting sort: points grouped by cell, in index order within a cell.
+                let fill = &mut self.comp_start;
+                fill.clear();
+                fill.extend_from_slice(&start[..start.len() - 1]);
+                for (i, &c) in cell_of.iter().enumerate() {
+                    order[fill[c as usize] as usize] = i as u32;
+                    fill[c as usize] += 1;
+                }
+                let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
+                // Occupied cells, each once, in point order.
+                let occupied = &mut self.label;
+                occupied.clear();
+                for &c in cell_of.iter() {
+                    let m = members(c as usize);
+                    if m.len() == 1 || parent[m[1] as usize] == m[1] {
+                        occupied.push(c);
+                        for &j in &m[1..] {
+                            parent[j as usize] = m[0];
+                        }
+                    }
+                }
+                for &c in occupied.iter() {
+                    let c = c as usize;
+                    let (cx, cy) = ((c / ny) as i64, (c % ny) as i64);
+                    let here = members(c);
+                    for (dx, dy) in FORWARD_NEIGHBOURS {
+                        let (ax, ay) = (cx + dx, cy + dy);
+                        if ax < 0 || ay < 0 || ax >= nx as i64 || ay >= ny as i64 {
+                            continue;
+                        }
+                        let there = members(ax as usize * ny + ay as usize);
+                        if !there.is_empty() {
+                            link(parent, here, there);
+                        }
+                    }
+                }
+            }
+            ClusterGrid::Sparse(map) => {
+                map.values_mut().for_each(Vec::clear);
+                let cell =
+                    |p: &[f64; 3]| (floor_i64(p[0] / cell_edge), floor_i64(p[1] / cell_edge));
+                for (i, p) in pts.iter().enumerate() {
+                    map.entry(cell(p)).or_default().push(i as u32);
+                }
+                for list in map.values() {
+                    for &j in list.iter().skip(1) {
+                        parent[j as usize] = list[0];
+                    }
+                }
+                for (&(cx, cy), here) in map.iter() {
+                    if here.is_empty() {
+                        continue;
+                    }
+                    for (dx, dy) in FORWARD_NEIGHBOURS {
+                        if let Some(there) = map.get(&(cx + dx, cy + dy)) {
+                            if !there.is_empty() {
+                                link(parent, here, there);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Label components in order of their first point, then group members by label.
+        self.comp_of_root.clear();
+        self.comp_of_root.resize(n, u32::MAX);
+        self.label.clear();
+        let mut components = 0u32;
+        for i in 0..n {
+            let r = find(&mut self.parent, i as u32) as usize;
+            if self.comp_of_root[r] == u32::MAX {
+                self.comp_of_root[r] = components;
+                components += 1;
+            }
+            self.label.push(self.comp_of_root[r]);
+        }
+        self.comp_start.clear();
+        self.comp_start.resize(components as usize + 1, 0);
+        for &l in &self.label {
+            self.comp_start[l as usize + 1] += 1;
+        }
+        for c in 1..self.comp_start.len() {
+            self.comp_start[c] += self.comp_start[c - 1];
+        }
+        self.members.clear();
+        self.members.resize(n, 0);
+        // Reuse comp_of_root as the fill cursor.
+        self.comp_of_root.clear();
+        self.comp_of_root
+            .extend_from_slice(&self.comp_start[..components as usize]);
+        for (i, &l) in self.label.iter().enumerate() {
+            let slot = &mut self.comp_of_root[l as usize];
+            self.members[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+        components as usize
+    }
+
+    /// Outlier filter, centroid and outlines for every component large enough.
+    fn wrap_clusters(&mut self, components: usize, sensor_xy: [f64; 2]) -> Vec<ClusterSummary> {
+        let cfg = &self.config;
+        let mut out = Vec::new();
+        for comp in 0..components {
+            let members =
+                &self.members[self.comp_start[comp] as usize..self.comp_start[comp + 1] as usize];
+            if members.len() < cfg.min_cluster {
+                continue;
+            }
+            self.xy.clear();
+            self.xy.extend(
+                members
+                    .iter()
+                    .map(|&i| [self.nonfloor[i as usize][0], self.nonfloor[i as usize][1]]),
+            );
+            // Outlier filter: distance to the coordinate-wise median point.
+            let mut keep_all = true;
+            let mut limit = f64::INFINITY;
+            let mut median = [0.0; 2];
+            if cfg.outlier_k > 0.0 && members.len() >= 3 {
+                for (axis, m) in median.iter_mut().enumerate() {
+                    self.scratch_f.clear();
+                    self.scratch_f.extend(self.xy.iter().map(|p| p[axis]));
+                    *m = median_of(&mut self.scratch_f);
+                }
+                self.scratch_f.clear();
+                self.scratch_f
+                    .extend(self.xy.iter().map(|p| dist2(p, &median)));
+                let med_d = median_of(&mut self.scratch_f);
+                for d in self.scratch_f.iter_mut() {
+                    *d = (*d - med_d).abs();
+                }
+                let mad = median_of(&mut self.scratch_f);
+                limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
+                keep_all = false;
+            }
+            let mut centroid = [0.0; 3];
+            self.kept_xy.clear();
+            for (k, &i) in members.iter().enumerate() {
+                let p = self.nonfloor[i as usize];
+                if !keep_all && dist2(&[p[0], p[1]], &median) > limit {
+                    continue;
+                }
+                self.kept_xy.push(self.xy[k]);
+                for a in 0..3 {
+                    centroid[a] += p[a];
+                }
+            }
+            let n = self.kept_xy.len();
+            if n < cfg.min_cluster {
+                continue;
+            }
+            let centroid = centroid.map(|c| c / n as f64);
+            let box_c = wrapping::box_circle(&self.kept_xy);
+            // Every outline depends only on the convex hull's vertices (reflections and
+            // translations of interior points stay interior), so the circles are fitted to
+            // those: a few instead of all the cluster's points.
+            let hull_idx = wrapping::convex_hull_indices(&self.kept_xy);
+            self.wrap_xy.clear();
+            match &hull_idx {
+                Some(idx) => self.wrap_xy.extend(idx.iter().map(|&i| self.kept_xy[i])),
+                None => self.wrap_xy.extend_from_slice(&self.kept_xy),
+            }
+            let support = self.wrap_xy.len();
+            // Welzl is expected-linear on a shuffled order; the circle itself is unique.
+            shuffle(&mut self.wrap_xy, cfg.ransac_seed ^ n as u64);
+            let fallback = Circle {
+                cx: centroid[0],
+                cy: centroid[1],
+                r: 0.0,
+            };
+            let mec = wrapping::min_enclosing_circle(&self.wrap_xy).unwrap_or(fallback);
+            let mut hull = None;
+            let grow = |c: Circle| Circle {
+                r: c.r + cfg.wrap_margin_m,
+                ..c
+            };
+            let obstacle = match cfg.wrapping {
+                Wrapping::Box => grow(box_c),
+                Wrapping::Mec => grow(mec),
+                Wrapping::Hull | Wrapping::Visibility => {
+                    self.hidden_xy.clear();
+                    self.hidden_xy.extend_from_slice(&self.wrap_xy[..support]);
+                    wrapping::hidden_side_estimate(
+                        &self.wrap_xy[..support],
+                        [centroid[0], centroid[1]],
+                        sensor_xy,
+                        &cfg.visibility(),
+                        &mut self.hidden_xy,
+                    );
+                    let seed = cfg.ransac_seed ^ self.hidden_xy.len() as u64;
+                    shuffle(&mut self.hidden_xy, seed);
+                    if cfg.wrapping == Wrapping::Hull {
+                        hull = wrapping::convex_hull_indices(&self.hidden_xy)
+                            .map(|idx| idx.into_iter().map(|i| self.hidden_xy[i]).collect());
+                    }
+                    grow(wrapping::min_enclosing_circle(&self.hidden_xy).unwrap_or(fallback))
+                }
+            };
+            out.push(ClusterSummary {
+                n,
+                outliers: members.len() - n,
+                centroid,
+                box_circle: box_c,
+                mec,
+                obstacle,
+                hull,
+            });
+        }
+        out
+    }
+}
+
+/// Clustering cell edge over tolerance: below 1/sqrt 2, so a cell's diagonal is within tol.
+const CELL_PER_TOL: f64 = std::f64::consts::FRAC_1_SQRT_2 * (1.0 - 1e-9);
+
+/// Half of the 24 cells within two of a cell (the other half sees this one).
+const FORWARD_NEIGHBOURS: [(i64, i64); 12] = [
+    (1, -2),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+    (1, 2),
+    (2, -2),
+    (2, -1),
+    (2, 0),
+    (2, 1),
+    (2, 2),
+    (0, 1),
+    (0, 2),
+];
+
+/// floor(x) as an integer, without the libm call `f64::floor` becomes on baseline x86-64
+/// (no SSE4.1); identical results for |x| < 2^63.
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f64) > x)
+}
+
+/// x-y distance (plain sqrt: `hypot` is a slow libm call and these values never overflow).
+#[inline]
+fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
+    let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+    (dx * dx + dy * dy).sqrt()
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let g = parent[parent[i as usize] as usize];
+        parent[i as usize] = g;
+        i = g;
+    }
+    i
+}
+
+/// The median (upper median for even counts) of finite values; reorders `v`.
+fn median_of(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+fn shuffle<T>(v: &mut [T], seed: u64) {
+    let mut rng = SplitMix64(seed);
+    for i in (1..v.len()).rev() {
+        v.swap(i, rng.below(i + 1));
+    }
+}
+
+/// The whole pipeline once, with the sensor at the base origin (a convenience for one-off
+/// frames; a [`Pipeline`] reuses its buffers across frames).
+pub fn perceive(points_base: &[[f64; 3]], cfg: &PerceptionConfig) -> PerceptionOutput {
+    Pipeline::new(cfg.clone()).process(points_base, [0.0, 0.0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn floor_and_pole() -> Vec<[f64; 3]> {
+        let mut pts = Vec::new();
+        for i in 0..40 {
+            for j in 0..40 {
+                pts.push([i as f64 * 0.1, -2.0 + j as f64 * 0.1, 0.0]);
+            }
+        }
+        for k in 0..20 {
+            let a = k as f64 * 0.3;
+            for z in 1..10 {
+                pts.push([2.0 + 0.2 * a.cos(), 0.5 + 0.2 * a.sin(), z as f64 * 0.1]);
+            }
+        }
+        pts
+    }
+
+    /// A frame of floor (tilted by `tilt_deg` about x and y) and a few objects, seeded.
+    fn cluttered(seed: u64, tilt_deg: f64) -> Vec<[f64; 3]> {
+        let mut rng = SplitMix64(seed);
+        let mut u = move || (rng.next() >> 11) as f64 / (1u64 << 53) as f64;
+        let (sa, ca) = tilt_deg.to_radians().sin_cos();
+        let mut pts = Vec::new();
+        for _ in 0..3000 {
+            let (x, y) = (-2.0 + 6.0 * u(), -2.5 + 5.0 * u());
+            // Floor z = tan(tilt) * (x + y) / sqrt 2, with 5 mm noise.
+            let z = sa / ca * (x + y) / 2f64.sqrt() + 0.005 * (u() - 0.5);
+            pts.push([x, y, z]);
+        }
+        // Beyond the crop box (on the floor and above it): cropped away.
+        for _ in 0..500 {
+            let (x, y) = (4.0 + 6.0 * u(), -6.0 + 12.0 * u());
+            pts.push([x, y, 2.0 * u()]);
+        }
+        for (cx, cy, r) in [(1.0, 1.0, 0.1), (2.5, -1.0, 0.3), (-1.0, 0.0, 0.2)] {
+            for _ in 0..150 {
+                let a = std::f64::consts::TAU * u();
+                pts.push([cx + r * a.cos(), cy + r * a.sin(), 0.1 + 1.2 * u()]);
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn finds_the_pole_and_the_floor() {
+        let out = perceive(&floor_and_pole(), &PerceptionConfig::default());
+        assert_eq!(out.counts.clusters, 1, "{out:?}");
+        let c = out.clusters[0].box_circle;
+        assert!(
+            (c.cx - 2.0).abs() < 0.05 && (c.cy - 0.5).abs() < 0.05,
+            "{c:?}"
+        );
+        assert!(c.r > 0.2 && c.r < 0.35, "{c:?}");
+        let plane = out.floor_plane.unwrap();
+        assert!(plane.normal[2] > 0.999 && plane.d.abs() < 1e-6);
+    }
+
+    #[test]
+    fn crop_first_gives_the_same_result_as_voxel_first() {
+        for seed in 0..20 {
+            let pts = cluttered(seed, 1.5);
+            let fast = perceive(&pts, &PerceptionConfig::default());
+            let reference = perceive(
+                &pts,
+                &PerceptionConfig {
+                    crop_first: false,
+                    ..PerceptionConfig::default()
+                },
+            );
+            assert_eq!(fast.counts.crop, reference.counts.crop);
+            assert!(fast.counts.voxel < reference.counts.voxel, "seed {seed}");
+            assert_eq!(fast.floor_plane, reference.floor_plane);
+            assert_eq!(fast.clusters, reference.clusters, "seed {seed}");
+            assert_eq!(fast.counts.clusters, 3, "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn a_tilted_floor_gives_no_obstacle() {
+        for tilt in [-2.0, -1.0, 1.0, 2.0] {
+            let out = perceive(&cluttered(3, tilt), &PerceptionConfig::default());
+            assert_eq!(out.counts.clusters, 3, "tilt {tilt}: {:?}", out.clusters);
+        }
+        // A fixed height threshold would fail here: the far floor rises 0.18 m at 2 deg.
+        let out = perceive(&cluttered(3, 2.0), &PerceptionConfig::default());
+        let n: [f64; 3] = out.floor_plane.unwrap().normal;
+        assert!((n[2].acos().to_degrees() - 2.0).abs() < 0.2, "{n:?}");
+    }
+
+    #[test]
+    fn one_stray_return_does_not_inflate_a_pole() {
+        let mut pts = floor_and_pole();
+        // A thin pole of radius 0.05 at (1, -1) and one stray return 0.14 m off its edge.
+        for k in 0..12 {
+            let a = k as f64 * 0.5;
+            pts.push([1.0 + 0.05 * a.cos(), -1.0 + 0.05 * a.sin(), 0.5]);
+        }
+        pts.push([1.19, -1.0, 0.5]);
+        let out = perceive(&pts, &PerceptionConfig::default());
+        let pole = out
+            .clusters
+            .iter()
+            .find(|c| (c.centroid[0] - 1.0).abs() < 0.1)
+            .unwrap();
+        assert_eq!(pole.outliers, 1, "{pole:?}");
+        assert!(pole.mec.r < 0.06, "{pole:?}");
+        let unfiltered = perceive(
+            &pts,
+            &PerceptionConfig {
+                outlier_k: 0.0,
+                ..PerceptionConfig::default()
+            },
+        );
+        let raw = unfiltered
+            .clusters
+            .iter()
+            .find(|c| (c.centroid[0] - 1.0).abs() < 0.1)
+            .unwrap();
+        assert!(raw.mec.r > 2.0 * pole.mec.r, "{raw:?}");
+    }
+
+    #[test]
+    fn bad_input_gives_clear_counts() {
+        let cfg = PerceptionConfig::default();
+        let empty = perceive(&[], &cfg);
+        assert_eq!((empty.counts.input, empty.counts.clusters), (0, 0));
+        assert!(empty.floor_plane.is_none());
+        let mut pts = floor_and_pole();
+        let good = perceive(&pts, &cfg);
+        pts.extend([
+            [f64::NAN, 0.0, 1.0],
+            [f64::INFINITY, 1.0, 1.0],
+            [0.0, f64::NEG_INFINITY, 0.0],
+        ]);
+        let out = perceive(&pts, &cfg);
+        assert_eq!(out.counts.invalid, 3);
+        assert_eq!(out.clusters, good.clusters);
+        // All duplicates: one voxel, no floor, no cluster below min_cluster.
+        let dup = perceive(&[[1.0, 0.0, 0.5]; 1000], &cfg);
+        assert_eq!((dup.counts.voxel, dup.counts.clusters), (1, 0));
+        // Duplicates of a good frame change nothing but the input count.
+        let mut doubled = floor_and_pole();
+        doubled.extend(floor_and_pole());
+        assert_eq!(perceive(&doubled, &cfg).clusters.len(), good.clusters.len());
+        // Far beyond the crop box and huge coordinates: ignored.
+        let far = perceive(&[[1e300, -1e300, 1e300], [5e18, 0.0, 0.0]], &cfg);
+        assert_eq!(far.counts.crop, 0);
+        // Beyond max_points: ignored and counted.
+        let capped = Pipeline::new(PerceptionConfig {
+            max_points: 100,
+            ..cfg.clone()
+        })
+        .process(&floor_and_pole(), [0.0, 0.0]);
+        assert_eq!(capped.counts.invalid, floor_and_pole().len() - 100);
+    }
+
+    #[test]
+    fn a_million_points_are_processed() {
+        let mut pts = Vec::with_capacity(1_000_000);
+        while pts.len() < 1_000_000 {
+            pts.extend(cluttered(pts.len() as u64, 1.0));
+        }
+        pts.truncate(1_000_000);
+        let out = perceive(&pts, &PerceptionConfig::default());
+        assert_eq!(out.counts.input, 1_000_000);
+        // The same objects, many frames over: still three clusters.
+        assert_eq!(out.counts.clusters, 3, "{:?}", out.clusters);
+    }
+
+    #[test]
+    fn every_wrapping_is_available() {
+        let pts = cluttered(5, 0.0);
+        for wrapping in [
+            Wrapping::Box,
+            Wrapping::Mec,
+            Wrapping::Hull,
+            Wrapping::Visibility,
+        ] {
+            let out = perceive(
+                &pts,
+                &PerceptionConfig {
+                    wrapping,
+                    ..PerceptionConfig::default()
+                },
+            );
+            assert_eq!(out.clusters.len(), 3);
+            for c in &out.clusters {
+                assert!(c.obstacle.r >= c.mec.r, "{wrapping:?}: {c:?}");
+                assert_eq!(c.hull.is_some(), wrapping == Wrapping::Hull);
+            }
+        }
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let bad = PerceptionConfig {
+            crop_min: [0.0, 1.0, 0.0],
+            crop_max: [1.0, 0.0, 1.0],
+            ..PerceptionConfig::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "perception.crop_min");
+        assert!(PerceptionConfig::default().validate().is_ok());
+        // A huge crop box with a tiny leaf still works (sparse index), without panicking.
+        let huge = PerceptionConfig {
+            crop_min: [-1e4, -1e4, -1.0],
+            crop_max: [1e4, 1e4, 2.0],
+            voxel_leaf: 0.01,
+            cluster_tol: 0.01,
+            ..PerceptionConfig::default()
+        };
+        assert!(perceive(&floor_and_pole(), &huge).counts.clusters >= 1);
+    }
+
+    #[test]
+    fn circles_move_into_the_odometry_frame() {
+        let c = circle_to_odom(
+            &Circle {
+                cx: 1.0,
+                cy: 0.0,
+                r: 0.3,
+            },
+            &Pose2 {
+                x_m: 2.0,
+                y_m: 1.0,
+                yaw_rad: std::f64::consts::FRAC_PI_2,
+            },
+        );
+        assert!((c.cx - 2.0).abs() < 1e-12 && (c.cy - 2.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,363 @@
+//! Shape wrapping: one cluster's x-y points -> an obstacle outline (box circle, exact
+//! minimum enclosing circle, convex hull, or the visibility-aware default).
+//!
+//! The visibility-aware wrapping exists because a lidar sees only the near side of an
+//! obstacle: a circle fitted to the visible points can be smaller than the obstacle and sit
+//! too close to the sensor. It completes the hidden side before fitting (see
+//! [`hidden_side_estimate`]) and adds a small margin.
+
+// `!(x > y)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use super::Circle;
+use serde::{Deserialize, Serialize};
+
+/// Which outline the planner uses for a cluster.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Wrapping {
+    /// The talk's box method: centre of the x-y bounding box, radius to a corner.
+    Box,
+    /// Minimum enclosing circle of the visible points (exact, Welzl).
+    Mec,
+    /// Convex hull (parry2d) of the visible points and the hidden-side estimate; the circle
+    /// is its enclosing circle.
+    Hull,
+    /// Enclosing circle of the visible points and the hidden-side estimate, plus a margin.
+    #[default]
+    Visibility,
+}
+
+/// Parameters of the visibility-aware wrapping.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VisibilityParams {
+    /// Assumed depth of an obstacle seen face-on, as a fraction of its visible width.
+    pub hidden_depth_ratio: f64,
+    /// The assumed depth never exceeds this, metres.
+    pub hidden_depth_max_m: f64,
+    /// Added to every radius (range noise, voxel centroids), metres.
+    pub margin_m: f64,
+}
+
+/// The box-method circle of x-y points: bounding-box centre, radius to a corner.
+pub fn box_circle(points: &[[f64; 2]]) -> Circle {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in points {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+    Circle {
+        cx,
+        cy,
+        r: ((hi[0] - cx).powi(2) + (hi[1] - cy).powi(2)).sqrt(),
+    }
+}
+
+/// The minimum enclosing circle of x-y points (exact: Welzl's incremental construction).
+/// Expected O(n) when the order is not adversarial; callers shuffle long inputs.
+pub fn min_enclosing_circle(points: &[[f64; 2]]) -> Option<Circle> {
+    // Squared radius with a little slack, so that the circle's own support points count.
+    let slack = |c: &Circle| (c.r * (1.0 + 1e-12) + 1e-12).powi(2);
+    let contains = |c: &Circle, r2: f64, p: &[f64; 2]| {
+        let (dx, dy) = (p[0] - c.cx, p[1] - c.cy);
+        dx * dx + dy * dy <= r2
+    };
+    let first = points.first()?;
+    let mut c = Circle {
+        cx: first[0],
+        cy: first[1],
+        r: 0.0,
+    };
+    let mut r2 = slack(&c);
+    for i in 1..points.len() {
+        if contains(&c, r2, &points[i]) {
+            continue;
+        }
+        c = Circle {
+            cx: points[i][0],
+            cy: points[i][1],
+            r: 0.0,
+        };
+        r2 = slack(&c);
+        for j in 0..i {
+            if contains(&c, r2, &points[j]) {
+                continue;
+            }
+            c = circle_on_two(&points[i], &points[j]);
+            r2 = slack(&c);
+            for k in 0..j {
+                if !contains(&c, r2, &points[k]) {
+                    c = circle_on_three(&points[i], &points[j], &points[k]);
+                    r2 = slack(&c);
+                }
+            }
+        }
+    }
+    Some(c)
+}
+
+fn circle_on_two(a: &[f64; 2], b: &[f64; 2]) -> Circle {
+    Circle {
+        cx: (a[0] + b[0]) / 2.0,
+        cy: (a[1] + b[1]) / 2.0,
+        r: ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() / 2.0,
+    }
+}
+
+fn circle_on_three(a: &[f64; 2], b: &[f64; 2], c: &[f64; 2]) -> Circle {
+    let (bx, by, cx, cy) = (b[0] - a[0], b[1] - a[1], c[0] - a[0], c[1] - a[1]);
+    let d = 2.0 * (bx * cy - by * cx);
+    if d.abs() < 1e-18 {
+        // Collinear: the circle on the farthest pair.
+        return [
+            circle_on_two(a, b),
+            circle_on_two(a, c),
+            circle_on_two(b, c),
+        ]
+        .into_iter()
+        .fold(
+            Circle {
+                cx: a[0],
+                cy: a[1],
+                r: -1.0,
+            },
+            |m, p| if p.r > m.r { p } else { m },
+        );
+    }
+    let (b2, c2) = (bx * bx + by * by, cx * cx + cy * cy);
+    let ux = (cy * b2 - by * c2) / d;
+    let uy = (bx * c2 - cx * b2) / d;
+    Circle {
+        cx: a[0] + ux,
+        cy: a[1] + uy,
+        r: (ux * ux + uy * uy).sqrt(),
+    }
+}
+
+/// Appends to `out` an estimate of the hidden side of an obstacle whose visible x-y points
+/// are `visible` (centred on `centre`), seen from `sensor`; returns false when the geometry
+/// gives no estimate (the sensor inside the cluster's angular span, or fewer than two
+/// points). Only the convex hull of `visible` matters, so callers may pass its vertices.
+///
+/// Two rules, both exact for some shapes:
+/// - point reflection of the visible points through the midpoint of the two angular extremes
+///   (the silhouette): exact for any rectangle seen at an angle (its hidden corner is the
+///   reflection of the visible one) and for a circle seen from far away;
+/// - when that still leaves the obstacle shallower than `hidden_depth_ratio` times its width
+///   (a face seen head-on), the visible points pushed back along the bearing by the
+///   missing depth: exact for a square seen face-on.
+pub fn hidden_side_estimate(
+    visible: &[[f64; 2]],
+    centre: [f64; 2],
+    sensor: [f64; 2],
+    params: &VisibilityParams,
+    out: &mut Vec<[f64; 2]>,
+) -> bool {
+    let n = visible.len();
+    if n < 2 {
+        return false;
+    }
+    let (mx, my) = (centre[0] - sensor[0], centre[1] - sensor[1]);
+    let norm = (mx * mx + my * my).sqrt();
+    if !(norm > 1e-9) {
+        return false;
+    }
+    // Bearing b (sensor -> cluster) and its left normal.
+    let (bx, by) = (mx / norm, my / norm);
+    let (px, py) = (-by, bx);
+    let (mut lo, mut hi) = ((f64::INFINITY, 0usize), (f64::NEG_INFINITY, 0usize));
+    let (mut front, mut back) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (i, p) in visible.iter().enumerate() {
+        let (dx, dy) = (p[0] - sensor[0], p[1] - sensor[1]);
+        let along = bx * dx + by * dy;
+        if along <= 1e-6 {
+            return false;
+        }
+        // Tangent of the angle off the bearing: monotone in the angle, finds the silhouette.
+        let slope = (px * dx + py * dy) / along;
+        if slope < lo.0 {
+            lo = (slope, i);
+        }
+        if slope > hi.0 {
+            hi = (slope, i);
+        }
+        front = front.min(along);
+        back = back.max(along);
+    }
+    let (a, c) = (visible[lo.1], visible[hi.1]);
+    let mid = [(a[0] + c[0]) / 2.0, (a[1] + c[1]) / 2.0];
+    let width = (px * (c[0] - a[0]) + py * (c[1] - a[1])).abs();
+    let start = out.len();
+    for p in visible {
+        let q = [2.0 * mid[0] - p[0], 2.0 * mid[1] - p[1]];
+        back = back.max(bx * (q[0] - sensor[0]) + by * (q[1] - sensor[1]));
+        out.push(q);
+    }
+    let wanted = (params.hidden_depth_ratio * width).min(params.hidden_depth_max_m);
+    let missing = wanted - (back - front);
+    if missing > 0.0 {
+        for p in visible {
+            out.push([p[0] + missing * bx, p[1] + missing * by]);
+        }
+    }
+    out.len() > start
+}
+
+/// The indices of the convex hull's vertices of x-y points, counter-clockwise (parry2d's
+/// quickhull, in f32); `None` for fewer than three points or a degenerate (collinear or
+/// coincident) set.
+pub fn convex_hull_indices(points: &[[f64; 2]]) -> Option<Vec<usize>> {
+    if points.len() < 3 {
+        return None;
+    }
+    let pts: Vec<parry2d::math::Vector> = points
+        .iter()
+        .map(|p| parry2d::math::Vector::new(p[0] as f32, p[1] as f32))
+        .collect();
+    // Degenerate sets (all coincident or collinear) have no polygon.
+    let (a, rest) = pts.split_first()?;
+    let far = rest
+        .iter()
+        .copied()
+        .max_by(|p, q| (*p - *a).length().total_cmp(&(*q - *a).length()))?;
+    let axis = far - *a;
+    if !(axis.length() > 1e-6) {
+        return None;
+    }
+    let off_line = rest
+        .iter()
+        .map(|p| (axis.x * (p.y - a.y) - axis.y * (p.x - a.x)).abs() / axis.length())
+        .fold(0.0f32, f32::max);
+    if !(off_line > 1e-6) {
+        return None;
+    }
+    let hull = parry2d::transformation::convex_hull_idx(&pts);
+    (hull.len() >= 3).then_some(hull)
+}
+
+/// The convex hull of x-y points, counter-clockwise; see [`convex_hull_indices`].
+pub fn convex_hull(points: &[[f64; 2]]) -> Option<Vec<[f64; 2]>> {
+    convex_hull_indices(points).map(|idx| idx.into_iter().map(|i| points[i]).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PARAMS: VisibilityParams = VisibilityParams {
+        hidden_depth_ratio: 1.0,
+        hidden_depth_max_m: 1.0,
+        margin_m: 0.0,
+    };
+
+    fn wrap(visible: &[[f64; 2]], sensor: [f64; 2]) -> Circle {
+        let mut all = visible.to_vec();
+        let n = visible.len() as f64;
+        let centre = visible
+            .iter()
+            .fold([0.0, 0.0], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n]);
+        assert!(hidden_side_estimate(
+            visible, centre, sensor, &PARAMS, &mut all
+        ));
+        min_enclosing_circle(&all).unwrap()
+    }
+
+    fn segment(a: [f64; 2], b: [f64; 2], n: usize) -> Vec<[f64; 2]> {
+        (0..=n)
+            .map(|i| {
+                let f = i as f64 / n as f64;
+                [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn enclosing_circle_by_hand() {
+        let c = min_enclosing_circle(&[[0.0, 0.0], [2.0, 0.0], [1.0, 0.1]]).unwrap();
+        assert!((c.cx - 1.0).abs() < 1e-12 && c.cy.abs() < 1e-12 && (c.r - 1.0).abs() < 1e-12);
+        let h = 3f64.sqrt() / 2.0;
+        let c = min_enclosing_circle(&[[0.0, 0.0], [1.0, 0.0], [0.5, h]]).unwrap();
+        assert!((c.r - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+        assert!(min_enclosing_circle(&[]).is_none());
+        // Duplicates and a single point.
+        let c = min_enclosing_circle(&[[1.0, 1.0]; 5]).unwrap();
+        assert_eq!(c.r, 0.0);
+    }
+
+    #[test]
+    fn a_face_on_square_is_completed_exactly() {
+        // Face of a 0.4 m square at x = 2, seen from the origin.
+        let face = segment([2.0, -0.2], [2.0, 0.2], 20);
+        let c = wrap(&face, [0.0, 0.0]);
+        assert!((c.cx - 2.2).abs() < 1e-9 && c.cy.abs() < 1e-9, "{c:?}");
+        assert!((c.r - 0.2 * 2f64.sqrt()).abs() < 1e-9, "{c:?}");
+    }
+
+    #[test]
+    fn a_diagonal_square_is_completed_exactly() {
+        // A 0.4 m square centred at (2, 0) rotated 45 deg: the near corner and two faces.
+        let s = 0.2 * 2f64.sqrt();
+        let (left, near, right) = ([2.0, s], [2.0 - s, 0.0], [2.0, -s]);
+        let mut v = segment(left, near, 10);
+        v.extend(segment(near, right, 10));
+        let c = wrap(&v, [0.0, 0.0]);
+        assert!((c.cx - 2.0).abs() < 1e-9 && c.cy.abs() < 1e-9, "{c:?}");
+        assert!((c.r - s).abs() < 1e-9, "{c:?}");
+    }
+
+    #[test]
+    fn a_circle_seen_from_its_side_is_nearly_contained() {
+        // The visible arc of a 0.25 m circle at distance 3: tangent points at acos(R/D).
+        let (r, d) = (0.25f64, 3.0f64);
+        let theta = (r / d).acos();
+        let arc: Vec<[f64; 2]> = (0..=30)
+            .map(|i| {
+                let a = std::f64::consts::PI - theta + 2.0 * theta * i as f64 / 30.0;
+                [d + r * a.cos(), r * a.sin()]
+            })
+            .collect();
+        let c = wrap(&arc, [0.0, 0.0]);
+        // Distance from the wrap's centre to the far side of the true circle.
+        let need = (c.cx - d).hypot(c.cy) + r;
+        assert!(need - c.r < 0.03, "misses by {} ({c:?})", need - c.r);
+        assert!(c.r < 1.2 * r, "{c:?}");
+    }
+
+    #[test]
+    fn no_estimate_around_the_sensor() {
+        let ring: Vec<[f64; 2]> = (0..12)
+            .map(|i| {
+                let a = i as f64 * 0.5;
+                [a.cos(), a.sin()]
+            })
+            .collect();
+        let mut out = Vec::new();
+        assert!(!hidden_side_estimate(
+            &ring,
+            [0.0, 0.0],
+            [0.0, 0.0],
+            &PARAMS,
+            &mut out
+        ));
+        assert!(!hidden_side_estimate(
+            &ring[..1],
+            [1.0, 0.0],
+            [0.0, 0.0],
+            &PARAMS,
+            &mut out
+        ));
+    }
+
+    #[test]
+    fn hull_of_degenerate_sets() {
+        assert!(convex_hull(&[[0.0, 0.0]; 4]).is_none());
+        assert!(convex_hull(&[[0.0, 0.0], [1.0, 0.0]]).is_none());
+        let h = convex_hull(&[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.2, 0.2]]).unwrap();
+        assert_eq!(h.len(), 3);
+        // Collinear points: no polygon, and no panic.
+        assert!(convex_hull(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [0.5, 0.5]]).is_none());
+    }
+}
