@@ -9,8 +9,8 @@ use crate::perception::Circle;
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 use pathfinding::prelude::{kuhn_munkres_min, Matrix};
 
-/// Tracker settings. Defaults: 0.5 m gate, process noise 0.5 m/s^2, measurement noise
-/// 0.05 m, a visible track is dropped after 0.5 s unseen, a track in the blind zone after
+/// Tracker settings. Defaults: 0.5 m gate, process noise 0.3 m/s^2, measurement noise
+/// 0.1 m (a sparse lidar's cluster centroid jumps as columns of returns come and go), a visible track is dropped after 0.5 s unseen, a track in the blind zone after
 /// 5 s, and velocity is reported after 3 updates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackerConfig {
@@ -32,8 +32,8 @@ impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
             gate_m: 0.5,
-            accel_noise: 0.5,
-            meas_noise_m: 0.05,
+            accel_noise: 0.3,
+            meas_noise_m: 0.1,
             max_unseen_s: 0.5,
             memory_s: 5.0,
             min_updates: 3,

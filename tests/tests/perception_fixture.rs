@@ -92,3 +92,53 @@ fn a_bad_frame_file_names_the_line() {
         "{stderr}"
     );
 }
+
+/// The same frame as binary and ASCII PCD gives the same result as the CSV.
+#[test]
+fn pcd_frames_match_the_csv() {
+    let fixtures = repo_root().join("../shared/fixtures/perception");
+    let csv = std::fs::read_to_string(fixtures.join("frame_0000.csv")).unwrap();
+    let points = offboard::perception::read_csv_frame(&csv).unwrap();
+    let dir = std::env::temp_dir().join(format!("perceive-pcd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let header = |data: &str| {
+        format!(
+            "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\n\
+             TYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n",
+            n = points.len()
+        )
+    };
+    let mut ascii = header("ascii");
+    for p in &points {
+        ascii.push_str(&format!("{:?} {:?} {:?}\n", p[0], p[1], p[2]));
+    }
+    let mut binary_pcd = header("binary").into_bytes();
+    for p in &points {
+        for v in p {
+            binary_pcd.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(dir.join("frame.pcd"), ascii).unwrap();
+    std::fs::write(dir.join("frame_bin.pcd"), binary_pcd).unwrap();
+    let run = |frame: &std::path::Path| {
+        let out = Command::new(binary("offboard"))
+            .args(["perceive", "--json", "--frame"])
+            .arg(frame)
+            .arg("--config")
+            .arg(repo_root().join("config/perception/reference.toml"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v.as_object_mut().unwrap().remove("time_us");
+        v
+    };
+    let reference = run(&fixtures.join("frame_0000.csv"));
+    assert_eq!(reference["counts"]["clusters"], 4);
+    assert_eq!(run(&dir.join("frame.pcd")), reference);
+    assert_eq!(run(&dir.join("frame_bin.pcd")), reference);
+}

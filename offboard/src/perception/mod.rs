@@ -15,13 +15,17 @@
 //!   evenly spread candidates; adaptive stop at the confidence, 1 = try all), PCA refit on
 //!   all inliers, then points at least `floor_thresh` above the plane are kept, so the plane
 //!   follows a tilting robot;
-//! - `cluster_tol` [0.15 m], `min_cluster` [4]: connected components of x-y distance;
+//! - `cluster_tol` [0.15 m], `cluster_tol_per_m` [0.12], `min_cluster` [4]: connected
+//!   components of x-y distance <= max(cluster_tol, cluster_tol_per_m x range), since
+//!   neighbouring lidar returns spread with range (a 3 deg azimuth step: 0.052 m per metre, more on surfaces seen at a slant);
 //! - `outlier_k` [3], `outlier_min_m` [0.1 m]: with d the x-y distances of a cluster's
 //!   points to its coordinate-wise median point, points with d > max(median(d) + k MAD(d),
 //!   outlier_min_m) are dropped (k = 0 disables), so one stray return cannot inflate a
 //!   circle while a real obstacle's far edge (within the spread of d) is kept;
 //! - `wrapping` [visibility]: `box`, `mec`, `hull` or `visibility` (see [`wrapping`]), with
-//!   `hidden_depth_ratio` [1.0], `hidden_depth_max_m` [1.0], `wrap_margin_m` [0.03 m];
+//!   `hidden_depth_ratio` [1.0], `hidden_depth_max_m` [1.0], `wrap_margin_m` [0.06 m],
+//!   `lidar_azimuth_step_deg` [3, the humanoid lidar's; the car's is 1],
+//!   `silhouette_steps` [1.5];
 //! - `max_points` [2000000]: points beyond this in one frame are ignored and counted;
 //! - `blind_range_m` [2.0 m], `memory_s` [5 s]: obstacles unseen nearer than the blind range
 //!   (or outside the crop box) are remembered by the tracker for `memory_s`; once their
@@ -73,6 +77,9 @@ pub struct PerceptionConfig {
     pub ransac_min_hypotheses: u32,
     /// Points closer than this in x-y join one cluster, metres.
     pub cluster_tol: f64,
+    /// The tolerance grows with range from the lidar: at least this times the range, metres
+    /// per metre (0: fixed tolerance).
+    pub cluster_tol_per_m: f64,
     /// Smaller clusters are dropped.
     pub min_cluster: usize,
     /// Outlier filter: median absolute deviations of the distance to the cluster's median
@@ -88,6 +95,14 @@ pub struct PerceptionConfig {
     pub hidden_depth_max_m: f64,
     /// Added to the radius of `box`, `mec`, `hull` and `visibility` obstacles, metres.
     pub wrap_margin_m: f64,
+    /// The lidar's azimuth step, degrees: an obstacle's edge can hide up to one step beyond
+    /// its outermost return (the visibility wrapping widens by it; 0: off).
+    pub lidar_azimuth_step_deg: f64,
+    /// How many azimuth steps the visibility wrapping widens the silhouette by: one is
+    /// the geometric bound for a surface facing the lidar; slanted surfaces (walls seen at
+    /// a grazing angle, box faces) need more. 1.5 contains the truth in >= 99% of the
+    /// ground-truth campaign's views.
+    pub silhouette_steps: f64,
     /// Points beyond this many in one frame are ignored (and counted).
     pub max_points: usize,
     /// Nearer than this (x-y range from the lidar) the lidar may not see an obstacle: the
@@ -114,13 +129,16 @@ impl Default for PerceptionConfig {
             ransac_confidence: 0.999,
             ransac_min_hypotheses: 8,
             cluster_tol: 0.15,
+            cluster_tol_per_m: 0.12,
             min_cluster: 4,
             outlier_k: 3.0,
             outlier_min_m: 0.1,
             wrapping: Wrapping::Visibility,
             hidden_depth_ratio: 1.0,
             hidden_depth_max_m: 1.0,
-            wrap_margin_m: 0.03,
+            wrap_margin_m: 0.06,
+            lidar_azimuth_step_deg: 3.0,
+            silhouette_steps: 1.5,
             max_points: 2_000_000,
             blind_range_m: 2.0,
             memory_s: 5.0,
@@ -143,7 +161,7 @@ impl PerceptionConfig {
                 && self.crop_max[i].is_finite()
                 && self.crop_min[i] < self.crop_max[i]
         });
-        let checks: [(&'static str, bool, &str); 13] = [
+        let checks: &[(&'static str, bool, &str)] = &[
             (
                 "perception.voxel_leaf",
                 nonneg(self.voxel_leaf),
@@ -208,11 +226,14 @@ impl PerceptionConfig {
             ),
             (
                 "perception.blind_range_m",
-                nonneg(self.blind_range_m) && nonneg(self.memory_s),
-                "finite numbers >= 0 (also memory_s)",
+                nonneg(self.blind_range_m)
+                    && nonneg(self.memory_s)
+                    && nonneg(self.lidar_azimuth_step_deg)
+                    && nonneg(self.silhouette_steps),
+                "finite numbers >= 0 (also memory_s, lidar_azimuth_step_deg, silhouette_steps)",
             ),
         ];
-        for (field, ok, what) in checks {
+        for &(field, ok, what) in checks {
             if !ok {
                 return Err((field, format!("out of range (must be {what})")));
             }
@@ -237,6 +258,7 @@ impl PerceptionConfig {
             hidden_depth_ratio: self.hidden_depth_ratio,
             hidden_depth_max_m: self.hidden_depth_max_m,
             margin_m: self.wrap_margin_m,
+            angular_step_rad: (self.silhouette_steps * self.lidar_azimuth_step_deg).to_radians(),
         }
     }
 }
@@ -466,6 +488,8 @@ pub struct Pipeline {
     kept_xy: Vec<[f64; 2]>,
     wrap_xy: Vec<[f64; 2]>,
     hidden_xy: Vec<[f64; 2]>,
+    point_tol: Vec<f64>,
+    offsets: Vec<(i64, i64)>,
     scratch_f: Vec<f64>,
 }
 
@@ -539,6 +563,8 @@ impl Pipeline {
             kept_xy: Vec::new(),
             wrap_xy: Vec::new(),
             hidden_xy: Vec::new(),
+            point_tol: Vec::new(),
+            offsets: Vec::new(),
             scratch_f: Vec::new(),
         }
     }
@@ -558,7 +584,7 @@ impl Pipeline {
         let floor_plane = self.fit_floor();
         self.remove_floor(floor_plane.as_ref());
         let t2 = Instant::now();
-        let components = self.cluster();
+        let components = self.cluster(sensor_xy);
         let t3 = Instant::now();
         let mut clusters = self.wrap_clusters(components, sensor_xy);
         clusters.sort_by(|a, b| {
@@ -834,20 +860,28 @@ impl Pipeline {
         );
     }
 
-    /// Connected components of "x-y distance <= cluster_tol" over `nonfloor`: fills
-    /// `members` (grouped) and `comp_start`; returns the number of components.
+    /// Connected components of "x-y distance <= tolerance" over `nonfloor`, where the
+    /// tolerance of two points is max(cluster_tol, cluster_tol_per_m x the farther one's range
+    /// from the sensor): lidar returns spread with range. Fills `members` (grouped) and
+    /// `comp_start`; returns the number of components.
     ///
-    /// Grid cells have edge tol / sqrt 2, so the points of one cell are all within tol of
-    /// each other and are joined at once; two cells up to two apart need one linking pair,
-    /// and none is searched when they are joined already.
-    fn cluster(&mut self) -> usize {
+    /// Grid cells have edge cluster_tol / sqrt 2, so the points of one cell are all within
+    /// tolerance of each other and are joined at once; two nearby cells need one linking
+    /// pair, and none is searched when they are joined already.
+    fn cluster(&mut self, sensor_xy: [f64; 2]) -> usize {
         let n = self.nonfloor.len();
         let tol = self.config.cluster_tol;
+        let per_m = self.config.cluster_tol_per_m;
         self.parent.clear();
         self.parent.extend(0..n as u32);
+        self.point_tol.clear();
+        self.point_tol.extend(self.nonfloor.iter().map(|p| {
+            let (dx, dy) = (p[0] - sensor_xy[0], p[1] - sensor_xy[1]);
+            tol.max(per_m * (dx * dx + dy * dy).sqrt())
+        }));
         let pts = &self.nonfloor;
+        let ptol = &self.point_tol;
         let parent = &mut self.parent;
-        let tol2 = tol * tol;
         // Joins two groups (each already connected) if any pair links them.
         let link = |parent: &mut Vec<u32>, a: &[u32], b: &[u32]| {
             let (ra, rb) = (find(parent, a[0]), find(parent, b[0]));
@@ -856,10 +890,12 @@ impl Pipeline {
             }
             for &i in a {
                 let p = &pts[i as usize];
+                let ti = ptol[i as usize];
                 for &j in b {
                     let q = &pts[j as usize];
                     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
-                    if dx * dx + dy * dy <= tol2 {
+                    let t = ti.max(ptol[j as usize]);
+                    if dx * dx + dy * dy <= t * t {
                         parent[ra.max(rb) as usize] = ra.min(rb);
                         return;
                     }
@@ -867,6 +903,26 @@ impl Pipeline {
             }
         };
         let cell_edge = tol * CELL_PER_TOL;
+        // Cells to search around a cell whose points have tolerance up to `t`.
+        let reach = |t: f64| ((t / cell_edge).ceil() as i64).clamp(2, 64);
+        let adaptive = per_m > 0.0;
+        let neighbours = |r: i64, out: &mut Vec<(i64, i64)>| {
+            out.clear();
+            if !adaptive {
+                out.extend_from_slice(&FORWARD_NEIGHBOURS);
+                return;
+            }
+            // All cells within r (each pair is then seen from both sides; union is
+            // idempotent, and the farther point's cell always reaches far enough).
+            for dx in -r..=r {
+                for dy in -r..=r {
+                    if (dx, dy) != (0, 0) {
+                        out.push((dx, dy));
+                    }
+                }
+            }
+        };
+        let mut offsets = std::mem::take(&mut self.offsets);
         match &mut self.grid {
             ClusterGrid::Dense {
                 dims,
@@ -912,11 +968,17 @@ impl Pipeline {
                         }
                     }
                 }
+                let mut last_reach = -1;
                 for &c in occupied.iter() {
                     let c = c as usize;
                     let (cx, cy) = ((c / ny) as i64, (c % ny) as i64);
                     let here = members(c);
-                    for (dx, dy) in FORWARD_NEIGHBOURS {
+                    let r = reach(here.iter().map(|&i| ptol[i as usize]).fold(0.0, f64::max));
+                    if r != last_reach {
+                        neighbours(r, &mut offsets);
+                        last_reach = r;
+                    }
+                    for &(dx, dy) in &offsets {
                         let (ax, ay) = (cx + dx, cy + dy);
                         if ax < 0 || ay < 0 || ax >= nx as i64 || ay >= ny as i64 {
                             continue;
@@ -944,7 +1006,9 @@ impl Pipeline {
                     if here.is_empty() {
                         continue;
                     }
-                    for (dx, dy) in FORWARD_NEIGHBOURS {
+                    let r = reach(here.iter().map(|&i| ptol[i as usize]).fold(0.0, f64::max));
+                    neighbours(r, &mut offsets);
+                    for &(dx, dy) in &offsets {
                         if let Some(there) = map.get(&(cx + dx, cy + dy)) {
                             if !there.is_empty() {
                                 link(parent, here, there);
@@ -954,6 +1018,7 @@ impl Pipeline {
                 }
             }
         }
+        self.offsets = offsets;
         // Label components in order of their first point, then group members by label.
         self.comp_of_root.clear();
         self.comp_of_root.resize(n, u32::MAX);

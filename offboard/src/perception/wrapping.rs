@@ -37,6 +37,9 @@ pub struct VisibilityParams {
     pub hidden_depth_max_m: f64,
     /// Added to every radius (range noise, voxel centroids), metres.
     pub margin_m: f64,
+    /// The lidar's azimuth step: an obstacle's edge may lie this far (in angle) beyond the
+    /// outermost return, radians.
+    pub angular_step_rad: f64,
 }
 
 /// The box-method circle of x-y points: bounding-box centre, radius to a corner.
@@ -146,6 +149,8 @@ fn circle_on_three(a: &[f64; 2], b: &[f64; 2], c: &[f64; 2]) -> Circle {
 /// - point reflection of the visible points through the midpoint of the two angular extremes
 ///   (the silhouette): exact for any rectangle seen at an angle (its hidden corner is the
 ///   reflection of the visible one) and for a circle seen from far away;
+/// - before both, the two extremes are widened by one azimuth step about the sensor (the
+///   obstacle's edge can hide between two rays);
 /// - when that still leaves the obstacle shallower than `hidden_depth_ratio` times its width
 ///   (a face seen head-on), the visible points pushed back along the bearing by the
 ///   missing depth: exact for a square seen face-on.
@@ -187,11 +192,29 @@ pub fn hidden_side_estimate(
         front = front.min(along);
         back = back.max(along);
     }
-    let (a, c) = (visible[lo.1], visible[hi.1]);
+    // The true silhouette can reach up to one azimuth step beyond the outermost returns:
+    // widen the two extremes by that angle about the sensor.
+    let turn = |p: [f64; 2], angle: f64| {
+        let (s, c) = angle.sin_cos();
+        let (dx, dy) = (p[0] - sensor[0], p[1] - sensor[1]);
+        [sensor[0] + c * dx - s * dy, sensor[1] + s * dx + c * dy]
+    };
+    let step = params.angular_step_rad;
+    let (a, c) = (turn(visible[lo.1], -step), turn(visible[hi.1], step));
     let mid = [(a[0] + c[0]) / 2.0, (a[1] + c[1]) / 2.0];
     let width = (px * (c[0] - a[0]) + py * (c[1] - a[1])).abs();
     let start = out.len();
-    for p in visible {
+    if step > 0.0 {
+        out.push(a);
+        out.push(c);
+    }
+    let widened = [a, c];
+    let all = || {
+        visible
+            .iter()
+            .chain(if step > 0.0 { &widened[..] } else { &[] })
+    };
+    for p in all() {
         let q = [2.0 * mid[0] - p[0], 2.0 * mid[1] - p[1]];
         back = back.max(bx * (q[0] - sensor[0]) + by * (q[1] - sensor[1]));
         out.push(q);
@@ -199,9 +222,10 @@ pub fn hidden_side_estimate(
     let wanted = (params.hidden_depth_ratio * width).min(params.hidden_depth_max_m);
     let missing = wanted - (back - front);
     if missing > 0.0 {
-        for p in visible {
-            out.push([p[0] + missing * bx, p[1] + missing * by]);
-        }
+        let pushed: Vec<[f64; 2]> = all()
+            .map(|p| [p[0] + missing * bx, p[1] + missing * by])
+            .collect();
+        out.extend(pushed);
     }
     out.len() > start
 }
@@ -251,6 +275,7 @@ mod tests {
         hidden_depth_ratio: 1.0,
         hidden_depth_max_m: 1.0,
         margin_m: 0.0,
+        angular_step_rad: 0.0,
     };
 
     fn wrap(visible: &[[f64; 2]], sensor: [f64; 2]) -> Circle {
