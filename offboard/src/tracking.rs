@@ -26,6 +26,10 @@ pub struct TrackerConfig {
     pub memory_s: f64,
     /// Updates before a track's velocity is trusted.
     pub min_updates: u32,
+    /// A static track's outline envelopes the circles seen over this window, seconds.
+    pub window_s: f64,
+    /// Tracks slower than this count as static, m/s.
+    pub static_below_mps: f64,
 }
 
 impl Default for TrackerConfig {
@@ -37,6 +41,8 @@ impl Default for TrackerConfig {
             max_unseen_s: 0.5,
             memory_s: 5.0,
             min_updates: 3,
+            window_s: 1.0,
+            static_below_mps: 0.3,
         }
     }
 }
@@ -63,8 +69,12 @@ pub struct Track {
     pub updates: u32,
     /// Last update, robot clock seconds.
     pub last_seen_s: f64,
-    /// The last wrapping circle seen.
+    /// The outline to avoid: for a moving track the last wrapping circle seen; for a static
+    /// one the envelope of the circles seen over the last `window_s` (views shrink as an
+    /// obstacle slides into the blind zone, so the memory keeps the fuller earlier views).
     pub circle: Circle,
+    /// Recent wrapping circles with their times.
+    recent: std::collections::VecDeque<(f64, Circle)>,
     /// Not seen in the latest frame (kept from memory).
     pub remembered: bool,
 }
@@ -170,6 +180,7 @@ impl Tracker {
                         updates: 1,
                         last_seen_s: time_s,
                         circle: det.circle,
+                        recent: std::collections::VecDeque::from([(time_s, det.circle)]),
                         remembered: false,
                     });
                     seen.push(true);
@@ -178,6 +189,10 @@ impl Tracker {
                 }
                 ti => {
                     let t = &mut self.tracks[ti];
+                    // Judged on the prediction: a view change jolts the centroid (and the
+                    // updated velocity) of a static obstacle.
+                    let moving =
+                        t.velocity(self.config.min_updates).norm() >= self.config.static_below_mps;
                     if t.remembered {
                         // Back in view after a gap: restart the velocity estimate.
                         t.state = Vector4::new(c.x, c.y, 0.0, 0.0);
@@ -195,8 +210,20 @@ impl Tracker {
                     }
                     t.updates += 1;
                     t.last_seen_s = time_s;
-                    t.circle = det.circle;
                     t.remembered = false;
+                    t.recent.push_back((time_s, det.circle));
+                    while t
+                        .recent
+                        .front()
+                        .is_some_and(|(at, _)| time_s - at > self.config.window_s)
+                    {
+                        t.recent.pop_front();
+                    }
+                    t.circle = if moving {
+                        det.circle
+                    } else {
+                        envelope(t.recent.iter().map(|(_, c)| c))
+                    };
                     seen[ti] = true;
                 }
             }
@@ -276,6 +303,31 @@ impl Tracker {
     }
 }
 
+/// A circle containing all of `circles` (the enclosing circle of 16 points on each, grown by
+/// the sampling's worst shortfall, r (1 - cos(pi / 16)) < 2% of r).
+fn envelope<'a>(circles: impl Iterator<Item = &'a Circle>) -> Circle {
+    let mut points = Vec::new();
+    let mut r_max: f64 = 0.0;
+    for c in circles {
+        r_max = r_max.max(c.r);
+        for k in 0..16 {
+            let a = k as f64 * std::f64::consts::PI / 8.0;
+            points.push([c.cx + c.r * a.cos(), c.cy + c.r * a.sin()]);
+        }
+    }
+    match crate::perception::wrapping::min_enclosing_circle(&points) {
+        Some(c) => Circle {
+            r: c.r + 0.02 * r_max,
+            ..c
+        },
+        None => Circle {
+            cx: 0.0,
+            cy: 0.0,
+            r: 0.0,
+        },
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -349,6 +401,52 @@ mod tests {
         assert_eq!(tracker.tracks().len(), 1);
         tracker.update(5.1, &[], |_| false);
         assert!(tracker.tracks().is_empty());
+    }
+
+    #[test]
+    fn a_static_track_keeps_its_fuller_earlier_views() {
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        let big = Detection {
+            centroid: Vector2::new(2.0, 0.5),
+            circle: Circle {
+                cx: 2.0,
+                cy: 0.5,
+                r: 0.6,
+            },
+        };
+        for k in 0..10 {
+            tracker.update(k as f64 * 0.05, &[big], |_| true);
+        }
+        // As it slides out of view, only a small part is seen.
+        let small = Detection {
+            centroid: Vector2::new(2.2, 0.6),
+            circle: Circle {
+                cx: 2.2,
+                cy: 0.6,
+                r: 0.2,
+            },
+        };
+        tracker.update(0.5, &[small], |_| true);
+        let c = tracker.tracks()[0].circle;
+        assert!(
+            c.r >= 0.6 && (c.cx - 2.0).hypot(c.cy - 0.5) + 0.6 <= c.r + 1e-9,
+            "{c:?}"
+        );
+        // A moving track follows its latest view.
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        for k in 0..30 {
+            let x = k as f64 * 0.05;
+            let d = Detection {
+                centroid: Vector2::new(x, 0.0),
+                circle: Circle {
+                    cx: x,
+                    cy: 0.0,
+                    r: 0.25,
+                },
+            };
+            tracker.update(k as f64 * 0.05, &[d], |_| true);
+        }
+        assert!((tracker.tracks()[0].circle.r - 0.25).abs() < 1e-12);
     }
 
     #[test]

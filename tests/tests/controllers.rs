@@ -105,3 +105,25 @@ fn unweighted_look_ahead_still_stalls() {
         s.human()
     );
 }
+
+/// Invariant: a static obstacle that slides into the lidar's blind zone is still avoided
+/// (h >= 0 throughout). The memory is what does it: without it the same run collides.
+#[test]
+fn blind_zone_memory_keeps_the_humanoid_off_a_low_box() {
+    let scenario = Scenario::from_file(&scenario_path("humanoid/low_box_blind_zone.toml")).unwrap();
+    let with_memory = run_scenario(scenario.clone());
+    assert!(with_memory.passed, "{}", with_memory.human());
+    assert!(
+        with_memory.robots[0].min_clearance_m > 0.1,
+        "{}",
+        with_memory.human()
+    );
+    let mut forgetful = scenario;
+    forgetful.planner.perception.memory_s = 0.0;
+    let without = run_scenario(forgetful);
+    assert!(
+        without.robots[0].collision_ticks > 0,
+        "without memory the box should be hit: {}",
+        without.human()
+    );
+}
