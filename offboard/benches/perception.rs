@@ -74,10 +74,42 @@ fn synthetic_frame(azimuth_steps: usize) -> Vec<[f64; 3]> {
     pts
 }
 
+/// Prints each stage's share of the median frame (the pipeline times its stages).
+fn report_shares(name: &str, pipeline: &mut Pipeline, points: &[[f64; 3]]) {
+    let mut stages: [Vec<u64>; 4] = Default::default();
+    for _ in 0..300 {
+        let t = pipeline.process(points, [0.0, 0.0]).times_ns;
+        for (v, x) in stages
+            .iter_mut()
+            .zip([t.voxel_crop, t.floor, t.cluster, t.wrap])
+        {
+            v.push(x);
+        }
+    }
+    let med: Vec<f64> = stages
+        .iter_mut()
+        .map(|v| {
+            v.sort_unstable();
+            v[v.len() / 2] as f64
+        })
+        .collect();
+    let total: f64 = med.iter().sum();
+    eprintln!(
+        "{name} ({} points): crop+voxel {:.0}%, floor {:.0}%, cluster {:.0}%, wrap {:.0}% of {:.1} us",
+        points.len(),
+        100.0 * med[0] / total,
+        100.0 * med[1] / total,
+        100.0 * med[2] / total,
+        100.0 * med[3] / total,
+        total / 1e3
+    );
+}
+
 #[divan::bench]
 fn humanoid_frame_1500_talk_crop(bencher: divan::Bencher) {
     let points = fixture_frame();
     let mut pipeline = Pipeline::new(talk_config());
+    report_shares("talk crop", &mut pipeline, &points);
     bencher.bench_local(|| pipeline.process(divan::black_box(&points), [0.0, 0.0]));
 }
 
@@ -85,6 +117,7 @@ fn humanoid_frame_1500_talk_crop(bencher: divan::Bencher) {
 fn humanoid_frame_1500_default_crop(bencher: divan::Bencher) {
     let points = fixture_frame();
     let mut pipeline = Pipeline::new(PerceptionConfig::default());
+    report_shares("default crop", &mut pipeline, &points);
     bencher.bench_local(|| pipeline.process(divan::black_box(&points), [0.0, 0.0]));
 }
 
@@ -96,6 +129,7 @@ fn sixteen_beam_frame(bencher: divan::Bencher, columns: usize) {
         lidar_azimuth_step_deg: 360.0 / columns as f64,
         ..PerceptionConfig::default()
     });
+    report_shares("16 beams", &mut pipeline, &points);
     bencher
         .counter(divan::counter::ItemsCount::new(points.len()))
         .bench_local(|| pipeline.process(divan::black_box(&points), [0.0, 0.0]));
