@@ -451,7 +451,6 @@ enum VoxelIndex {
         dims: [usize; 3],
         slot: Vec<u32>,
         touched: Vec<u32>,
-        near: Vec<u32>,
     },
     /// Unbounded (voxel grid before the crop, or a crop box too large for a dense array).
     Sparse(HashMap<[i64; 3], u32>),
@@ -520,7 +519,6 @@ impl Pipeline {
                 dims,
                 slot: vec![0; cells],
                 touched: Vec::new(),
-                near: Vec::new(),
             })
         })()
         .unwrap_or_else(|| VoxelIndex::Sparse(HashMap::new()));
@@ -639,39 +637,48 @@ impl Pipeline {
                 dims,
                 slot,
                 touched,
-                near,
             } => {
                 // A cheap branch-free coordinate test first (one leaf of slack: the exact test
                 // is on the cell index below), so most points never reach the divisions.
                 let lo = [0, 1, 2].map(|i| (kmin[i] - 1) as f64 * leaf);
                 let hi = [0, 1, 2].map(|i| (kmin[i] + dims[i] as i64 + 1) as f64 * leaf);
-                near.clear();
-                near.resize(points.len(), 0);
-                let mut kept = 0usize;
-                for (i, p) in points.iter().enumerate() {
-                    near[kept] = i as u32;
-                    let inside = (p[0] >= lo[0])
+                // NaN fails every comparison and infinities are outside, so no invalid point
+                // enters the grid; count them apart, with a vectorised pass (exact only if any).
+                let bad_coords: usize = points
+                    .as_flattened()
+                    .iter()
+                    .map(|c| usize::from(!c.is_finite()))
+                    .sum();
+                if bad_coords > 0 {
+                    invalid += points
+                        .iter()
+                        .filter(|p| !p.iter().all(|c| c.is_finite()))
+                        .count();
+                }
+                let [k0, k1, k2] = *kmin;
+                let [d0, d1, d2] = dims.map(|d| d as u64);
+                for p in points {
+                    // Points in scan order come in long runs inside or outside the box, so
+                    // this branch predicts well.
+                    if !((p[0] >= lo[0])
                         & (p[0] <= hi[0])
                         & (p[1] >= lo[1])
                         & (p[1] <= hi[1])
                         & (p[2] >= lo[2])
-                        & (p[2] <= hi[2]);
-                    kept += usize::from(inside);
-                    let finite = p[0].is_finite() & p[1].is_finite() & p[2].is_finite();
-                    invalid += usize::from(!finite);
-                }
-                for &i in &near[..kept] {
-                    let p = &points[i as usize];
-                    let mut cell = 0usize;
-                    let mut outside = false;
-                    for i in 0..3 {
-                        let k = floor_i64(p[i] / leaf) - kmin[i];
-                        outside |= k < 0 || k >= dims[i] as i64;
-                        cell = cell * dims[i] + (k.max(0) as usize).min(dims[i] - 1);
-                    }
-                    if outside {
+                        & (p[2] <= hi[2]))
+                    {
                         continue;
                     }
+                    let (kx, ky, kz) = (
+                        floor_i64(p[0] / leaf) - k0,
+                        floor_i64(p[1] / leaf) - k1,
+                        floor_i64(p[2] / leaf) - k2,
+                    );
+                    // One unsigned comparison per axis also rejects negatives.
+                    if (kx as u64 >= d0) | (ky as u64 >= d1) | (kz as u64 >= d2) {
+                        continue;
+                    }
+                    let cell = ((kx as u64 * d1 + ky as u64) * d2 + kz as u64) as usize;
                     let s = &mut slot[cell];
                     if *s == 0 {
                         sums.push([0.0; 4]);
@@ -905,23 +912,23 @@ impl Pipeline {
         let cell_edge = tol * CELL_PER_TOL;
         // Cells to search around a cell whose points have tolerance up to `t`.
         let reach = |t: f64| ((t / cell_edge).ceil() as i64).clamp(2, 64);
-        let adaptive = per_m > 0.0;
+        // Half the cells within r of a cell (the other half sees this one): one reach for
+        // the whole frame, from its largest tolerance.
         let neighbours = |r: i64, out: &mut Vec<(i64, i64)>| {
             out.clear();
-            if !adaptive {
+            if r <= 2 {
                 out.extend_from_slice(&FORWARD_NEIGHBOURS);
                 return;
             }
-            // All cells within r (each pair is then seen from both sides; union is
-            // idempotent, and the farther point's cell always reaches far enough).
-            for dx in -r..=r {
+            for dx in 0..=r {
                 for dy in -r..=r {
-                    if (dx, dy) != (0, 0) {
+                    if dx > 0 || dy > 0 {
                         out.push((dx, dy));
                     }
                 }
             }
         };
+        let frame_reach = reach(ptol.iter().copied().fold(tol, f64::max));
         let mut offsets = std::mem::take(&mut self.offsets);
         match &mut self.grid {
             ClusterGrid::Dense {
@@ -968,16 +975,11 @@ impl Pipeline {
                         }
                     }
                 }
-                let mut last_reach = -1;
+                neighbours(frame_reach, &mut offsets);
                 for &c in occupied.iter() {
                     let c = c as usize;
                     let (cx, cy) = ((c / ny) as i64, (c % ny) as i64);
                     let here = members(c);
-                    let r = reach(here.iter().map(|&i| ptol[i as usize]).fold(0.0, f64::max));
-                    if r != last_reach {
-                        neighbours(r, &mut offsets);
-                        last_reach = r;
-                    }
                     for &(dx, dy) in &offsets {
                         let (ax, ay) = (cx + dx, cy + dy);
                         if ax < 0 || ay < 0 || ax >= nx as i64 || ay >= ny as i64 {
@@ -1002,12 +1004,11 @@ impl Pipeline {
                         parent[j as usize] = list[0];
                     }
                 }
+                neighbours(frame_reach, &mut offsets);
                 for (&(cx, cy), here) in map.iter() {
                     if here.is_empty() {
                         continue;
                     }
-                    let r = reach(here.iter().map(|&i| ptol[i as usize]).fold(0.0, f64::max));
-                    neighbours(r, &mut offsets);
                     for &(dx, dy) in &offsets {
                         if let Some(there) = map.get(&(cx + dx, cy + dy)) {
                             if !there.is_empty() {
@@ -1112,12 +1113,7 @@ impl Pipeline {
             // Every outline depends only on the convex hull's vertices (reflections and
             // translations of interior points stay interior), so the circles are fitted to
             // those: a few instead of all the cluster's points.
-            let hull_idx = wrapping::convex_hull_indices(&self.kept_xy);
-            self.wrap_xy.clear();
-            match &hull_idx {
-                Some(idx) => self.wrap_xy.extend(idx.iter().map(|&i| self.kept_xy[i])),
-                None => self.wrap_xy.extend_from_slice(&self.kept_xy),
-            }
+            wrapping::hull_vertices_into(&self.kept_xy, &mut self.hidden_xy, &mut self.wrap_xy);
             let support = self.wrap_xy.len();
             // Welzl is expected-linear on a shuffled order; the circle itself is unique.
             shuffle(&mut self.wrap_xy, cfg.ransac_seed ^ n as u64);

@@ -230,6 +230,45 @@ pub fn hidden_side_estimate(
     out.len() > start
 }
 
+/// The convex hull's vertices of x-y points into `out` (Andrew's monotone chain, f64, no
+/// allocation once `sorted` and `out` have grown): a cheap reduction before the enclosing
+/// circle, which depends only on these. Collinear or coincident inputs give their extremes.
+pub fn hull_vertices_into(
+    points: &[[f64; 2]],
+    sorted: &mut Vec<[f64; 2]>,
+    out: &mut Vec<[f64; 2]>,
+) {
+    out.clear();
+    sorted.clear();
+    sorted.extend_from_slice(points);
+    sorted.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    if sorted.len() < 3 {
+        out.extend_from_slice(sorted);
+        return;
+    }
+    let cross = |o: &[f64; 2], a: &[f64; 2], b: &[f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    for pass in 0..2 {
+        let start = out.len();
+        let visit = |p: &[f64; 2], out: &mut Vec<[f64; 2]>| {
+            while out.len() >= start + 2
+                && cross(&out[out.len() - 2], &out[out.len() - 1], p) <= 0.0
+            {
+                out.pop();
+            }
+            out.push(*p);
+        };
+        if pass == 0 {
+            sorted.iter().for_each(|p| visit(p, out));
+        } else {
+            sorted.iter().rev().for_each(|p| visit(p, out));
+        }
+        // The last point of each chain starts the other.
+        out.pop();
+    }
+}
+
 /// The indices of the convex hull's vertices of x-y points, counter-clockwise (parry2d's
 /// quickhull, in f32); `None` for fewer than three points or a degenerate (collinear or
 /// coincident) set.
@@ -374,6 +413,42 @@ mod tests {
             &PARAMS,
             &mut out
         ));
+    }
+
+    #[test]
+    fn monotone_chain_keeps_the_extremes() {
+        let (mut sorted, mut out) = (Vec::new(), Vec::new());
+        let square = [
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [1.0, 1.0],
+            [0.0, 1.0],
+            [0.5, 0.5],
+            [0.2, 0.7],
+        ];
+        hull_vertices_into(&square, &mut sorted, &mut out);
+        assert_eq!(out.len(), 4, "{out:?}");
+        let line = [[0.0, 0.0], [2.0, 2.0], [1.0, 1.0], [0.5, 0.5]];
+        hull_vertices_into(&line, &mut sorted, &mut out);
+        assert!(
+            out.contains(&[0.0, 0.0]) && out.contains(&[2.0, 2.0]),
+            "{out:?}"
+        );
+        hull_vertices_into(&[[1.0, 1.0]; 3], &mut sorted, &mut out);
+        assert!(!out.is_empty());
+        // Same enclosing circle as all the points.
+        let pts: Vec<[f64; 2]> = (0..50)
+            .map(|i| {
+                let a = i as f64 * 0.37;
+                [a.cos() * (1.0 + 0.1 * (i % 3) as f64), a.sin()]
+            })
+            .collect();
+        hull_vertices_into(&pts, &mut sorted, &mut out);
+        let (a, b) = (
+            min_enclosing_circle(&pts).unwrap(),
+            min_enclosing_circle(&out).unwrap(),
+        );
+        assert!((a.r - b.r).abs() < 1e-12 && (a.cx - b.cx).abs() < 1e-12);
     }
 
     #[test]
