@@ -911,7 +911,9 @@ impl Pipeline {
         };
         let cell_edge = tol * CELL_PER_TOL;
         // Cells to search around a cell whose points have tolerance up to `t`.
-        let reach = |t: f64| ((t / cell_edge).ceil() as i64).clamp(2, 64);
+        // Points of cells k apart (Chebyshev) are at least (k - 1) cell edges apart, so a
+        // tolerance t can link cells up to floor(t / edge) + 1 apart.
+        let reach = |t: f64| ((t / cell_edge).floor() as i64 + 1).clamp(2, 64);
         // Half the cells within r of a cell (the other half sees this one): one reach for
         // the whole frame, from its largest tolerance.
         let neighbours = |r: i64, out: &mut Vec<(i64, i64)>| {
@@ -1443,6 +1445,89 @@ mod tests {
             ..PerceptionConfig::default()
         };
         assert!(perceive(&floor_and_pole(), &huge).counts.clusters >= 1);
+    }
+
+    fn clusters_of(points: &[[f64; 3]], cfg: &PerceptionConfig) -> Vec<usize> {
+        let cfg = PerceptionConfig {
+            voxel_leaf: 0.0,
+            min_cluster: 1,
+            outlier_k: 0.0,
+            ..cfg.clone()
+        };
+        let mut sizes: Vec<usize> = perceive(points, &cfg)
+            .clusters
+            .iter()
+            .map(|c| c.n)
+            .collect();
+        sizes.sort_unstable();
+        sizes
+    }
+
+    #[test]
+    fn clustering_joins_within_tolerance_only() {
+        let fixed = PerceptionConfig {
+            cluster_tol_per_m: 0.0,
+            ..PerceptionConfig::default()
+        };
+        // A chain 0.1 m apart is one cluster; 0.7 m further is another.
+        let mut pts: Vec<[f64; 3]> = (0..5).map(|i| [0.5 + 0.1 * i as f64, 0.0, 0.5]).collect();
+        pts.push([1.6, 0.0, 0.5]);
+        assert_eq!(clusters_of(&pts, &fixed), vec![1, 5]);
+        // Exactly the tolerance apart still joins (binary fractions keep it exact).
+        let exact = [[1.0, 0.0, 0.5], [1.125, 0.0, 0.5]];
+        let tol = PerceptionConfig {
+            cluster_tol: 0.125,
+            ..fixed.clone()
+        };
+        assert_eq!(clusters_of(&exact, &tol), vec![2]);
+        // Diagonal neighbours two cells away are found too.
+        let diag = [[1.0, 0.0, 0.5], [1.1, 0.11, 0.5]];
+        assert_eq!(clusters_of(&diag, &fixed), vec![2]);
+    }
+
+    #[test]
+    fn the_tolerance_grows_with_range() {
+        let cfg = PerceptionConfig::default();
+        // 0.3 m apart: separate at 1 m (tolerance 0.15), joined at 3.5 m (0.42).
+        let near = [[1.0, 0.0, 0.5], [1.0, 0.3, 0.5]];
+        let far = [[3.5, 0.0, 0.5], [3.5, 0.3, 0.5]];
+        assert_eq!(clusters_of(&near, &cfg), vec![1, 1]);
+        assert_eq!(clusters_of(&far, &cfg), vec![2]);
+        // Whatever the grid, a brute-force check agrees on random scatters.
+        let mut rng = SplitMix64(11);
+        let mut u = move || (rng.next() >> 11) as f64 / (1u64 << 53) as f64;
+        for _ in 0..20 {
+            let pts: Vec<[f64; 3]> = (0..150)
+                .map(|_| [-1.9 + 5.8 * u(), -2.4 + 4.8 * u(), 0.5])
+                .collect();
+            let t = |p: &[f64; 3]| {
+                cfg.cluster_tol
+                    .max(cfg.cluster_tol_per_m * p[0].hypot(p[1]))
+            };
+            let mut parent: Vec<usize> = (0..pts.len()).collect();
+            fn root(p: &mut [usize], mut i: usize) -> usize {
+                while p[i] != i {
+                    i = p[i];
+                }
+                i
+            }
+            for i in 0..pts.len() {
+                for j in i + 1..pts.len() {
+                    let d = (pts[i][0] - pts[j][0]).hypot(pts[i][1] - pts[j][1]);
+                    if d <= t(&pts[i]).max(t(&pts[j])) {
+                        let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+                        parent[a.max(b)] = a.min(b);
+                    }
+                }
+            }
+            let mut sizes = std::collections::HashMap::new();
+            for i in 0..pts.len() {
+                *sizes.entry(root(&mut parent, i)).or_insert(0usize) += 1;
+            }
+            let mut brute: Vec<usize> = sizes.into_values().collect();
+            brute.sort_unstable();
+            assert_eq!(clusters_of(&pts, &cfg), brute);
+        }
     }
 
     #[test]
