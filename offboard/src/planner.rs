@@ -44,7 +44,7 @@ pub struct PlanOutput {
     pub infeasible: bool,
 }
 
-/// Tracked speeds below this are treated as zero (box-method centres jitter as views change).
+/// Tracked speeds below this are treated as zero (cluster centroids jitter as views change).
 const VELOCITY_DEADBAND_MPS: f64 = 0.1;
 
 /// The planner of one robot.
