@@ -2,6 +2,7 @@
 //! files, and the runner that drives agents and planner over Zenoh and summarises the run.
 #![warn(missing_docs)]
 
+pub mod batch;
 pub mod clock;
 pub mod lidar;
 pub mod runner;

@@ -111,10 +111,20 @@ impl ZenohArgs {
 /// Logging for the three binaries: to stderr, `RUST_LOG` if set, else warnings (with two
 /// noisy Zenoh start-up messages about options we turn off on purpose kept at error).
 pub fn init_logging() {
+    init_logging_at("warn");
+}
+
+/// Like [`init_logging`] with another default level (`error` for campaigns of many runs,
+/// whose per-run warnings would drown the aggregate); `RUST_LOG` still wins.
+pub fn init_logging_at(default_level: &str) {
+    let default = format!(
+        "{default_level},zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error"
+    );
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-            "warn,zenoh::net::runtime::orchestrator=error,zenoh::net::routing::hat::peer=error".into()
-        }))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| default.into()),
+        )
         .with_writer(std::io::stderr)
         .init();
 }
