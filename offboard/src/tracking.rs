@@ -28,7 +28,11 @@ pub struct TrackerConfig {
     pub min_updates: u32,
     /// A static track's outline envelopes the circles seen over this window, seconds.
     pub window_s: f64,
-    /// Tracks slower than this count as static, m/s.
+    /// Tracks slower than this count as static, m/s. Seen from a moving robot, the visible
+    /// part of a static obstacle changes and its centroid seems to move at up to about the
+    /// robot's speed (0.5 m/s for the humanoid); 0.6 keeps such obstacles static, so their
+    /// memory keeps the fuller earlier views (0.3 let 5 of 7 failing blind-zone trials of
+    /// a 1000-trial campaign through).
     pub static_below_mps: f64,
 }
 
@@ -42,7 +46,7 @@ impl Default for TrackerConfig {
             memory_s: 5.0,
             min_updates: 3,
             window_s: 1.0,
-            static_below_mps: 0.3,
+            static_below_mps: 0.6,
         }
     }
 }
