@@ -17,23 +17,18 @@ use crate::scenario::{ObstacleSpec, Scenario};
 use crate::world::World;
 use crate::{run, RunOptions};
 use onboard::link::{Direction, FaultKind, LinkFault};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
-/// SplitMix64: trial draws from a seed.
-struct Draws(u64);
+/// A trial's draws.
+struct Draws(ChaCha8Rng);
 
 impl Draws {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
     fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.random()
     }
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.unit()
@@ -56,7 +51,7 @@ fn jitter_obstacle(o: &ObstacleSpec, d: &mut Draws) -> ObstacleSpec {
 
 /// The scenario of trial `seed`, and the extra link faults it adds.
 pub fn randomize(scenario: &Scenario, seed: u64) -> (Scenario, Vec<LinkFault>) {
-    let mut d = Draws(seed ^ 0xba7c_4a11_0000_0000);
+    let mut d = Draws(ChaCha8Rng::seed_from_u64(seed));
     let mut s = scenario.clone();
     s.seed = seed;
     s.world.obstacles = scenario

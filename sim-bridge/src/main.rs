@@ -20,72 +20,86 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run a scenario file.
-    Run {
-        /// Scenario (TOML).
-        scenario: PathBuf,
-        /// Print one JSON object instead of the human summary.
-        #[arg(long)]
-        json: bool,
-        /// Real-time clock instead of the simulated one.
-        #[arg(long)]
-        realtime: bool,
-        /// Run only the simulator; agents and planner are separate processes reached with
-        /// --listen / --connect / --zenoh-config.
-        #[arg(long)]
-        sim_only: bool,
-        /// Replace the scenario's seed.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Key prefix.
-        #[arg(long, default_value = "cbf")]
-        prefix: String,
-        /// Write a per-tick CSV trace of every robot to this file.
-        #[arg(long, value_name = "FILE.csv")]
-        trace: Option<PathBuf>,
-        /// Add a scripted link fault, e.g. outage@5+3, delay@0+30:400, jitter@2+10:150-350,
-        /// loss@0+20:0.3:5-80, ramp@4+6:0-500, crash@6+2, optionally /up or /down (repeatable).
-        #[arg(long, value_parser = onboard::link::LinkFault::parse)]
-        fault: Vec<onboard::link::LinkFault>,
-        /// Seconds to wait for the agents and the planner to appear.
-        #[arg(long, default_value_t = 20.0)]
-        peer_wait_s: f64,
-        /// Randomize the scenario from --seed as `batch` does (replays a batch trial).
-        #[arg(long, requires = "seed")]
-        randomize: bool,
-        #[command(flatten)]
-        zenoh: zconfig::ZenohArgs,
-    },
+    Run(RunArgs),
     /// Run randomized trials of scenarios in parallel and print the aggregate.
-    Batch {
-        /// Scenario files (trial k uses file k mod n).
-        #[arg(required = true)]
-        scenarios: Vec<PathBuf>,
-        /// Number of trials.
-        #[arg(long, default_value_t = 100)]
-        trials: usize,
-        /// Seed of trial 0 (trial k uses seed + k).
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Trials at a time (default: the number of cores).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Print one JSON object instead of the human summary.
-        #[arg(long)]
-        json: bool,
-    },
+    Batch(BatchArgs),
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scenario (TOML).
+    scenario: PathBuf,
+    /// Print one JSON object instead of the human summary.
+    #[arg(long)]
+    json: bool,
+    /// Real-time clock instead of the simulated one.
+    #[arg(long)]
+    realtime: bool,
+    /// Run only the simulator; agents and planner are separate processes reached with
+    /// --listen / --connect / --zenoh-config.
+    #[arg(long)]
+    sim_only: bool,
+    /// Replace the scenario's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Key prefix.
+    #[arg(long, default_value = "cbf")]
+    prefix: String,
+    /// Write a per-tick CSV trace of every robot to this file.
+    #[arg(long, value_name = "FILE.csv")]
+    trace: Option<PathBuf>,
+    /// Add a scripted link fault, e.g. outage@5+3, delay@0+30:400, jitter@2+10:150-350,
+    /// loss@0+20:0.3:5-80, ramp@4+6:0-500, crash@6+2, optionally /up or /down (repeatable).
+    #[arg(long, value_parser = onboard::link::LinkFault::parse)]
+    fault: Vec<onboard::link::LinkFault>,
+    /// Seconds to wait for the agents and the planner to appear.
+    #[arg(long, default_value_t = 20.0)]
+    peer_wait_s: f64,
+    /// Randomize the scenario from --seed as `batch` does (replays a batch trial).
+    #[arg(long, requires = "seed")]
+    randomize: bool,
+    #[command(flatten)]
+    zenoh: zconfig::ZenohArgs,
+}
+
+#[derive(clap::Args)]
+struct BatchArgs {
+    /// Scenario files (trial k uses file k mod n).
+    #[arg(required = true)]
+    scenarios: Vec<PathBuf>,
+    /// Number of trials.
+    #[arg(long, default_value_t = 100)]
+    trials: usize,
+    /// Seed of trial 0 (trial k uses seed + k).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Trials at a time (default: two per core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print one JSON object instead of the human summary.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Prints `value` as pretty JSON; on failure, the exit code to return.
+fn print_json(value: &impl serde::Serialize) -> Result<(), ExitCode> {
+    match serde_json::to_string_pretty(value) {
+        Ok(text) => {
+            println!("{text}");
+            Ok(())
+        }
+        Err(e) => {
+            eprintln!("error: JSON output: {e}");
+            Err(ExitCode::from(3))
+        }
+    }
 }
 
 /// `sim-bridge batch`: exit code 0 exactly when every trial passed.
-fn batch(
-    scenarios: &[PathBuf],
-    trials: usize,
-    seed: u64,
-    jobs: Option<usize>,
-    json: bool,
-) -> ExitCode {
+fn batch(args: BatchArgs) -> ExitCode {
     use std::io::IsTerminal;
     let mut loaded = Vec::new();
-    for path in scenarios {
+    for path in &args.scenarios {
         match Scenario::from_file(path) {
             Ok(s) => loaded.push((path.display().to_string(), s)),
             Err(e) => {
@@ -95,10 +109,11 @@ fn batch(
         }
     }
     // Runs mostly wait on their sessions: two per core keeps the cores busy.
-    let jobs =
-        jobs.unwrap_or_else(|| 2 * std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| 2 * std::thread::available_parallelism().map_or(1, |n| n.get()));
     let bar = std::io::stdout().is_terminal().then(|| {
-        let bar = indicatif::ProgressBar::new(trials as u64);
+        let bar = indicatif::ProgressBar::new(args.trials as u64);
         if let Ok(style) = indicatif::ProgressStyle::with_template(
             "{bar:40} {pos}/{len} trials, {elapsed} elapsed, {eta} left",
         ) {
@@ -111,17 +126,13 @@ fn batch(
             b.inc(1);
         }
     };
-    let report = sim_bridge::batch::run_batch(&loaded, trials, seed, jobs, &tick);
+    let report = sim_bridge::batch::run_batch(&loaded, args.trials, args.seed, jobs, &tick);
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    if json {
-        match serde_json::to_string_pretty(&report) {
-            Ok(text) => println!("{text}"),
-            Err(e) => {
-                eprintln!("error: report: {e}");
-                return ExitCode::from(3);
-            }
+    if args.json {
+        if let Err(code) = print_json(&report) {
+            return code;
         }
     } else {
         print!("{}", report.human());
@@ -134,71 +145,35 @@ fn batch(
 }
 
 fn main() -> ExitCode {
-    let command = Cli::parse().command;
-    zconfig::init_logging_at(if matches!(command, Command::Batch { .. }) {
-        "error"
-    } else {
-        "warn"
-    });
-    let (
-        scenario,
-        json,
-        realtime,
-        sim_only,
-        seed,
-        prefix,
-        trace,
-        mut fault,
-        peer_wait_s,
-        randomize,
-        zenoh,
-    ) = match command {
-        Command::Batch {
-            scenarios,
-            trials,
-            seed,
-            jobs,
-            json,
-        } => return batch(&scenarios, trials, seed, jobs, json),
-        Command::Run {
-            scenario,
-            json,
-            realtime,
-            sim_only,
-            seed,
-            prefix,
-            trace,
-            fault,
-            peer_wait_s,
-            randomize,
-            zenoh,
-        } => (
-            scenario,
-            json,
-            realtime,
-            sim_only,
-            seed,
-            prefix,
-            trace,
-            fault,
-            peer_wait_s,
-            randomize,
-            zenoh,
-        ),
-    };
-    let mut scenario = match Scenario::from_file(&scenario) {
+    match Cli::parse().command {
+        Command::Batch(args) => {
+            // Per-run warnings would drown the aggregate.
+            zconfig::init_logging_at("error");
+            batch(args)
+        }
+        Command::Run(args) => {
+            zconfig::init_logging();
+            run_one(args)
+        }
+    }
+}
+
+/// `sim-bridge run`.
+fn run_one(args: RunArgs) -> ExitCode {
+    let mut scenario = match Scenario::from_file(&args.scenario) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("error: {e}");
             return ExitCode::from(2);
         }
     };
-    if let (true, Some(seed)) = (randomize, seed) {
+    let mut faults = args.fault;
+    if let (true, Some(seed)) = (args.randomize, args.seed) {
         let (randomized, extra) = sim_bridge::batch::randomize(&scenario, seed);
         scenario = randomized;
-        fault.extend(extra);
+        faults.extend(extra);
     }
-    let keys = match protocol::KeyScheme::new(&prefix) {
+    let keys = match protocol::KeyScheme::new(&args.prefix) {
         Ok(k) => k,
         Err(e) => {
             eprintln!("error: --prefix: {e}");
@@ -206,33 +181,29 @@ fn main() -> ExitCode {
         }
     };
     let options = RunOptions {
-        clock: if realtime {
+        clock: if args.realtime {
             ClockMode::Realtime
         } else {
             ClockMode::Simulated
         },
-        roles: if sim_only {
+        roles: if args.sim_only {
             Roles::SimOnly
         } else {
             Roles::InProcess
         },
-        zenoh,
+        zenoh: args.zenoh,
         keys,
-        peer_wait: Duration::from_secs_f64(peer_wait_s.max(0.0)),
-        seed,
-        trace,
-        faults: fault,
+        peer_wait: Duration::from_secs_f64(args.peer_wait_s.max(0.0)),
+        seed: args.seed,
+        trace: args.trace,
+        faults,
         ..RunOptions::default()
     };
     match run(&scenario, &options) {
         Ok(summary) => {
-            if json {
-                match serde_json::to_string_pretty(&summary) {
-                    Ok(text) => println!("{text}"),
-                    Err(e) => {
-                        eprintln!("error: summary: {e}");
-                        return ExitCode::from(3);
-                    }
+            if args.json {
+                if let Err(code) = print_json(&summary) {
+                    return code;
                 }
             } else {
                 print!("{}", summary.human());

@@ -35,6 +35,23 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
+/// A Zenoh session that connects to `endpoints` which appear only once a run starts:
+/// it retries every 20 ms (not zenoh's default second), so it is there for the whole of a
+/// sub-second run.
+pub fn session_connecting_early(endpoints: &[String]) -> zenoh::Session {
+    use zenoh::Wait;
+    let mut config = zconfig::ZenohArgs::endpoints(&[], endpoints)
+        .to_config()
+        .expect("a valid configuration");
+    config
+        .insert_json5(
+            "connect/retry",
+            r#"{ period_init_ms: 20, period_max_ms: 50, period_increase_factor: 1.0 }"#,
+        )
+        .expect("a valid retry setting");
+    zenoh::open(config).wait().expect("a zenoh session")
+}
+
 /// A child process killed (and reaped) when dropped.
 pub struct ChildGuard(pub Option<Child>);
 

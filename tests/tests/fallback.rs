@@ -208,18 +208,7 @@ fn stale_sessions_and_other_robots_keys_never_drive() {
     let rogue_stop = stop.clone();
     let rogue = std::thread::spawn(move || {
         // Connected to both: it hears the planner and reaches the robot.
-        let mut config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep, planner_ep])
-            .to_config()
-            .unwrap();
-        // The peers appear only when the run starts: retry every 20 ms, not every second,
-        // so that the rogue is there for the whole (sub-second) run.
-        config
-            .insert_json5(
-                "connect/retry",
-                r#"{ period_init_ms: 20, period_max_ms: 50, period_increase_factor: 1.0 }"#,
-            )
-            .unwrap();
-        let session = zenoh::open(config).wait().unwrap();
+        let session = tests::session_connecting_early(&[agent_ep, planner_ep]);
         let keys = KeyScheme::default();
         let g1 = RobotId::new("g1").unwrap();
         let g2 = RobotId::new("g2").unwrap();

@@ -20,16 +20,7 @@ fn tracked_obstacles_are_published_for_viewers() {
     let stop = Arc::new(AtomicBool::new(false));
     let viewer_stop = stop.clone();
     let viewer = std::thread::spawn(move || {
-        let mut config = zconfig::ZenohArgs::endpoints(&[], &[planner_ep])
-            .to_config()
-            .unwrap();
-        config
-            .insert_json5(
-                "connect/retry",
-                r#"{ period_init_ms: 20, period_max_ms: 50, period_increase_factor: 1.0 }"#,
-            )
-            .unwrap();
-        let session = zenoh::open(config).wait().unwrap();
+        let session = tests::session_connecting_early(&[planner_ep]);
         let key = KeyScheme::default().key(&RobotId::new("g1").unwrap(), Topic::Obstacles);
         let sub = session
             .declare_subscriber(key)

@@ -5,16 +5,11 @@
 use std::process::Command;
 use tests::{binary, repo_root};
 
-#[test]
-fn reference_frame_is_reproduced() {
-    let fixtures = repo_root().join("../shared/fixtures/perception");
-    let expected: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(fixtures.join("expected_0000.json")).unwrap(),
-    )
-    .unwrap();
+/// `offboard perceive --json` on `frame` with the reference configuration.
+fn perceive_json(frame: &std::path::Path) -> serde_json::Value {
     let out = Command::new(binary("offboard"))
         .args(["perceive", "--json", "--frame"])
-        .arg(fixtures.join("frame_0000.csv"))
+        .arg(frame)
         .arg("--config")
         .arg(repo_root().join("config/perception/reference.toml"))
         .output()
@@ -24,7 +19,17 @@ fn reference_frame_is_reproduced() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn reference_frame_is_reproduced() {
+    let fixtures = repo_root().join("../shared/fixtures/perception");
+    let expected: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures.join("expected_0000.json")).unwrap(),
+    )
+    .unwrap();
+    let got = perceive_json(&fixtures.join("frame_0000.csv"));
     for key in ["input", "voxel", "crop", "nonfloor", "clusters"] {
         assert_eq!(got["counts"][key], expected["counts"][key], "count {key}");
     }
@@ -121,19 +126,7 @@ fn pcd_frames_match_the_csv() {
     std::fs::write(dir.join("frame.pcd"), ascii).unwrap();
     std::fs::write(dir.join("frame_bin.pcd"), binary_pcd).unwrap();
     let run = |frame: &std::path::Path| {
-        let out = Command::new(binary("offboard"))
-            .args(["perceive", "--json", "--frame"])
-            .arg(frame)
-            .arg("--config")
-            .arg(repo_root().join("config/perception/reference.toml"))
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let mut v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let mut v = perceive_json(frame);
         v.as_object_mut().unwrap().remove("time_us");
         v
     };
