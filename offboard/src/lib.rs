@@ -12,5 +12,6 @@ pub mod tracking;
 
 pub use config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, RobotModel, UnicycleBarrier};
 pub use node::{PlannerNode, PlannerNodeError};
+pub use odom_history::OdomHistory;
 pub use perception::{Circle, PerceptionConfig, PerceptionOutput};
 pub use planner::{PlanOutput, RobotPlanner};

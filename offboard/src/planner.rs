@@ -44,6 +44,30 @@ pub struct PlanOutput {
     pub infeasible: bool,
 }
 
+/// What the controller chose for one frame.
+struct Control {
+    /// Filtered command, base frame.
+    velocity: Twist2,
+    /// Nominal command before the filter, base frame.
+    nominal: Twist2,
+    report: FilterReport,
+    infeasible: bool,
+    min_barrier: f64,
+}
+
+impl Control {
+    /// Standing still, as with no goal or at the goal.
+    fn hold(report: FilterReport, min_barrier: f64) -> Self {
+        Self {
+            velocity: Twist2::default(),
+            nominal: Twist2::default(),
+            report,
+            infeasible: false,
+            min_barrier,
+        }
+    }
+}
+
 /// Tracked speeds below this are treated as zero (cluster centroids jitter as views change).
 const VELOCITY_DEADBAND_MPS: f64 = 0.1;
 
@@ -225,8 +249,7 @@ impl RobotPlanner {
             frame.stamp_robot_ns.saturating_sub(s) as f64 * 1e-9
         });
         self.last_stamp_ns = Some(frame.stamp_robot_ns);
-        let (velocity_base, report, infeasible, min_barrier) =
-            self.control(odom_from_base, goal, &obstacles, dt_s);
+        let control = self.control(odom_from_base, goal, &obstacles, dt_s);
         let qp_us = t1.elapsed().as_secs_f64() * 1e6;
 
         self.seq += 1;
@@ -237,17 +260,18 @@ impl RobotPlanner {
                 seq: self.seq,
                 answers_stamp_robot_ns: frame.stamp_robot_ns,
                 answers_lidar_seq: frame.seq,
-                velocity_base,
+                velocity_base: control.velocity,
                 diagnostics: CommandDiagnostics {
                     perception_us: perception_us as f32,
                     qp_us: qp_us as f32,
                     obstacles: obstacles.len() as u32,
-                    filter: report,
-                    min_barrier,
+                    filter: control.report,
+                    min_barrier: control.min_barrier,
+                    nominal_base: control.nominal,
                 },
             },
             obstacles,
-            infeasible,
+            infeasible: control.infeasible,
         }
     }
 
@@ -258,7 +282,7 @@ impl RobotPlanner {
         goal: Option<&Goal>,
         obstacles: &[PerceivedObstacle],
         dt_s: f64,
-    ) -> (Twist2, FilterReport, bool, f64) {
+    ) -> Control {
         let p = Point2::new(pose.x_m, pose.y_m);
         let theta = pose.yaw_rad;
         let robot = &self.config.robot;
@@ -281,7 +305,7 @@ impl RobotPlanner {
             .map(|(b, _)| b.h(&p))
             .fold(f64::INFINITY, f64::min);
         let (goal_point, tolerance) = match goal {
-            None => return (Twist2::default(), FilterReport::NoGoal, false, min_barrier),
+            None => return Control::hold(FilterReport::NoGoal, min_barrier),
             // The goal's own tolerance; the configured one when the goal gives none.
             Some(g) => {
                 let tolerance = if g.tolerance_m > 0.0 {
@@ -295,12 +319,7 @@ impl RobotPlanner {
         // Stop well inside the tolerance.
 
         if (p - goal_point).norm() <= tolerance * 0.5 {
-            return (
-                Twist2::default(),
-                FilterReport::GoalReached,
-                false,
-                min_barrier,
-            );
+            return Control::hold(FilterReport::GoalReached, min_barrier);
         }
         let mut constraints: Vec<InputConstraint> = Vec::with_capacity(discs.len() * 2 + 2);
         // Exactly head-on (robot, obstacle and goal in a row) the barrier gradient has no
@@ -395,9 +414,9 @@ impl RobotPlanner {
             FilterOutcome::InfeasibleMaxMargin { .. }
             | FilterOutcome::SolverFailedBraked { .. } => FilterReport::Infeasible,
         };
-        let velocity = match robot.dynamics {
+        let to_base = |u: &Vector2<f64>| match robot.dynamics {
             Dynamics::SingleIntegrator => {
-                let v = safety::odom_velocity_to_base_within(&result.u, theta, robot.max_speed_mps);
+                let v = safety::odom_velocity_to_base_within(u, theta, robot.max_speed_mps);
                 Twist2 {
                     vx_mps: v.x,
                     vy_mps: v.y,
@@ -405,12 +424,18 @@ impl RobotPlanner {
                 }
             }
             Dynamics::Unicycle | Dynamics::Bicycle => Twist2 {
-                vx_mps: result.u.y,
+                vx_mps: u.y,
                 vy_mps: 0.0,
-                omega_radps: result.u.x,
+                omega_radps: u.x,
             },
         };
-        (velocity, report, result.fell_back(), min_barrier)
+        Control {
+            velocity: to_base(&result.u),
+            nominal: to_base(&u_nom),
+            report,
+            infeasible: result.fell_back(),
+            min_barrier,
+        }
     }
 }
 /// The detour point for the exactly head-on case: when an obstacle centre lies ahead within

@@ -217,6 +217,7 @@ mod tests {
                 obstacles: 0,
                 filter: FilterReport::Unconstrained,
                 min_barrier: f64::INFINITY,
+                nominal_base: Twist2::default(),
             },
         })
     }

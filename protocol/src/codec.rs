@@ -5,7 +5,7 @@ use crate::messages::*;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// Version written into every header; decoding refuses any other.
-pub const WIRE_VERSION: u16 = 1;
+pub const WIRE_VERSION: u16 = 2;
 const MAGIC: [u8; 2] = *b"CB";
 const HEADER_LEN: usize = 5;
 /// Hard ceiling for bincode's own allocation checks, whatever the configured maximum.
@@ -217,6 +217,9 @@ impl WireMessage for VelocityCommand {
         if !(d.perception_us.is_finite() && d.qp_us.is_finite()) || d.min_barrier.is_nan() {
             return Some("diagnostics");
         }
+        if !twist_ok(&d.nominal_base) {
+            return Some("diagnostics.nominal_base");
+        }
         None
     }
 }
@@ -308,6 +311,7 @@ mod tests {
                 obstacles: 2,
                 filter: FilterReport::Filtered,
                 min_barrier: f64::INFINITY,
+                nominal_base: Twist2::default(),
             },
         }
     }

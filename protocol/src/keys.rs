@@ -88,6 +88,22 @@ pub enum Topic {
 }
 
 impl Topic {
+    /// Every topic.
+    pub const ALL: [Topic; 12] = [
+        Topic::Lidar,
+        Topic::Odom,
+        Topic::Cmd,
+        Topic::Status,
+        Topic::Goal,
+        Topic::Obstacles,
+        Topic::HwState,
+        Topic::HwActuation,
+        Topic::AliveAgent,
+        Topic::AlivePlanner,
+        Topic::AgentStats,
+        Topic::PlannerStats,
+    ];
+
     /// The topic's path below `<prefix>/<robot_id>/`.
     pub fn suffix(self) -> &'static str {
         match self {
@@ -146,6 +162,19 @@ impl KeyScheme {
         format!("{}/{}/{}", self.prefix, robot, topic.suffix())
     }
 
+    /// The robot and topic of a key of this scheme; `None` for any other key.
+    pub fn parse(&self, key: &str) -> Option<(RobotId, Topic)> {
+        let rest = key.strip_prefix(self.prefix.as_str())?.strip_prefix('/')?;
+        let (robot, suffix) = rest.split_once('/')?;
+        let topic = Topic::ALL.into_iter().find(|t| t.suffix() == suffix)?;
+        Some((RobotId::new(robot).ok()?, topic))
+    }
+
+    /// Every key of the scheme (`<prefix>/**`).
+    pub fn key_everything(&self) -> String {
+        format!("{}/**", self.prefix)
+    }
+
     /// The key of `topic` for every robot (`<prefix>/*/<topic>`).
     pub fn key_all_robots(&self, topic: Topic) -> String {
         format!("{}/*/{}", self.prefix, topic.suffix())
@@ -163,6 +192,15 @@ mod tests {
         assert_eq!(scheme.key(&id, Topic::Cmd), "fleet/a/g1-01/cmd");
         assert_eq!(scheme.key(&id, Topic::HwState), "fleet/a/g1-01/hw/state");
         assert_eq!(scheme.key_all_robots(Topic::Lidar), "fleet/a/*/lidar");
+        for topic in Topic::ALL {
+            assert_eq!(
+                scheme.parse(&scheme.key(&id, topic)),
+                Some((id.clone(), topic))
+            );
+        }
+        assert_eq!(scheme.parse("fleet/b/g1-01/cmd"), None);
+        assert_eq!(scheme.parse("fleet/a/g1-01/nothing"), None);
+        assert_eq!(scheme.parse("fleet/a/*/cmd"), None);
     }
 
     #[test]

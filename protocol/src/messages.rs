@@ -92,6 +92,8 @@ pub struct CommandDiagnostics {
     pub filter: FilterReport,
     /// Smallest barrier value h over the obstacles at the frame's pose (m^2; +inf if none).
     pub min_barrier: f64,
+    /// The nominal controller's command before the safety filter, base frame.
+    pub nominal_base: Twist2,
 }
 
 /// A velocity command answering one sensor frame.

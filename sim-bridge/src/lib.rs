@@ -5,6 +5,8 @@
 pub mod batch;
 pub mod clock;
 pub mod lidar;
+pub mod replay;
+pub mod report;
 pub mod runner;
 pub mod scenario;
 pub mod summary;

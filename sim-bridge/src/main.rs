@@ -23,6 +23,8 @@ enum Command {
     Run(RunArgs),
     /// Run randomized trials of scenarios in parallel and print the aggregate.
     Batch(BatchArgs),
+    /// Feed a recording's sensor data through the planner and compare the commands.
+    Replay(ReplayArgs),
 }
 
 #[derive(clap::Args)]
@@ -58,8 +60,32 @@ struct RunArgs {
     /// Randomize the scenario from --seed as `batch` does (replays a batch trial).
     #[arg(long, requires = "seed")]
     randomize: bool,
+    /// Record every topic and the ground truth to an MCAP file (opens in Foxglove).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Serve the topics live to Foxglove over WebSocket on 127.0.0.1 (default port 8765);
+    /// add --realtime to watch at the robot's pace.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
+    live: Option<u16>,
+    /// Write SVG figures and summary.json of the run to this directory (and the recording
+    /// to DIR/run.mcap unless --record names another file).
+    #[arg(long, value_name = "DIR")]
+    report: Option<PathBuf>,
     #[command(flatten)]
     zenoh: zconfig::ZenohArgs,
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// A recording made with `run --record`.
+    recording: PathBuf,
+    /// Replay with this planner configuration (TOML `[planner]` section of a scenario)
+    /// instead of the recorded one.
+    #[arg(long, value_name = "SCENARIO.toml")]
+    config: Option<PathBuf>,
+    /// Print one JSON object instead of the human summary.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -155,6 +181,10 @@ fn main() -> ExitCode {
             zconfig::init_logging();
             run_one(args)
         }
+        Command::Replay(args) => {
+            zconfig::init_logging();
+            replay(args)
+        }
     }
 }
 
@@ -197,10 +227,41 @@ fn run_one(args: RunArgs) -> ExitCode {
         seed: args.seed,
         trace: args.trace,
         faults,
+        record: args
+            .record
+            .or_else(|| args.report.as_ref().map(|dir| dir.join("run.mcap"))),
+        live_port: args.live,
         ..RunOptions::default()
     };
+    if let Some(dir) = &args.report {
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            eprintln!("error: --report {}: {e}", dir.display());
+            return ExitCode::from(2);
+        }
+    }
+    if let Some(port) = options.live_port {
+        eprintln!("live view: in Foxglove, Open connection -> ws://127.0.0.1:{port}");
+    }
     match run(&scenario, &options) {
         Ok(summary) => {
+            if let (Some(dir), Some(recording)) = (&args.report, &options.record) {
+                match sim_bridge::report::write_report(
+                    recording,
+                    dir,
+                    &summary,
+                    Some(scenario.link.budget_ms),
+                ) {
+                    Ok(files) => {
+                        for f in files {
+                            eprintln!("report: {}", f.display());
+                        }
+                    }
+                    Err(e) => {
+                        eprintln!("error: report: {e}");
+                        return ExitCode::from(3);
+                    }
+                }
+            }
             if args.json {
                 if let Err(code) = print_json(&summary) {
                     return code;
@@ -217,6 +278,40 @@ fn run_one(args: RunArgs) -> ExitCode {
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(3)
+        }
+    }
+}
+
+/// `sim-bridge replay`: exit code 0 exactly when every compared command is identical.
+fn replay(args: ReplayArgs) -> ExitCode {
+    let config = match &args.config {
+        Some(path) => match Scenario::from_file(path) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => None,
+    };
+    match sim_bridge::replay::replay_file(&args.recording, config.as_ref()) {
+        Ok(report) => {
+            if args.json {
+                if let Err(code) = print_json(&report) {
+                    return code;
+                }
+            } else {
+                print!("{}", report.human());
+            }
+            if report.identical() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
         }
     }
 }

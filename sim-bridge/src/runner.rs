@@ -3,6 +3,7 @@
 
 use crate::clock::{ClockMode, RunClock};
 use crate::lidar::LidarModel;
+use crate::report::TruthRecord;
 use crate::scenario::{LidarPreset, RobotSpec, Scenario};
 use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
 use crate::world::World;
@@ -17,6 +18,7 @@ use protocol::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use record::{Recorder, RecorderOptions};
 use safety::{ControlAffine, KinematicBicycle, Unicycle};
 use std::collections::VecDeque;
 use std::collections::{HashMap, HashSet};
@@ -61,6 +63,10 @@ pub struct RunOptions {
     pub faults: Vec<LinkFault>,
     /// In-process: the endpoint the planner listens on (a free port if None).
     pub planner_listen: Option<String>,
+    /// Record every topic and the simulator's ground truth to this MCAP file.
+    pub record: Option<std::path::PathBuf>,
+    /// Serve the same topics live to Foxglove on 127.0.0.1 at this port.
+    pub live_port: Option<u16>,
 }
 
 impl Default for RunOptions {
@@ -76,6 +82,8 @@ impl Default for RunOptions {
             trace: None,
             faults: Vec::new(),
             planner_listen: None,
+            record: None,
+            live_port: None,
         }
     }
 }
@@ -329,6 +337,9 @@ struct SimRobot {
     mode: DriveMode,
     ever_nominal: bool,
     min_clearance_fallback_m: f64,
+    /// (seq, stamp) of recent lidar frames, to age the commands that answer them.
+    lidar_stamps: VecDeque<(u64, u64)>,
+    command_age_ms: Option<f64>,
     state_pub: zenoh::pubsub::Publisher<'static>,
     goal_pub: zenoh::pubsub::Publisher<'static>,
 }
@@ -501,11 +512,64 @@ pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunErro
         }
         Roles::SimOnly => (None, options.zenoh.clone()),
     };
+    let recorder = if options.record.is_some() || options.live_port.is_some() {
+        let sinks = RecorderOptions {
+            mcap: options.record.clone(),
+            live_port: options.live_port,
+        };
+        Some(Arc::new(
+            Recorder::start(&sinks).map_err(|e| RunError::Setup(e.to_string()))?,
+        ))
+    } else {
+        None
+    };
     let session = open(&sim_args)?;
-    let result = simulate(&session, scenario, options, wall_start, local.as_mut());
+    let subscribers = match &recorder {
+        Some(r) => r
+            .subscribe(&session, &options.keys)
+            .map_err(|e| RunError::Setup(e.to_string()))?,
+        None => Vec::new(),
+    };
+    let result = simulate(
+        &session,
+        scenario,
+        options,
+        wall_start,
+        local.as_mut(),
+        recorder.as_deref(),
+    );
+    drop(subscribers);
     drop(local);
     let _ = session.close().wait();
+    if let Some(r) = recorder {
+        let stats = r.finish().map_err(|e| RunError::Setup(e.to_string()))?;
+        tracing::info!(
+            messages = stats.messages.values().sum::<u64>(),
+            rejected = stats.rejected,
+            "recording closed"
+        );
+    }
     result
+}
+
+fn true_obstacles(world: &World) -> Vec<record::TrueObstacle> {
+    world
+        .obstacles
+        .iter()
+        .map(|o| match o.box_size_m() {
+            Some(size_m) => record::TrueObstacle::Box {
+                centre_m: o.centre,
+                size_m,
+                yaw_rad: o.yaw_rad(),
+                height_m: o.height_m,
+            },
+            None => record::TrueObstacle::Circle {
+                centre_m: o.centre,
+                radius_m: o.bounding_radius_m,
+                height_m: o.height_m,
+            },
+        })
+        .collect()
 }
 fn simulate(
     session: &zenoh::Session,
@@ -513,6 +577,7 @@ fn simulate(
     options: &RunOptions,
     wall_start: Instant,
     mut local: Option<&mut LocalRoles>,
+    recorder: Option<&Recorder>,
 ) -> Result<Summary, RunError> {
     let crashes: Vec<LinkFault> = all_faults(scenario, options)
         .into_iter()
@@ -541,6 +606,11 @@ fn simulate(
         .collect();
     wait_for_tokens(session, keys, &needed, options.peer_wait)?;
 
+    if let Some(rec) = recorder {
+        for robot in &scenario.robots {
+            rec.log_planner_config(robot.id.as_str(), &planner_config_for(scenario, robot));
+        }
+    }
     let mut world = World::from_specs(&scenario.world.obstacles);
     let seed = options.seed.unwrap_or(scenario.seed);
     let actuations = session
@@ -594,6 +664,8 @@ fn simulate(
             mode: DriveMode::Fallback,
             ever_nominal: false,
             min_clearance_fallback_m: f64::INFINITY,
+            lidar_stamps: VecDeque::new(),
+            command_age_ms: None,
             state_pub,
             goal_pub,
         });
@@ -677,6 +749,10 @@ fn simulate(
             };
             let lidar = (tick == 0 || frames_by(tick) > frames_by(tick - 1)).then(|| {
                 r.lidar_seq += 1;
+                if r.lidar_stamps.len() == 64 {
+                    r.lidar_stamps.pop_front();
+                }
+                r.lidar_stamps.push_back((r.lidar_seq, now_ns));
                 protocol::LidarFrame {
                     robot_id: r.spec.id.to_string(),
                     seq: r.lidar_seq,
@@ -721,8 +797,13 @@ fn simulate(
                 continue;
             };
             if act.tick == tick || (!lockstep && act.tick + 1 == tick) {
-                robots[i].set_velocity(act.velocity_base, now_ns);
-                robots[i].mode = act.mode;
+                let r = &mut robots[i];
+                r.set_velocity(act.velocity_base, now_ns);
+                r.mode = act.mode;
+                r.command_age_ms = act.answers_lidar_seq.and_then(|seq| {
+                    let (_, stamp) = r.lidar_stamps.iter().find(|(s, _)| *s == seq)?;
+                    Some(now_ns.saturating_sub(*stamp) as f64 * 1e-6)
+                });
                 robots[i].ever_nominal |= act.mode == DriveMode::Nominal;
                 modes[i] = act.mode;
                 answered[i] |= act.tick == tick;
@@ -735,6 +816,28 @@ fn simulate(
                     // The motor controller's own watchdog: no word from the agent, stop.
                     r.velocity_base = Twist2::default();
                 }
+            }
+        }
+        if let Some(rec) = recorder {
+            rec.log_world(now_ns, &true_obstacles(&world));
+            for r in &robots {
+                let clearance = world.clearance(r.position, r.spec.radius_m);
+                rec.log_truth(
+                    r.spec.id.as_str(),
+                    now_ns,
+                    &TruthRecord {
+                        t_s,
+                        x_m: r.position[0],
+                        y_m: r.position[1],
+                        yaw_rad: r.yaw_rad,
+                        radius_m: r.spec.radius_m,
+                        goal_m: r.spec.goal,
+                        velocity_base: r.velocity_base,
+                        mode: r.mode,
+                        clearance_m: clearance.is_finite().then_some(clearance),
+                        command_age_ms: r.command_age_ms,
+                    },
+                );
             }
         }
         if final_tick {
@@ -778,6 +881,21 @@ fn simulate(
             query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
         let planner: Option<PlannerStats> =
             query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+        if let Some(rec) = recorder {
+            // Messages still in flight when the run ended belong in the recording.
+            let id = r.spec.id.as_str();
+            let wait = Duration::from_secs(3);
+            let mut complete = rec.wait_for_count(&record::topics::lidar(id), r.lidar_seq, wait);
+            if let Some(p) = &planner {
+                complete &= rec.wait_for_count(&record::topics::cmd(id), p.commands, wait);
+            }
+            if !complete {
+                tracing::warn!(
+                    robot = id,
+                    "recording misses messages published during the run"
+                );
+            }
+        }
         if status.is_none() {
             failures.push(format!(
                 "robot {}: the onboard agent did not answer its stats query",

@@ -90,6 +90,21 @@ impl Obstacle {
         );
     }
 
+    /// Full size of a box footprint, metres (`None` for a circle).
+    pub fn box_size_m(&self) -> Option<[f64; 2]> {
+        self.shape.as_cuboid().map(|c| {
+            [
+                2.0 * f64::from(c.half_extents.x),
+                2.0 * f64::from(c.half_extents.y),
+            ]
+        })
+    }
+
+    /// Footprint rotation about z, radians.
+    pub fn yaw_rad(&self) -> f64 {
+        f64::from(self.yaw_rad)
+    }
+
     /// Signed distance from `p` to the footprint's boundary: negative inside.
     pub fn signed_distance(&self, p: [f64; 2]) -> f64 {
         let pt = Vector::new(p[0] as f32, p[1] as f32);

@@ -1,0 +1,277 @@
+//! `sim-bridge replay`: feeds a recording's odometry, goals and lidar frames through the
+//! planner on the recorded clock and compares each command with the recorded one.
+
+use crate::runner::planner_config_for;
+use crate::scenario::Scenario;
+use offboard::{OdomHistory, PlannerConfig, RobotPlanner};
+use protocol::{Goal, Twist2};
+use record::{CommandRecord, ReplayEvent};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Why a recording could not be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The recording is not readable.
+    #[error("{0}")]
+    Read(#[from] record::ReadError),
+    /// No planner configuration for a robot, or a recorded one that does not parse.
+    #[error("robot {robot}: {reason}")]
+    Config {
+        /// Robot.
+        robot: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// The replay of one robot.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RobotReplay {
+    /// Robot.
+    pub robot: String,
+    /// Lidar frames in the recording.
+    pub frames_recorded: u64,
+    /// Frames the recorded planner answered (and the replay planned).
+    pub frames_replayed: u64,
+    /// Frames without a recorded command (the planner skipped them, or was down).
+    pub frames_without_command: u64,
+    /// Commands compared.
+    pub commands_compared: u64,
+    /// Commands identical in velocity, nominal, filter outcome, obstacles and barrier value.
+    pub commands_identical: u64,
+    /// Largest difference of (vx, vy, omega) between replayed and recorded commands.
+    pub max_abs_diff: [f64; 3],
+    /// Planner sessions seen (a restarted planner starts afresh in replay too).
+    pub planner_sessions: u64,
+    /// The first difference, described.
+    pub first_mismatch: Option<String>,
+}
+
+/// The replay of a recording.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ReplayReport {
+    /// The recording.
+    pub recording: String,
+    /// One entry per robot.
+    pub robots: Vec<RobotReplay>,
+}
+
+impl ReplayReport {
+    /// Commands were compared and every one was identical.
+    pub fn identical(&self) -> bool {
+        !self.robots.is_empty()
+            && self
+                .robots
+                .iter()
+                .all(|r| r.commands_compared > 0 && r.commands_identical == r.commands_compared)
+    }
+
+    /// A few lines for people.
+    pub fn human(&self) -> String {
+        let mut out = format!("replay of {}\n", self.recording);
+        for r in &self.robots {
+            let _ = writeln!(
+                out,
+                "  {}: {}/{} commands identical ({} frames recorded, {} without command, {} planner session(s)); max |dv| = [{:.2e}, {:.2e}, {:.2e}]",
+                r.robot,
+                r.commands_identical,
+                r.commands_compared,
+                r.frames_recorded,
+                r.frames_without_command,
+                r.planner_sessions,
+                r.max_abs_diff[0],
+                r.max_abs_diff[1],
+                r.max_abs_diff[2]
+            );
+            if let Some(m) = &r.first_mismatch {
+                let _ = writeln!(out, "    first difference: {m}");
+            }
+        }
+        let _ = writeln!(
+            out,
+            "{}",
+            if self.identical() {
+                "IDENTICAL"
+            } else {
+                "DIFFERENT"
+            }
+        );
+        out
+    }
+}
+
+fn twist_diff(a: &Twist2, b: &Twist2) -> [f64; 3] {
+    [
+        (a.vx_mps - b.vx_mps).abs(),
+        (a.vy_mps - b.vy_mps).abs(),
+        (a.omega_radps - b.omega_radps).abs(),
+    ]
+}
+
+/// What differs between a replayed and a recorded command, if anything.
+fn difference(replayed: &CommandRecord, recorded: &CommandRecord) -> Option<String> {
+    let mut what = Vec::new();
+    if replayed.velocity_base != recorded.velocity_base {
+        what.push(format!(
+            "velocity {:?} vs recorded {:?}",
+            replayed.velocity_base, recorded.velocity_base
+        ));
+    }
+    if replayed.nominal_base != recorded.nominal_base {
+        what.push("nominal".to_owned());
+    }
+    if replayed.filter != recorded.filter {
+        what.push(format!(
+            "filter {:?} vs {:?}",
+            replayed.filter, recorded.filter
+        ));
+    }
+    if replayed.obstacles != recorded.obstacles {
+        what.push(format!(
+            "{} obstacles vs {}",
+            replayed.obstacles, recorded.obstacles
+        ));
+    }
+    if replayed.min_barrier != recorded.min_barrier {
+        what.push(format!(
+            "h {:?} vs {:?}",
+            replayed.min_barrier, recorded.min_barrier
+        ));
+    }
+    (!what.is_empty()).then(|| {
+        format!(
+            "lidar frame {}: {}",
+            recorded.answers_lidar_seq,
+            what.join(", ")
+        )
+    })
+}
+
+/// Replays one robot's events with `config`.
+pub fn replay_robot(
+    robot: &str,
+    events: &[(u64, ReplayEvent)],
+    config: &PlannerConfig,
+) -> RobotReplay {
+    let mut out = RobotReplay {
+        robot: robot.to_owned(),
+        ..RobotReplay::default()
+    };
+    let recorded: HashMap<u64, &CommandRecord> = events
+        .iter()
+        .rev()
+        .filter_map(|(_, e)| match e {
+            ReplayEvent::Command(c) => Some((c.answers_lidar_seq, c)),
+            _ => None,
+        })
+        .collect();
+    let mut odom = OdomHistory::default();
+    let mut goal: Option<Goal> = None;
+    let mut planner: Option<(u64, RobotPlanner)> = None;
+    for (_, event) in events {
+        match event {
+            ReplayEvent::Odometry(o) => odom.push(o.stamp_robot_ns, o.odom_from_base),
+            ReplayEvent::Goal(g) => {
+                if goal.as_ref().is_none_or(|c| g.seq >= c.seq) {
+                    goal = Some(g.clone());
+                }
+            }
+            ReplayEvent::Lidar(frame) => {
+                out.frames_recorded += 1;
+                let Some(expected) = recorded.get(&frame.seq) else {
+                    out.frames_without_command += 1;
+                    continue;
+                };
+                let Some(pose) = odom.at(frame.stamp_robot_ns) else {
+                    out.frames_without_command += 1;
+                    continue;
+                };
+                // A new planner session (a restart) starts with fresh tracks and integrators.
+                if planner
+                    .as_ref()
+                    .is_none_or(|(s, _)| *s != expected.planner_session)
+                {
+                    out.planner_sessions += 1;
+                    planner = Some((
+                        expected.planner_session,
+                        RobotPlanner::new(robot, config.clone(), expected.planner_session),
+                    ));
+                }
+                let Some((_, p)) = planner.as_mut() else {
+                    continue;
+                };
+                let replayed = CommandRecord::from(&p.plan(frame, &pose, goal.as_ref()).command);
+                out.frames_replayed += 1;
+                out.commands_compared += 1;
+                let d = twist_diff(&replayed.velocity_base, &expected.velocity_base);
+                for (m, d) in out.max_abs_diff.iter_mut().zip(d) {
+                    *m = m.max(d);
+                }
+                match difference(&replayed, expected) {
+                    None => out.commands_identical += 1,
+                    Some(m) => {
+                        if out.first_mismatch.is_none() {
+                            out.first_mismatch = Some(m);
+                        }
+                    }
+                }
+            }
+            ReplayEvent::Config(_) | ReplayEvent::Command(_) => {}
+        }
+    }
+    out
+}
+
+/// Replays every robot of the recording at `path`, with the recorded planner configuration or
+/// the one `scenario` gives for a robot of the same id.
+pub fn replay_file(path: &Path, scenario: Option<&Scenario>) -> Result<ReplayReport, ReplayError> {
+    let bytes = std::fs::read(path).map_err(|source| ReplayError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let events = record::read_replay_events(&bytes)?;
+    let mut report = ReplayReport {
+        recording: path.display().to_string(),
+        robots: Vec::new(),
+    };
+    for (robot, list) in &events {
+        let config = match scenario {
+            Some(s) => s
+                .robots
+                .iter()
+                .find(|r| r.id.as_str() == robot)
+                .map(|r| planner_config_for(s, r))
+                .ok_or_else(|| ReplayError::Config {
+                    robot: robot.clone(),
+                    reason: "not in the given scenario".to_owned(),
+                })?,
+            None => {
+                let recorded = list.iter().find_map(|(_, e)| match e {
+                    ReplayEvent::Config(c) => Some(c.config.clone()),
+                    _ => None,
+                });
+                let value = recorded.ok_or_else(|| ReplayError::Config {
+                    robot: robot.clone(),
+                    reason: "the recording has no planner configuration; pass --config".to_owned(),
+                })?;
+                serde_json::from_value(value).map_err(|e| ReplayError::Config {
+                    robot: robot.clone(),
+                    reason: format!("recorded planner configuration: {e}"),
+                })?
+            }
+        };
+        report.robots.push(replay_robot(robot, list, &config));
+    }
+    Ok(report)
+}
