@@ -108,6 +108,9 @@ struct Shared {
     goal: Option<[f64; 2]>,
     last_transition: Option<ModeTransition>,
     decode_limits: DecodeLimits,
+    /// The robot's planner holds its liveliness token (a viewer or recorder subscribing to
+    /// the sensors is not a planner and must not make lock-step wait).
+    planner_alive: bool,
 }
 
 impl Shared {
@@ -192,6 +195,7 @@ pub struct Agent {
     _cmd_sub: zenoh::pubsub::Subscriber<()>,
     _goal_sub: zenoh::pubsub::Subscriber<()>,
     _stats: zenoh::query::Queryable<()>,
+    _planner_token: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
     guard: Option<Guard>,
     status_seq: u64,
@@ -225,6 +229,7 @@ impl Agent {
                 goal: None,
                 last_transition: None,
                 decode_limits: config.decode_limits,
+                planner_alive: false,
             }),
             Condvar::new(),
         ));
@@ -280,6 +285,17 @@ impl Agent {
             })
             .wait()
             .map_err(zerr)?;
+        let cell = shared.clone();
+        let planner_token = session
+            .liveliness()
+            .declare_subscriber(keys.key(id, Topic::AlivePlanner))
+            .history(true)
+            .callback(move |sample| {
+                lock(&cell).planner_alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                cell.1.notify_all();
+            })
+            .wait()
+            .map_err(zerr)?;
         let token = session
             .liveliness()
             .declare_token(keys.key(id, Topic::AliveAgent))
@@ -295,6 +311,7 @@ impl Agent {
             _cmd_sub: cmd_sub,
             _goal_sub: goal_sub,
             _stats: stats,
+            _planner_token: planner_token,
             _token: token,
             status_seq: 0,
             next_status_ns: 0,
@@ -385,26 +402,25 @@ impl Agent {
         Ok(actuation)
     }
 
-    /// Whether a planner subscribes to this robot's frames. The first time, in lock-step,
-    /// wait (bounded) for one: a frame sent before it subscribed would only cost a timeout.
+    /// Whether the robot's planner is alive. The first time, in lock-step, wait (bounded) for
+    /// one: a frame sent before it started would only cost a timeout.
     fn planner_listening(&mut self) -> Result<bool, AgentError> {
-        if self
-            .lidar_pub
-            .matching_status()
-            .wait()
-            .map_err(zerr)?
-            .matching()
-        {
-            self.planner_seen = true;
-            return Ok(true);
-        }
-        if self.planner_seen {
-            return Ok(false);
-        }
-        // Whatever the wait gives, do not wait again: a missing planner costs one wait.
+        let first = !self.planner_seen;
         self.planner_seen = true;
         let deadline = Instant::now() + self.config.lockstep_wait;
-        zconfig::wait_for_subscriber(&self.lidar_pub, deadline).map_err(zerr)
+        let mut shared = lock(&self.shared);
+        // Whatever the wait gives, do not wait again: a missing planner costs one wait.
+        while first && !shared.planner_alive {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            shared = match self.shared.1.wait_timeout(shared, deadline - now) {
+                Ok((guard, _)) => guard,
+                Err(poisoned) => poisoned.into_inner().0,
+            };
+        }
+        Ok(shared.planner_alive)
     }
 
     fn transition_to(

@@ -10,7 +10,9 @@ pub use read::{
     read_channels, read_json_channel, read_replay_events, read_world, ChannelSummary, ReadError,
     ReplayEvent,
 };
-pub use records::{BarrierRecord, CommandRecord, LidarMetaRecord, PlannerConfigRecord};
+pub use records::{
+    BarrierRecord, CommandRecord, LidarMetaRecord, PlannerAliveRecord, PlannerConfigRecord,
+};
 pub use writer::{RecordError, Recorder, RecorderOptions, RecordingStats, TrueObstacle};
 
 /// Channel topics of a recording (`<robot>` is the robot id).
@@ -54,6 +56,10 @@ pub mod topics {
     /// Goal (JSON `protocol::Goal`).
     pub fn goal(robot: &str) -> String {
         format!("/{robot}/goal")
+    }
+    /// The robot's planner starting or stopping (JSON `PlannerAliveRecord`).
+    pub fn planner_alive(robot: &str) -> String {
+        format!("/{robot}/planner_alive")
     }
     /// Simulator ground truth of a robot (JSON).
     pub fn truth(robot: &str) -> String {

@@ -1,7 +1,7 @@
 //! Reading recordings back: the channels of an MCAP file with their schemas and counts, and
 //! the inputs and commands of each robot in order, rebuilt exactly, for replay.
 
-use crate::records::{CommandRecord, LidarMetaRecord, PlannerConfigRecord};
+use crate::records::{CommandRecord, LidarMetaRecord, PlannerAliveRecord, PlannerConfigRecord};
 use crate::topics;
 use crate::TrueObstacle;
 use foxglove::messages::PointCloud;
@@ -69,6 +69,8 @@ pub fn read_channels(mcap_bytes: &[u8]) -> Result<BTreeMap<String, ChannelSummar
 pub enum ReplayEvent {
     /// The planner configuration the run used.
     Config(PlannerConfigRecord),
+    /// The planner started (true) or stopped.
+    PlannerAlive(bool),
     /// A goal.
     Goal(Goal),
     /// Odometry.
@@ -83,7 +85,7 @@ impl ReplayEvent {
     /// Within one instant: configuration, goal, odometry, frame, then the command answering it.
     fn rank(&self) -> u8 {
         match self {
-            ReplayEvent::Config(_) => 0,
+            ReplayEvent::Config(_) | ReplayEvent::PlannerAlive(_) => 0,
             ReplayEvent::Goal(_) => 1,
             ReplayEvent::Odometry(_) => 2,
             ReplayEvent::Lidar(_) => 3,
@@ -160,6 +162,10 @@ pub fn read_replay_events(
         };
         let event = match name {
             "goal" => ReplayEvent::Goal(parse_json(topic, t, &message.data)?),
+            "planner_alive" => {
+                let a: PlannerAliveRecord = parse_json(topic, t, &message.data)?;
+                ReplayEvent::PlannerAlive(a.alive)
+            }
             "odom" => ReplayEvent::Odometry(parse_json(topic, t, &message.data)?),
             "cmd" => ReplayEvent::Command(parse_json(topic, t, &message.data)?),
             "lidar_meta" => {

@@ -79,6 +79,13 @@ pub struct LidarMetaRecord {
     pub points: u64,
 }
 
+/// A planner's liveliness token appeared (a start) or vanished, on `/<robot>/planner_alive`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlannerAliveRecord {
+    /// Whether the planner is alive from here on.
+    pub alive: bool,
+}
+
 /// The planner configuration a run used, on `/config/planner` (one message per robot).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlannerConfigRecord {

@@ -2,7 +2,8 @@
 //! logs them on Foxglove channels, which an MCAP file and a live WebSocket server both receive.
 
 use crate::records::{
-    any_object_schema, BarrierRecord, CommandRecord, LidarMetaRecord, PlannerConfigRecord,
+    any_object_schema, BarrierRecord, CommandRecord, LidarMetaRecord, PlannerAliveRecord,
+    PlannerConfigRecord,
 };
 use crate::{frames, topics};
 use foxglove::messages::{
@@ -263,6 +264,11 @@ impl Recorder {
             ("status", topics::status(robot), "RobotStatus"),
             ("goal", topics::goal(robot), "Goal"),
             ("truth", topics::truth(robot), "SimTruth"),
+            (
+                "planner_alive",
+                topics::planner_alive(robot),
+                "PlannerAliveRecord",
+            ),
         ]
         .into_iter()
         .filter_map(|(name, topic, title)| Some((name, self.json_channel(&topic, title)?)))
@@ -629,9 +635,24 @@ impl Recorder {
         key_of: impl Fn(Topic) -> String,
     ) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, RecordError> {
         use zenoh::Wait;
-        RECORDED_TOPICS
-            .into_iter()
-            .map(|topic| {
+        // A planner (re)starting: replay starts a fresh planner there, as the robot saw.
+        let (me, scheme) = (self.clone(), keys.clone());
+        let planners = session
+            .liveliness()
+            .declare_subscriber(key_of(Topic::AlivePlanner))
+            .callback(move |sample| {
+                if let Some((robot, _)) = scheme.parse(sample.key_expr().as_str()) {
+                    let t = me.clock_ns.load(Ordering::Relaxed);
+                    let alive = PlannerAliveRecord {
+                        alive: sample.kind() == zenoh::sample::SampleKind::Put,
+                    };
+                    me.log_robot_json(robot.as_str(), "planner_alive", t, &alive);
+                }
+            })
+            .wait()
+            .map_err(|e| RecordError::Zenoh(e.to_string()))?;
+        std::iter::once(Ok(planners))
+            .chain(RECORDED_TOPICS.into_iter().map(|topic| {
                 let (me, scheme) = (self.clone(), keys.clone());
                 session
                     .declare_subscriber(key_of(topic))
@@ -644,7 +665,7 @@ impl Recorder {
                     })
                     .wait()
                     .map_err(|e| RecordError::Zenoh(e.to_string()))
-            })
+            }))
             .collect()
     }
 

@@ -227,7 +227,13 @@ pub fn replay_robot(
                     }
                 }
             }
-            ReplayEvent::Config(_) | ReplayEvent::Command(_) => {}
+            ReplayEvent::PlannerAlive(true) => {
+                // A new planner process knows nothing yet: no tracks, no goal.
+                planner = None;
+                goal = None;
+            }
+            ReplayEvent::PlannerAlive(false) | ReplayEvent::Config(_) | ReplayEvent::Command(_) => {
+            }
         }
     }
     out

@@ -885,7 +885,8 @@ fn simulate(
             // Messages still in flight when the run ended belong in the recording.
             let id = r.spec.id.as_str();
             let wait = Duration::from_secs(3);
-            let mut complete = rec.wait_for_count(&record::topics::lidar(id), r.lidar_seq, wait);
+            let published = status.as_ref().map_or(0, |s| s.counters.lidar_published);
+            let mut complete = rec.wait_for_count(&record::topics::lidar(id), published, wait);
             if let Some(p) = &planner {
                 complete &= rec.wait_for_count(&record::topics::cmd(id), p.commands, wait);
             }
