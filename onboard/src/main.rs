@@ -7,7 +7,8 @@ use onboard::guard::{GuardConfig, GuardDynamics, GuardNominal};
 use onboard::link::LinkFault;
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{KeyScheme, RobotId};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use zenoh::Wait;
 
 #[derive(Parser)]
@@ -81,6 +82,10 @@ struct RunArgs {
     /// Seed of the fault draws.
     #[arg(long, default_value_t = 0)]
     fault_seed: u64,
+    /// Record this robot's topics (lidar, odometry, commands, obstacles, status, goal) to
+    /// an MCAP file, closed cleanly on SIGINT or SIGTERM.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<std::path::PathBuf>,
     #[command(flatten)]
     zenoh: zconfig::ZenohArgs,
 }
@@ -137,10 +142,35 @@ fn main() -> anyhow::Result<()> {
         },
         ..GuardConfig::default()
     });
+    let recording = match &a.record {
+        Some(path) => {
+            let options = record::RecorderOptions {
+                mcap: Some(path.clone()),
+                live_port: None,
+            };
+            let recorder = Arc::new(record::Recorder::start(&options)?);
+            let subscribers = recorder.subscribe_robot(&session, &config.keys, &a.robot)?;
+            Some((recorder, subscribers, path))
+        }
+        None => None,
+    };
     let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot)?;
     let mut agent = Agent::new(&session, config)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let on_signal = stop.clone();
+    ctrlc::set_handler(move || on_signal.store(true, Ordering::Relaxed))
+        .context("installing the signal handler")?;
     eprintln!("onboard: robot {} ready", a.robot);
-    let stop = AtomicBool::new(false);
     agent.run(&mut link, &stop)?;
+    if let Some((recorder, subscribers, path)) = recording {
+        drop(subscribers);
+        let stats = recorder.finish()?;
+        eprintln!(
+            "onboard: recorded {} messages to {} ({} undecodable)",
+            stats.messages.values().sum::<u64>(),
+            path.display(),
+            stats.rejected
+        );
+    }
     Ok(())
 }

@@ -10,9 +10,12 @@ fn three_processes_close_the_loop() {
     let agent_ep = zconfig::free_local_endpoint().unwrap();
     let planner_ep = zconfig::free_local_endpoint().unwrap();
 
+    let recording = std::env::temp_dir().join(format!("onboard-{}.mcap", std::process::id()));
     let mut onboard = Command::new(binary("onboard"));
-    onboard.args(["run", "--robot", "g1", "--listen", &agent_ep]);
-    let _onboard = ChildGuard::spawn(onboard);
+    onboard
+        .args(["run", "--robot", "g1", "--listen", &agent_ep, "--record"])
+        .arg(&recording);
+    let onboard = ChildGuard::spawn(onboard);
 
     let mut offboard = Command::new(binary("offboard"));
     offboard.args([
@@ -53,4 +56,20 @@ fn three_processes_close_the_loop() {
     assert!(robot["min_clearance_m"].as_f64().unwrap() > 0.0);
     assert!(robot["commands_applied"].as_u64().unwrap() > 50, "{stdout}");
     assert_eq!(robot["ticks_driven_by_planner"], robot["ticks"], "{stdout}");
+
+    // The agent recorded on the robot: stopped by SIGTERM, its file is complete.
+    let pid = onboard.0.as_ref().map(|c| c.id()).unwrap();
+    let _ = Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status();
+    let output = onboard.wait_output(Duration::from_secs(20));
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let bytes = std::fs::read(&recording).unwrap();
+    let channels = record::read_channels(&bytes).unwrap();
+    let lidar = &channels[&record::topics::lidar("g1")];
+    assert_eq!(lidar.schema_name, "foxglove.PointCloud");
+    assert_eq!(lidar.messages, robot["lidar_frames_published"].as_u64().unwrap());
+    let commands = channels[&record::topics::cmd("g1")].messages;
+    assert!(commands >= robot["commands_applied"].as_u64().unwrap(), "{commands}");
+    let _ = std::fs::remove_file(&recording);
 }
