@@ -320,6 +320,9 @@ fn draw_map(
     Ok(())
 }
 
+/// Samples further apart than this are not joined by a line, s.
+const GAP_S: f64 = 0.15;
+
 /// A time plot of several named series on one panel.
 fn time_panel(
     area: &DrawingArea<SVGBackend, Shift>,
@@ -371,11 +374,24 @@ fn time_panel(
         } else {
             colour.stroke_width(2)
         };
-        chart
-            .draw_series(LineSeries::new(pts.iter().copied(), style))
-            .map_err(|x| e(&x))?
-            .label(name.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+        // A gap in the data (no command during an outage) is a gap in the line.
+        let mut segments: Vec<Vec<(f64, f64)>> = Vec::new();
+        for &p in pts {
+            match segments.last_mut() {
+                Some(seg) if seg.last().is_some_and(|q| p.0 - q.0 <= GAP_S) => seg.push(p),
+                _ => segments.push(vec![p]),
+            }
+        }
+        for (k, seg) in segments.into_iter().enumerate() {
+            let series = chart
+                .draw_series(LineSeries::new(seg, style))
+                .map_err(|x| e(&x))?;
+            if k == 0 {
+                series
+                    .label(name.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+            }
+        }
     }
     chart
         .configure_series_labels()
