@@ -7,11 +7,13 @@
 //!   radius or box size scales by 0.85-1.15;
 //! - every robot's start and goal move by up to +-0.1 m (draws that put a start or goal
 //!   inside an obstacle are redrawn, up to 20 times, then the trial keeps the file's);
-//! - the seed drives the lidar's range noise and the humanoid's sway (a new noise draw);
+//! - the seed drives the lidar's range noise and the humanoid's sway (a new noise draw), and
+//!   every robot's lidar range noise is drawn from 0.005-0.02 m (the presets have 0.01 m);
+//! - every robot's odometry drifts: a scale error of -1% to +1% on distance and turning,
+//!   and a heading bias of -0.2 to +0.2 deg/s (the goal stays in the odometry frame, which
+//!   starts on the world frame, so the robot ends where its odometry says the goal is);
 //! - with probability 0.5, one extra link fault (outage, delay, jitter, loss or delay ramp,
 //!   0.5-3 s long, starting in the first half of the run) is added to the scenario's own.
-//!
-//! Odometry drift is not modelled by the simulator, so it is not randomized.
 
 use crate::scenario::{ObstacleSpec, Scenario};
 use crate::world::World;
@@ -79,6 +81,11 @@ pub fn randomize(scenario: &Scenario, seed: u64) -> (Scenario, Vec<LinkFault>) {
                 break;
             }
         }
+    }
+    for robot in &mut s.robots {
+        robot.lidar_range_noise_m = Some(d.range(0.005, 0.02));
+        robot.odom_scale_error = d.range(-0.01, 0.01);
+        robot.odom_yaw_drift_degps = d.range(-0.2, 0.2);
     }
     let mut faults = Vec::new();
     if d.unit() < 0.5 {

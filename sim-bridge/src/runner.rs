@@ -326,6 +326,8 @@ struct SimRobot {
     rng: ChaCha8Rng,
     position: [f64; 2],
     yaw_rad: f64,
+    /// What odometry reports, `[x, y, yaw]` in the odometry frame (the truth without drift).
+    odom: [f64; 3],
     velocity_base: Twist2,
     last_actuation_ns: u64,
     lidar_seq: u64,
@@ -345,13 +347,17 @@ struct SimRobot {
 }
 
 impl SimRobot {
+    /// Distance to the goal as the robot knows it: the goal is in the odometry frame, so an
+    /// odometry that drifts ends the robot off the true goal (see `odom_error_m`).
     fn distance_to_goal(&self) -> f64 {
-        let (dx, dy) = (
-            self.position[0] - self.spec.goal[0],
-            self.position[1] - self.spec.goal[1],
-        );
-        dx.hypot(dy)
+        (self.odom[0] - self.spec.goal[0]).hypot(self.odom[1] - self.spec.goal[1])
     }
+
+    /// How far odometry is from the truth, metres.
+    fn odom_error_m(&self) -> f64 {
+        (self.odom[0] - self.position[0]).hypot(self.odom[1] - self.position[1])
+    }
+
     fn observe(&mut self, world: &World, t_s: f64) {
         let c = world.clearance(self.position, self.spec.radius_m);
         self.min_clearance_m = self.min_clearance_m.min(c);
@@ -418,10 +424,43 @@ impl SimRobot {
                 self.position = [next[1], next[2]];
             }
         }
+        self.integrate_odometry(dt_s);
         if self.recent_positions.len() == STUCK_WINDOW_TICKS {
             self.recent_positions.pop_front();
         }
         self.recent_positions.push_back(self.position);
+    }
+
+    /// Odometry: the truth when there is no drift, else the applied velocity scaled by the
+    /// scale error and turned by the heading bias, integrated.
+    fn integrate_odometry(&mut self, dt_s: f64) {
+        let (scale, bias) = (
+            self.spec.odom_scale_error,
+            self.spec.odom_yaw_drift_degps.to_radians(),
+        );
+        if scale == 0.0 && bias == 0.0 {
+            self.odom = [self.position[0], self.position[1], self.yaw_rad];
+            return;
+        }
+        let v = self.velocity_base;
+        let k = 1.0 + scale;
+        let [x, y, yaw] = self.odom;
+        let (s, c) = yaw.sin_cos();
+        self.odom = [
+            x + k * (c * v.vx_mps - s * v.vy_mps) * dt_s,
+            y + k * (s * v.vx_mps + c * v.vy_mps) * dt_s,
+            yaw + (k * v.omega_radps + bias) * dt_s,
+        ];
+    }
+
+    /// The reported odometry velocity (the applied one, scaled like the odometry).
+    fn odom_velocity(&self) -> Twist2 {
+        let k = 1.0 + self.spec.odom_scale_error;
+        Twist2 {
+            vx_mps: k * self.velocity_base.vx_mps,
+            vy_mps: k * self.velocity_base.vy_mps,
+            omega_radps: k * self.velocity_base.omega_radps,
+        }
     }
 
     /// Short of the goal and (nearly) motionless over the last window.
@@ -643,16 +682,24 @@ fn simulate(
                 keys.key(&spec.id, Topic::Goal)
             )));
         }
-        let lidar = match spec.lidar {
+        let mut lidar = match spec.lidar {
             LidarPreset::Humanoid => LidarModel::humanoid(),
             LidarPreset::Car => LidarModel::car(),
         };
+        if let Some(noise) = spec.lidar_range_noise_m {
+            lidar.range_noise_m = noise;
+        }
         robots.push(SimRobot {
             spec: spec.clone(),
             lidar,
             rng: ChaCha8Rng::seed_from_u64(robot_seed(seed, i)),
             position: spec.start,
             yaw_rad: spec.start_yaw_deg.to_radians(),
+            odom: [
+                spec.start[0],
+                spec.start[1],
+                spec.start_yaw_deg.to_radians(),
+            ],
             velocity_base: Twist2::default(),
             last_actuation_ns: 0,
             lidar_seq: 0,
@@ -741,11 +788,11 @@ fn simulate(
                 seq: tick,
                 stamp_robot_ns: now_ns,
                 odom_from_base: Pose2 {
-                    x_m: r.position[0],
-                    y_m: r.position[1],
-                    yaw_rad: r.yaw_rad,
+                    x_m: r.odom[0],
+                    y_m: r.odom[1],
+                    yaw_rad: r.odom[2],
                 },
-                velocity_base: r.velocity_base,
+                velocity_base: r.odom_velocity(),
             };
             let lidar = (tick == 0 || frames_by(tick) > frames_by(tick - 1)).then(|| {
                 r.lidar_seq += 1;
@@ -938,6 +985,7 @@ fn simulate(
                 out_of_limits: c.rejected_out_of_limits,
             },
             final_distance_to_goal_m: r.distance_to_goal(),
+            odom_error_m: r.odom_error_m(),
             lidar_frames_published: c.lidar_published,
             ticks_driven_by_planner: c.ticks_driven_by_planner,
             ticks: tick + 1,

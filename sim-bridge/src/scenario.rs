@@ -232,6 +232,16 @@ pub struct RobotSpec {
     /// The planner's look-ahead distance, metres (unicycle, bicycle).
     #[serde(default = "default_lookahead", deserialize_with = "positive")]
     pub lookahead_m: f64,
+    /// Lidar range noise (standard deviation), metres; the preset's 0.01 m if absent.
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub lidar_range_noise_m: Option<f64>,
+    /// Odometry drift: the fraction by which odometry over-reports distance and turning
+    /// (0.01: 1% too much). The odometry frame starts on the world frame.
+    #[serde(default, deserialize_with = "finite")]
+    pub odom_scale_error: f64,
+    /// Odometry drift: heading bias, degrees per second (a gyro's bias: also at rest).
+    #[serde(default, deserialize_with = "finite")]
+    pub odom_yaw_drift_degps: f64,
 }
 
 fn default_omega() -> f64 {

@@ -61,8 +61,10 @@ pub struct RobotSummary {
     pub rejected_messages: u64,
     /// The same by reason.
     pub rejected: Rejections,
-    /// Distance to the goal at the end, metres.
+    /// Distance to the goal at the end, metres, by odometry (the goal's frame).
     pub final_distance_to_goal_m: f64,
+    /// Distance between odometry and the true position at the end, metres (0 without drift).
+    pub odom_error_m: f64,
     /// Lidar frames the agent published over Zenoh.
     pub lidar_frames_published: u64,
     /// Control ticks driven by a planner command computed from a published lidar frame.

@@ -63,13 +63,23 @@ fn three_processes_close_the_loop() {
         .args(["-TERM", &pid.to_string()])
         .status();
     let output = onboard.wait_output(Duration::from_secs(20));
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let bytes = std::fs::read(&recording).unwrap();
     let channels = record::read_channels(&bytes).unwrap();
     let lidar = &channels[&record::topics::lidar("g1")];
     assert_eq!(lidar.schema_name, "foxglove.PointCloud");
-    assert_eq!(lidar.messages, robot["lidar_frames_published"].as_u64().unwrap());
+    assert_eq!(
+        lidar.messages,
+        robot["lidar_frames_published"].as_u64().unwrap()
+    );
     let commands = channels[&record::topics::cmd("g1")].messages;
-    assert!(commands >= robot["commands_applied"].as_u64().unwrap(), "{commands}");
+    assert!(
+        commands >= robot["commands_applied"].as_u64().unwrap(),
+        "{commands}"
+    );
     let _ = std::fs::remove_file(&recording);
 }
