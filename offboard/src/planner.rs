@@ -267,6 +267,7 @@ impl RobotPlanner {
                     obstacles: obstacles.len() as u32,
                     filter: control.report,
                     min_barrier: control.min_barrier,
+                    goal_seq: goal.map_or(0, |g| g.seq),
                     nominal_base: control.nominal,
                 },
             },

@@ -218,6 +218,7 @@ mod tests {
                 filter: FilterReport::Unconstrained,
                 min_barrier: f64::INFINITY,
                 nominal_base: Twist2::default(),
+                goal_seq: 0,
             },
         })
     }

@@ -312,6 +312,7 @@ mod tests {
                 filter: FilterReport::Filtered,
                 min_barrier: f64::INFINITY,
                 nominal_base: Twist2::default(),
+                goal_seq: 0,
             },
         }
     }

@@ -94,6 +94,8 @@ pub struct CommandDiagnostics {
     pub min_barrier: f64,
     /// The nominal controller's command before the safety filter, base frame.
     pub nominal_base: Twist2,
+    /// Sequence number of the goal the command drives to (0: no goal yet).
+    pub goal_seq: u64,
 }
 
 /// A velocity command answering one sensor frame.

@@ -31,6 +31,8 @@ pub struct CommandRecord {
     pub min_barrier: Option<f64>,
     /// The nominal command before the filter, base frame.
     pub nominal_base: Twist2,
+    /// Sequence number of the goal the planner drove to (0: none yet).
+    pub goal_seq: u64,
 }
 
 impl From<&VelocityCommand> for CommandRecord {
@@ -49,6 +51,7 @@ impl From<&VelocityCommand> for CommandRecord {
             filter: d.filter,
             min_barrier: d.min_barrier.is_finite().then_some(d.min_barrier),
             nominal_base: d.nominal_base,
+            goal_seq: d.goal_seq,
         }
     }
 }

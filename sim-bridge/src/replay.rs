@@ -54,6 +54,9 @@ pub struct RobotReplay {
     pub max_abs_diff: [f64; 3],
     /// Planner sessions seen (a restarted planner starts afresh in replay too).
     pub planner_sessions: u64,
+    /// Commands missing from the recording (gaps in a session's sequence numbers): the
+    /// replayed planner then misses frames the recorded one saw, and may differ after them.
+    pub commands_missing: u64,
     /// The first difference, described.
     pub first_mismatch: Option<String>,
 }
@@ -94,6 +97,13 @@ impl ReplayReport {
                 r.max_abs_diff[1],
                 r.max_abs_diff[2]
             );
+            if r.commands_missing > 0 {
+                let _ = writeln!(
+                    out,
+                    "    the recording misses {} command(s): the replay cannot follow the planner past them",
+                    r.commands_missing
+                );
+            }
             if let Some(m) = &r.first_mismatch {
                 let _ = writeln!(out, "    first difference: {m}");
             }
@@ -143,6 +153,12 @@ fn difference(replayed: &CommandRecord, recorded: &CommandRecord) -> Option<Stri
             replayed.obstacles, recorded.obstacles
         ));
     }
+    if replayed.goal_seq != recorded.goal_seq {
+        what.push(format!(
+            "goal {} vs {}",
+            replayed.goal_seq, recorded.goal_seq
+        ));
+    }
     if replayed.min_barrier != recorded.min_barrier {
         what.push(format!(
             "h {:?} vs {:?}",
@@ -176,9 +192,19 @@ pub fn replay_robot(
             _ => None,
         })
         .collect();
+    // Which goal a planner had when it planned is in its command: a restarted planner may
+    // or may not have heard the goal published just after it started.
+    let goals: HashMap<u64, &Goal> = events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            ReplayEvent::Goal(g) => Some((g.seq, g)),
+            _ => None,
+        })
+        .collect();
     let mut odom = OdomHistory::default();
     let mut goal: Option<Goal> = None;
     let mut planner: Option<(u64, RobotPlanner)> = None;
+    let mut last_seq: Option<u64> = None;
     for (_, event) in events {
         match event {
             ReplayEvent::Odometry(o) => odom.push(o.stamp_robot_ns, o.odom_from_base),
@@ -203,6 +229,7 @@ pub fn replay_robot(
                     .is_none_or(|(s, _)| *s != expected.planner_session)
                 {
                     out.planner_sessions += 1;
+                    last_seq = None;
                     planner = Some((
                         expected.planner_session,
                         RobotPlanner::new(robot, config.clone(), expected.planner_session),
@@ -211,7 +238,14 @@ pub fn replay_robot(
                 let Some((_, p)) = planner.as_mut() else {
                     continue;
                 };
-                let replayed = CommandRecord::from(&p.plan(frame, &pose, goal.as_ref()).command);
+                let expected_seq = last_seq.map_or(1, |s| s + 1);
+                out.commands_missing += expected.seq.saturating_sub(expected_seq);
+                last_seq = Some(expected.seq);
+                let planned_goal = match expected.goal_seq {
+                    0 => None,
+                    seq => goals.get(&seq).copied().or(goal.as_ref()),
+                };
+                let replayed = CommandRecord::from(&p.plan(frame, &pose, planned_goal).command);
                 out.frames_replayed += 1;
                 out.commands_compared += 1;
                 let d = twist_diff(&replayed.velocity_base, &expected.velocity_base);
@@ -227,13 +261,8 @@ pub fn replay_robot(
                     }
                 }
             }
-            ReplayEvent::PlannerAlive(true) => {
-                // A new planner process knows nothing yet: no tracks, no goal.
-                planner = None;
-                goal = None;
-            }
-            ReplayEvent::PlannerAlive(false) | ReplayEvent::Config(_) | ReplayEvent::Command(_) => {
-            }
+            // A restart shows in the commands' planner session, which starts a fresh planner.
+            ReplayEvent::PlannerAlive(_) | ReplayEvent::Config(_) | ReplayEvent::Command(_) => {}
         }
     }
     out

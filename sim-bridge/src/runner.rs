@@ -644,6 +644,14 @@ fn simulate(
         })
         .collect();
     wait_for_tokens(session, keys, &needed, options.peer_wait)?;
+    if recorder.is_some() {
+        // A barrier: a peer answers a query only after the declarations sent before it, so
+        // once both answer, the recorder hears their very first messages.
+        for r in &scenario.robots {
+            let _: Option<RobotStatus> = query_one(session, keys.key(&r.id, Topic::AgentStats));
+            let _: Option<PlannerStats> = query_one(session, keys.key(&r.id, Topic::PlannerStats));
+        }
+    }
 
     if let Some(rec) = recorder {
         for robot in &scenario.robots {

@@ -33,6 +33,7 @@ fn command(robot: &str, vx: f64, answers: u64) -> Vec<u8> {
             filter: FilterReport::Unconstrained,
             min_barrier: f64::INFINITY,
             nominal_base: Twist2::default(),
+            goal_seq: 0,
         },
     })
 }

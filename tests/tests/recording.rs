@@ -89,6 +89,7 @@ fn a_recording_has_every_topic_with_foxglove_schemas_and_replays_exactly() {
     let report = sim_bridge::replay::replay_file(&path, None).unwrap();
     assert!(report.identical(), "{}", report.human());
     assert_eq!(report.robots[0].commands_compared, cmd);
+    assert_eq!(report.robots[0].commands_missing, 0);
 
     // Replay with another controller: the comparison sees it.
     let mut other = Scenario::from_file(&scenario_path("humanoid/single_obstacle.toml")).unwrap();
@@ -107,6 +108,7 @@ fn a_planner_restart_replays_exactly_with_a_fresh_planner() {
     let r = &report.robots[0];
     assert!(report.identical(), "{}", report.human());
     assert_eq!(r.planner_sessions, 2, "{}", report.human());
+    assert_eq!(r.commands_missing, 0, "{}", report.human());
     // While the planner was down its frames had no command.
     assert!(r.frames_without_command > 20, "{}", report.human());
 }
