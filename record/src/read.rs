@@ -262,7 +262,7 @@ pub fn read_world(mcap_bytes: &[u8]) -> Result<Vec<(u64, Vec<TrueObstacle>)>, Re
         let mut obstacles = Vec::new();
         for e in &update.entities {
             for c in &e.cylinders {
-                let size = c.size.clone().unwrap_or_default();
+                let size = c.size.unwrap_or_default();
                 obstacles.push(TrueObstacle::Circle {
                     centre_m: xy(&c.pose),
                     radius_m: size.x / 2.0,
@@ -270,7 +270,7 @@ pub fn read_world(mcap_bytes: &[u8]) -> Result<Vec<(u64, Vec<TrueObstacle>)>, Re
                 });
             }
             for c in &e.cubes {
-                let size = c.size.clone().unwrap_or_default();
+                let size = c.size.unwrap_or_default();
                 obstacles.push(TrueObstacle::Box {
                     centre_m: xy(&c.pose),
                     size_m: [size.x, size.y],

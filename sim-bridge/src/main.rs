@@ -20,7 +20,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run a scenario file.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Run randomized trials of scenarios in parallel and print the aggregate.
     Batch(BatchArgs),
     /// Feed a recording's sensor data through the planner and compare the commands.
@@ -189,7 +189,7 @@ fn main() -> ExitCode {
 }
 
 /// `sim-bridge run`.
-fn run_one(args: RunArgs) -> ExitCode {
+fn run_one(args: Box<RunArgs>) -> ExitCode {
     let mut scenario = match Scenario::from_file(&args.scenario) {
         Ok(s) => s,
         Err(e) => {

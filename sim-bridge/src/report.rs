@@ -320,6 +320,31 @@ fn draw_map(
     Ok(())
 }
 
+/// One line of a time plot.
+struct Series {
+    name: String,
+    colour: RGBColor,
+    dashed: bool,
+    points: Vec<(f64, f64)>,
+}
+
+fn series(
+    name: impl Into<String>,
+    colour: RGBColor,
+    dashed: bool,
+    points: Vec<(f64, f64)>,
+) -> Series {
+    Series {
+        name: name.into(),
+        colour,
+        dashed,
+        points,
+    }
+}
+
+/// An input of a command: name, axis label, and how to read it.
+type InputAxis = (&'static str, &'static str, fn(&Twist2) -> f64);
+
 /// Samples further apart than this are not joined by a line, s.
 const GAP_S: f64 = 0.15;
 
@@ -328,11 +353,11 @@ fn time_panel(
     area: &DrawingArea<SVGBackend, Shift>,
     title: &str,
     y_desc: &str,
-    series: &[(String, RGBColor, bool, Vec<(f64, f64)>)],
+    lines: &[Series],
     horizontal: Option<(f64, &str)>,
 ) -> Result<(), String> {
     let e = |x: &dyn std::fmt::Display| x.to_string();
-    let all = series.iter().flat_map(|s| s.3.iter());
+    let all = lines.iter().flat_map(|s| s.points.iter());
     let (mut t1, mut y0, mut y1) = (1e-3f64, f64::INFINITY, f64::NEG_INFINITY);
     for &(t, y) in all {
         t1 = t1.max(t);
@@ -367,9 +392,9 @@ fn time_panel(
             .label(label.to_owned())
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
     }
-    for (name, colour, dashed, pts) in series {
-        let colour = *colour;
-        let style = if *dashed {
+    for line in lines {
+        let (name, colour, pts) = (&line.name, line.colour, &line.points);
+        let style = if line.dashed {
             colour.mix(0.6).stroke_width(1)
         } else {
             colour.stroke_width(2)
@@ -478,7 +503,7 @@ pub fn write_report(
                     .iter()
                     .filter_map(|(t, c)| c.min_barrier.map(|h| (*t, h)))
                     .collect();
-                (
+                series(
                     format!("{id}: planner's min h"),
                     robot_colour(i),
                     false,
@@ -502,7 +527,7 @@ pub fn write_report(
                     .iter()
                     .filter_map(|t| t.clearance_m.map(|c| (t.t_s, c)))
                     .collect();
-                (format!("{id}: true clearance"), robot_colour(i), false, pts)
+                series(format!("{id}: true clearance"), robot_colour(i), false, pts)
             })
             .collect();
         time_panel(
@@ -528,7 +553,7 @@ pub fn write_report(
                     .commands
                     .iter()
                     .any(|(_, c)| c.velocity_base.vy_mps != 0.0 || c.nominal_base.vy_mps != 0.0);
-                let inputs: [(&str, &str, fn(&Twist2) -> f64); 2] = if holonomic {
+                let inputs: [InputAxis; 2] = if holonomic {
                     [
                         ("vx", "vx (m/s)", |v| v.vx_mps),
                         ("vy", "vy (m/s)", |v| v.vy_mps),
@@ -560,9 +585,9 @@ pub fn write_report(
                         &format!("{id}: {name}, nominal vs CBF-filtered"),
                         unit,
                         &[
-                            ("nominal".into(), BLACK, true, nominal),
-                            ("filtered (planner)".into(), NOMINAL_COLOUR, false, filtered),
-                            ("applied (robot)".into(), FALLBACK_COLOUR, true, applied),
+                            series("nominal", BLACK, true, nominal),
+                            series("filtered (planner)", NOMINAL_COLOUR, false, filtered),
+                            series("applied (robot)", FALLBACK_COLOUR, true, applied),
                         ],
                         None,
                     )?;
@@ -620,7 +645,7 @@ pub fn write_report(
 
     let path = dir.join("latency.svg");
     svg_figure(&path, (900, 400), "latency", |a| {
-        let series: Vec<_> = robots
+        let lines: Vec<_> = robots
             .iter()
             .enumerate()
             .map(|(i, (id, s))| {
@@ -629,14 +654,14 @@ pub fn write_report(
                     .iter()
                     .filter_map(|t| t.command_age_ms.map(|c| (t.t_s, c)))
                     .collect();
-                (format!("{id}: command age"), robot_colour(i), false, pts)
+                series(format!("{id}: command age"), robot_colour(i), false, pts)
             })
             .collect();
         time_panel(
             a,
             "link latency: age of the applied command's sensor stamp",
             "ms",
-            &series,
+            &lines,
             latency_budget_ms.map(|b| (b, "latency budget")),
         )
     })?;

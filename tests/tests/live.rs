@@ -74,14 +74,14 @@ fn a_live_client_sees_the_channels_and_receives_commands() {
                     topics.push(topic);
                 }
             }
-            Message::Binary(data) => {
-                // Opcode 1: message data, subscription id, log time, payload.
-                if data.len() > 13 && data[0] == 1 && data[1..5] == 7u32.to_le_bytes() {
-                    let c: CommandRecord = serde_json::from_slice(&data[13..]).unwrap();
-                    // The robot is driving: a command that moves it.
-                    if c.velocity_base.vx_mps.abs() + c.velocity_base.vy_mps.abs() > 0.0 {
-                        command = Some(c);
-                    }
+            // Opcode 1: message data, subscription id, log time, payload.
+            Message::Binary(data)
+                if data.len() > 13 && data[0] == 1 && data[1..5] == 7u32.to_le_bytes() =>
+            {
+                let c: CommandRecord = serde_json::from_slice(&data[13..]).unwrap();
+                // The robot is driving: a command that moves it.
+                if c.velocity_base.vx_mps.abs() + c.velocity_base.vy_mps.abs() > 0.0 {
+                    command = Some(c);
                 }
             }
             _ => {}
