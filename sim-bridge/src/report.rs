@@ -342,6 +342,26 @@ fn series(
     }
 }
 
+/// One line per robot of a ground-truth quantity over time (absent values leave gaps).
+fn truth_lines(
+    robots: &BTreeMap<String, RobotSeries>,
+    what: &str,
+    value: impl Fn(&TruthRecord) -> Option<f64>,
+) -> Vec<Series> {
+    robots
+        .iter()
+        .enumerate()
+        .map(|(i, (id, s))| {
+            let pts = s
+                .truth
+                .iter()
+                .filter_map(|t| value(t).map(|v| (t.t_s, v)))
+                .collect();
+            series(format!("{id}: {what}"), robot_colour(i), false, pts)
+        })
+        .collect()
+}
+
 /// An input of a command: name, axis label, and how to read it.
 type InputAxis = (&'static str, &'static str, fn(&Twist2) -> f64);
 
@@ -518,18 +538,7 @@ pub fn write_report(
             &h,
             Some((0.0, "h = 0")),
         )?;
-        let c: Vec<_> = robots
-            .iter()
-            .enumerate()
-            .map(|(i, (id, s))| {
-                let pts = s
-                    .truth
-                    .iter()
-                    .filter_map(|t| t.clearance_m.map(|c| (t.t_s, c)))
-                    .collect();
-                series(format!("{id}: true clearance"), robot_colour(i), false, pts)
-            })
-            .collect();
+        let c = truth_lines(&robots, "true clearance", |t| t.clearance_m);
         time_panel(
             &panels[1],
             "true clearance to the nearest obstacle",
@@ -645,18 +654,7 @@ pub fn write_report(
 
     let path = dir.join("latency.svg");
     svg_figure(&path, (900, 400), "latency", |a| {
-        let lines: Vec<_> = robots
-            .iter()
-            .enumerate()
-            .map(|(i, (id, s))| {
-                let pts = s
-                    .truth
-                    .iter()
-                    .filter_map(|t| t.command_age_ms.map(|c| (t.t_s, c)))
-                    .collect();
-                series(format!("{id}: command age"), robot_colour(i), false, pts)
-            })
-            .collect();
+        let lines = truth_lines(&robots, "command age", |t| t.command_age_ms);
         time_panel(
             a,
             "link latency: age of the applied command's sensor stamp",
