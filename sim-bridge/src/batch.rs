@@ -140,6 +140,8 @@ pub struct BatchReport {
     pub failed: usize,
     /// Trials with at least one collision tick.
     pub collisions: usize,
+    /// Trials with a collision tick in which the robot's own motion closed on the obstacle.
+    pub collisions_approaching: usize,
     /// Trials that could not run (the error is in `failed_trials`).
     pub errors: usize,
     /// Smallest clearance of any robot in any trial, metres.
@@ -162,13 +164,14 @@ impl BatchReport {
     /// A few lines for people.
     pub fn human(&self) -> String {
         let mut s = format!(
-            "{} trials: {} passed, {} failed ({} with collisions, {} could not run); worst clearance {:.3} m\n\
+            "{} trials: {} passed, {} failed ({} with collisions, {} of them with the robot closing in; {} could not run); worst clearance {:.3} m\n\
              fallback: {} engagements in {} trials, latest engagement {:.0} ms, clearance in fallback >= {:.3} m\n\
              {:.1} s wall\n",
             self.trials,
             self.passed,
             self.failed,
             self.collisions,
+            self.collisions_approaching,
             self.errors,
             self.worst_clearance_m,
             self.fallback_engagements,
@@ -229,6 +232,12 @@ pub fn run_batch(
                     Ok(summary) => {
                         let collided = summary.robots.iter().any(|x| x.collision_ticks > 0);
                         r.collisions += usize::from(collided);
+                        r.collisions_approaching += usize::from(
+                            summary
+                                .robots
+                                .iter()
+                                .any(|x| x.collision_ticks_approaching > 0),
+                        );
                         let mut fell_back = false;
                         for x in &summary.robots {
                             r.worst_clearance_m = r.worst_clearance_m.min(x.min_clearance_m);

@@ -316,6 +316,10 @@ impl Drop for LocalRoles {
     }
 }
 
+/// A robot in contact that closes on the obstacle faster than this is at fault (passive
+/// safety allows contact only by an obstacle coming at a robot at rest or moving away).
+const APPROACH_MPS: f64 = 0.05;
+
 /// Ticks over which a robot that moved less than 5 cm counts as stuck (3 s at 50 Hz).
 const STUCK_WINDOW_TICKS: usize = 150;
 
@@ -333,6 +337,7 @@ struct SimRobot {
     lidar_seq: u64,
     min_clearance_m: f64,
     collision_ticks: u64,
+    collision_ticks_approaching: u64,
     time_to_goal_s: Option<f64>,
     missing_actuations: u64,
     recent_positions: VecDeque<[f64; 2]>,
@@ -367,6 +372,19 @@ impl SimRobot {
         }
         if c < 0.0 {
             self.collision_ticks += 1;
+            // The robot's own motion over the next 20 ms, the world held still: does it
+            // dig deeper into the obstacle?
+            let v = self.velocity_base;
+            let (s, co) = self.yaw_rad.sin_cos();
+            let step = 0.02;
+            let ahead = [
+                self.position[0] + (co * v.vx_mps - s * v.vy_mps) * step,
+                self.position[1] + (s * v.vx_mps + co * v.vy_mps) * step,
+            ];
+            let closing = world.clearance(ahead, self.spec.radius_m) - c;
+            if closing < -APPROACH_MPS * step {
+                self.collision_ticks_approaching += 1;
+            }
         }
         if self.time_to_goal_s.is_none() && self.distance_to_goal() <= self.spec.goal_tolerance_m {
             self.time_to_goal_s = Some(t_s);
@@ -713,6 +731,7 @@ fn simulate(
             lidar_seq: 0,
             min_clearance_m: f64::INFINITY,
             collision_ticks: 0,
+            collision_ticks_approaching: 0,
             time_to_goal_s: None,
             missing_actuations: 0,
             recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
@@ -977,6 +996,7 @@ fn simulate(
                 1e9
             },
             collision_ticks: r.collision_ticks,
+            collision_ticks_approaching: r.collision_ticks_approaching,
             commands_applied: c.commands_applied,
             fallback_engagements: c.fallback_engagements,
             fallback_time_s: c.fallback_ticks as f64 * dt_s,

@@ -49,6 +49,10 @@ pub struct RobotSummary {
     pub min_clearance_m: f64,
     /// Control ticks with the footprint overlapping an obstacle.
     pub collision_ticks: u64,
+    /// Of those, ticks in which the robot's own motion closed on the obstacle (faster than
+    /// 0.05 m/s): it drove into it. The others are an obstacle running into a robot at rest
+    /// or moving away (passive safety held).
+    pub collision_ticks_approaching: u64,
     /// Distinct valid commands the agent applied.
     pub commands_applied: u64,
     /// Transitions into FALLBACK.
@@ -144,10 +148,11 @@ impl Summary {
                 format!("min clearance {:.3} m", r.min_clearance_m)
             };
             s += &format!(
-                "  robot {}: {goal}; {clearance}; collision ticks {}; commands applied {}; rejected {}; \
+                "  robot {}: {goal}; {clearance}; collision ticks {} ({} closing in); commands applied {}; rejected {}; \
                  latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; fallback {} ({:.2} s)\n",
                 r.id,
                 r.collision_ticks,
+                r.collision_ticks_approaching,
                 r.commands_applied,
                 r.rejected_messages,
                 r.latency_ms.p50,
