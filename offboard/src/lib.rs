@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod fleet;
 pub mod node;
 pub mod odom_history;
 pub mod perception;
@@ -11,6 +12,7 @@ pub mod stats;
 pub mod tracking;
 
 pub use config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, RobotModel, UnicycleBarrier};
+pub use fleet::{Fleet, FleetState};
 pub use node::{PlannerNode, PlannerNodeError};
 pub use odom_history::OdomHistory;
 pub use perception::{Circle, PerceptionConfig, PerceptionOutput};

@@ -1,8 +1,9 @@
-//! `offboard run`: the planner as its own process, serving one robot over Zenoh.
+//! `offboard run`: the planner as its own process, serving one robot over Zenoh, or every
+//! robot it discovers (`--discover`).
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use offboard::{PlannerConfig, PlannerNode};
+use offboard::{Fleet, PlannerConfig, PlannerNode};
 use protocol::{KeyScheme, RobotId};
 use std::path::PathBuf;
 use zenoh::Wait;
@@ -31,11 +32,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Plan for one robot until killed (or for --duration-s).
+    /// Plan for one robot, or for every robot that appears (--discover), until killed (or
+    /// for --duration-s).
     Run {
         /// Robot id.
-        #[arg(long)]
-        robot: RobotId,
+        #[arg(long, required_unless_present = "discover")]
+        robot: Option<RobotId>,
+        /// Serve every robot whose agent appears (liveliness) and matches PATTERN, a key
+        /// expression chunk (`*`: all; `car$*`: ids starting with "car"), each with the
+        /// robot model of its description and the rest of --config.
+        #[arg(long, value_name = "PATTERN", num_args = 0..=1, default_missing_value = "*", conflicts_with = "robot")]
+        discover: Option<String>,
         /// Key prefix.
         #[arg(long, default_value = "cbf")]
         prefix: String,
@@ -52,7 +59,7 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     zconfig::init_logging();
-    let (robot, prefix, config, duration_s, zenoh) = match Cli::parse().command {
+    let (robot, discover, prefix, config, duration_s, zenoh) = match Cli::parse().command {
         Command::Perceive {
             frame,
             config,
@@ -61,11 +68,12 @@ fn main() -> anyhow::Result<()> {
         } => return perceive(&frame, config.as_deref(), repeat, json),
         Command::Run {
             robot,
+            discover,
             prefix,
             config,
             duration_s,
             zenoh,
-        } => (robot, prefix, config, duration_s, zenoh),
+        } => (robot, discover, prefix, config, duration_s, zenoh),
     };
     let planner_config = match &config {
         Some(path) => PlannerConfig::from_file(path)?,
@@ -75,15 +83,31 @@ fn main() -> anyhow::Result<()> {
     let session = zenoh::open(zenoh.to_config()?)
         .wait()
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
-    let node = PlannerNode::spawn(&session, &keys, &robot, planner_config)?;
-    eprintln!("offboard: planning for robot {robot}");
+    enum Serving {
+        One(PlannerNode),
+        Fleet(Fleet),
+    }
+    let serving = match (robot, discover) {
+        (Some(robot), _) => {
+            eprintln!("offboard: planning for robot {robot}");
+            Serving::One(PlannerNode::spawn(&session, &keys, &robot, planner_config)?)
+        }
+        (None, pattern) => {
+            let pattern = pattern.unwrap_or_else(|| "*".to_owned());
+            eprintln!("offboard: planning for every robot matching {pattern}");
+            Serving::Fleet(Fleet::spawn(&session, &keys, &pattern, planner_config)?)
+        }
+    };
     match duration_s {
         Some(s) => std::thread::sleep(std::time::Duration::from_secs_f64(s.max(0.0))),
         None => loop {
             std::thread::park();
         },
     }
-    node.stop();
+    match serving {
+        Serving::One(node) => node.stop(),
+        Serving::Fleet(fleet) => fleet.stop(),
+    }
     Ok(())
 }
 

@@ -17,7 +17,7 @@ pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
     decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, ModeTransition,
-    RobotId, RobotStatus, Topic, Twist2, VelocityCommand,
+    RobotDescription, RobotId, RobotStatus, Topic, Twist2, VelocityCommand,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -54,6 +54,9 @@ pub struct AgentConfig {
     pub lockstep_wait: Duration,
     /// Status publication period, robot clock, ns.
     pub status_period_ns: u64,
+    /// What the agent answers on `<prefix>/<robot>/description` (planners discover robots
+    /// by their liveliness token and read this); no queryable if None.
+    pub description: Option<RobotDescription>,
 }
 
 impl AgentConfig {
@@ -72,6 +75,7 @@ impl AgentConfig {
             fault_seed: 0,
             lockstep_wait: Duration::from_secs(2),
             status_period_ns: 1_000_000_000,
+            description: None,
         }
     }
 }
@@ -196,6 +200,7 @@ pub struct Agent {
     _goal_sub: zenoh::pubsub::Subscriber<()>,
     _stats: zenoh::query::Queryable<()>,
     _planner_token: zenoh::pubsub::Subscriber<()>,
+    _description: Option<zenoh::query::Queryable<()>>,
     _token: zenoh::liveliness::LivelinessToken,
     guard: Option<Guard>,
     status_seq: u64,
@@ -296,6 +301,25 @@ impl Agent {
             })
             .wait()
             .map_err(zerr)?;
+        let description = match &config.description {
+            Some(d) => {
+                let bytes = encode(d);
+                Some(
+                    session
+                        .declare_queryable(keys.key(id, Topic::Description))
+                        .callback(move |query| {
+                            if let Err(e) =
+                                query.reply(query.key_expr().clone(), bytes.clone()).wait()
+                            {
+                                tracing::warn!(error = %e, "description reply failed");
+                            }
+                        })
+                        .wait()
+                        .map_err(zerr)?,
+                )
+            }
+            None => None,
+        };
         let token = session
             .liveliness()
             .declare_token(keys.key(id, Topic::AliveAgent))
@@ -312,6 +336,7 @@ impl Agent {
             _goal_sub: goal_sub,
             _stats: stats,
             _planner_token: planner_token,
+            _description: description,
             _token: token,
             status_seq: 0,
             next_status_ns: 0,

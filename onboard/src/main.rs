@@ -129,6 +129,22 @@ fn main() -> anyhow::Result<()> {
     config.vet_nominal = !a.no_vet;
     config.link_faults = a.fault.clone();
     config.fault_seed = a.fault_seed;
+    config.description = Some(protocol::RobotDescription {
+        robot_id: a.robot.to_string(),
+        kinematics: match a.dynamics {
+            Kinematics::SingleIntegrator => protocol::Kinematics::SingleIntegrator,
+            Kinematics::Unicycle => protocol::Kinematics::Unicycle,
+            Kinematics::Bicycle => protocol::Kinematics::Bicycle,
+        },
+        radius_m: a.radius_m,
+        max_speed_mps: [a.max_vx, a.max_vy],
+        max_omega_radps: a.max_omega,
+        wheelbase_m: a.wheelbase_m,
+        max_steer_deg: a.max_steer_deg,
+        lookahead_m: a.lookahead_m,
+        base_from_lidar: None,
+        latency_budget_ms: a.budget_ms as f64,
+    });
     config.guard = Some(GuardConfig {
         dynamics,
         robot_radius_m: a.radius_m,

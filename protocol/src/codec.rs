@@ -288,6 +288,25 @@ impl WireMessage for ObstacleList {
     }
 }
 
+impl WireMessage for RobotDescription {
+    const KIND: u8 = 10;
+    const NAME: &'static str = "RobotDescription";
+    fn first_non_finite(&self) -> Option<&'static str> {
+        let mount_ok = self
+            .base_from_lidar
+            .is_none_or(|m| finite(&m.translation_m) && finite(&m.rpy_rad));
+        let ok = self.radius_m.is_finite()
+            && finite(&self.max_speed_mps)
+            && self.max_omega_radps.is_finite()
+            && self.wheelbase_m.is_finite()
+            && self.max_steer_deg.is_finite()
+            && self.lookahead_m.is_finite()
+            && self.latency_budget_ms.is_finite()
+            && mount_ok;
+        (!ok).then_some("description")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -85,11 +85,13 @@ pub enum Topic {
     AgentStats,
     /// Queryable answering the planner's timing figures.
     PlannerStats,
+    /// Queryable answering the robot's description (agent).
+    Description,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 12] = [
+    pub const ALL: [Topic; 13] = [
         Topic::Lidar,
         Topic::Odom,
         Topic::Cmd,
@@ -102,6 +104,7 @@ impl Topic {
         Topic::AlivePlanner,
         Topic::AgentStats,
         Topic::PlannerStats,
+        Topic::Description,
     ];
 
     /// The topic's path below `<prefix>/<robot_id>/`.
@@ -119,6 +122,7 @@ impl Topic {
             Topic::AlivePlanner => "alive/planner",
             Topic::AgentStats => "stats/agent",
             Topic::PlannerStats => "stats/planner",
+            Topic::Description => "description",
         }
     }
 }

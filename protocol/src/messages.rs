@@ -332,3 +332,40 @@ pub struct ObstacleList {
     /// The obstacles.
     pub obstacles: Vec<TrackedObstacle>,
 }
+
+/// How a robot moves, as its agent describes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Kinematics {
+    /// Holonomic: commands (vx, vy), as the humanoid.
+    SingleIntegrator,
+    /// Differential drive: commands (v, omega).
+    Unicycle,
+    /// Ackermann car: (v, omega) within a steering limit, no reverse.
+    Bicycle,
+}
+
+/// What a robot is, answered by its agent on `<prefix>/<robot>/description`, so that a
+/// planner can serve a robot it discovers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotDescription {
+    /// Robot.
+    pub robot_id: String,
+    /// Kinematics.
+    pub kinematics: Kinematics,
+    /// Footprint radius, metres.
+    pub radius_m: f64,
+    /// Speed limits: (vx, vy) for the single integrator, (v, unused) otherwise, m/s.
+    pub max_speed_mps: [f64; 2],
+    /// Yaw-rate limit, rad/s.
+    pub max_omega_radps: f64,
+    /// Wheelbase, metres (bicycle).
+    pub wheelbase_m: f64,
+    /// Steering limit, degrees (bicycle).
+    pub max_steer_deg: f64,
+    /// Look-ahead distance the guard uses, metres (unicycle, bicycle).
+    pub lookahead_m: f64,
+    /// Lidar mount in the base frame, if known.
+    pub base_from_lidar: Option<Pose3>,
+    /// The agent's latency budget, milliseconds.
+    pub latency_budget_ms: f64,
+}

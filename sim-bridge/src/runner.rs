@@ -155,6 +155,25 @@ pub fn agent_config_for(
         .copied()
         .collect();
     c.fault_seed = seed;
+    c.description = Some(protocol::RobotDescription {
+        robot_id: robot.id.to_string(),
+        kinematics: match robot.dynamics {
+            Dynamics::SingleIntegrator => protocol::Kinematics::SingleIntegrator,
+            Dynamics::Unicycle => protocol::Kinematics::Unicycle,
+            Dynamics::Bicycle => protocol::Kinematics::Bicycle,
+        },
+        radius_m: robot.radius_m,
+        max_speed_mps: robot.max_speed_mps,
+        max_omega_radps: robot.max_omega_radps,
+        wheelbase_m: robot.wheelbase_m,
+        max_steer_deg: robot.max_steer_deg,
+        lookahead_m: robot.lookahead_m,
+        base_from_lidar: Some(match robot.lidar {
+            LidarPreset::Humanoid => LidarModel::humanoid().base_from_lidar,
+            LidarPreset::Car => LidarModel::car().base_from_lidar,
+        }),
+        latency_budget_ms: link.budget_ms,
+    });
     c.guard = Some(GuardConfig {
         dynamics: match robot.dynamics {
             Dynamics::SingleIntegrator => GuardDynamics::SingleIntegrator,

@@ -1,0 +1,199 @@
+//! Discovery: a planner that serves every robot whose agent appears (its liveliness token),
+//! with a control loop built from the robot's own description, and stops when it goes.
+
+use crate::config::{Dynamics, PlannerConfig, RobotModel};
+use crate::node::{PlannerNode, PlannerNodeError};
+use protocol::{decode, DecodeLimits, KeyScheme, Kinematics, RobotDescription, RobotId, Topic};
+use std::collections::btree_map::Entry;
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use zenoh::sample::SampleKind;
+use zenoh::Wait;
+
+/// The robot model a description gives.
+pub fn robot_model(d: &RobotDescription) -> RobotModel {
+    RobotModel {
+        dynamics: match d.kinematics {
+            Kinematics::SingleIntegrator => Dynamics::SingleIntegrator,
+            Kinematics::Unicycle => Dynamics::Unicycle,
+            Kinematics::Bicycle => Dynamics::Bicycle,
+        },
+        radius_m: d.radius_m,
+        max_speed_mps: d.max_speed_mps,
+        max_omega_radps: d.max_omega_radps,
+        lookahead_m: d.lookahead_m,
+        wheelbase_m: d.wheelbase_m,
+        max_steer_deg: d.max_steer_deg,
+    }
+}
+
+/// Robots served by a [`Fleet`], with why a robot is not.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct FleetState {
+    /// Robots with a running control loop.
+    pub served: Vec<String>,
+    /// Robots that appeared but gave no usable description (counted, retried on reappear).
+    pub refused: u64,
+}
+
+/// A planner process's set of control loops, one per discovered robot.
+pub struct Fleet {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    state: Arc<Mutex<FleetState>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn describe(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    robot: &RobotId,
+) -> Option<RobotDescription> {
+    let key = keys.key(robot, Topic::Description);
+    let replies = session
+        .get(key.as_str())
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    while let Ok(reply) = replies.recv() {
+        match reply.result() {
+            Ok(sample) => {
+                match decode::<RobotDescription>(
+                    &sample.payload().to_bytes(),
+                    &DecodeLimits::default(),
+                ) {
+                    Ok(d) if d.robot_id == robot.as_str() => return Some(d),
+                    Ok(d) => {
+                        tracing::warn!(%key, other = d.robot_id, "description of another robot")
+                    }
+                    Err(e) => tracing::warn!(%key, error = %e, "description rejected"),
+                }
+            }
+            Err(e) => tracing::warn!(%key, error = ?e.payload(), "description query failed"),
+        }
+    }
+    None
+}
+
+impl Fleet {
+    /// Serves the robots whose id matches `robots` (one key-expression chunk: `*` for all,
+    /// `car$*` for ids starting with "car"), each with `base` and the robot's description.
+    pub fn spawn(
+        session: &zenoh::Session,
+        keys: &KeyScheme,
+        robots: &str,
+        base: PlannerConfig,
+    ) -> Result<Self, PlannerNodeError> {
+        let zerr = |e: zenoh::Error| PlannerNodeError::Zenoh(e.to_string());
+        let (tx, rx) = mpsc::channel::<(RobotId, bool)>();
+        let scheme = keys.clone();
+        let agents = session
+            .liveliness()
+            .declare_subscriber(format!(
+                "{}/{robots}/{}",
+                keys.prefix(),
+                Topic::AliveAgent.suffix()
+            ))
+            .history(true)
+            .callback(move |sample| {
+                if let Some((robot, Topic::AliveAgent)) = scheme.parse(sample.key_expr().as_str()) {
+                    let _ = tx.send((robot, sample.kind() == SampleKind::Put));
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let state = Arc::new(Mutex::new(FleetState::default()));
+        let (stop_c, state_c, session, keys) =
+            (stop.clone(), state.clone(), session.clone(), keys.clone());
+        let thread = std::thread::Builder::new()
+            .name("fleet".into())
+            .spawn(move || {
+                let _keep = agents;
+                let mut nodes: BTreeMap<String, PlannerNode> = BTreeMap::new();
+                while !stop_c.load(Ordering::Relaxed) {
+                    let Ok((robot, alive)) = rx.recv_timeout(Duration::from_millis(100)) else {
+                        continue;
+                    };
+                    let id = robot.to_string();
+                    match nodes.entry(id) {
+                        Entry::Occupied(entry) if !alive => {
+                            tracing::info!(
+                                robot = entry.key(),
+                                "robot left: its control loop stops"
+                            );
+                            entry.remove().stop();
+                        }
+                        Entry::Vacant(entry) if alive => {
+                            let Some(description) = describe(&session, &keys, &robot) else {
+                                lock(&state_c).refused += 1;
+                                tracing::warn!(
+                                    robot = entry.key(),
+                                    "robot without a usable description: not served"
+                                );
+                                continue;
+                            };
+                            let mut config = base.clone();
+                            config.robot = robot_model(&description);
+                            match PlannerNode::spawn(&session, &keys, &robot, config) {
+                                Ok(node) => {
+                                    tracing::info!(
+                                        robot = entry.key(),
+                                        "robot joined: control loop started"
+                                    );
+                                    entry.insert(node);
+                                }
+                                Err(e) => tracing::warn!(
+                                    robot = entry.key(),
+                                    error = %e,
+                                    "control loop not started"
+                                ),
+                            }
+                        }
+                        // A repeated join or a leave of a robot not served.
+                        _ => {}
+                    }
+                    lock(&state_c).served = nodes.keys().cloned().collect();
+                }
+                for (_, node) in nodes {
+                    node.stop();
+                }
+            })
+            .map_err(|e| PlannerNodeError::Zenoh(e.to_string()))?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+            state,
+        })
+    }
+
+    /// The robots served now.
+    pub fn state(&self) -> FleetState {
+        lock(&self.state).clone()
+    }
+
+    /// Stops every control loop.
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
