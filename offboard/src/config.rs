@@ -141,6 +141,38 @@ pub struct PlannerConfig {
     pub controller: ControllerConfig,
     /// Perception.
     pub perception: PerceptionConfig,
+    /// Other robots of the fleet.
+    pub fleet: FleetConfig,
+}
+
+/// How a robot's planner sees the other robots its process serves.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetConfig {
+    /// Treat the other robots as moving obstacles (their odometry pose and velocity).
+    pub avoid_robots: bool,
+    /// This robot's odometry frame in the shared world frame: `[x_m, y_m, yaw_rad]` (the
+    /// simulator's odometry starts on the world frame: zeros).
+    pub world_from_odom: [f64; 3],
+    /// A robot not heard from for this long is forgotten, seconds (wall clock).
+    pub peer_timeout_s: f64,
+    /// Traffic rule: with another robot ahead closer than `right_hand_range_m` (gap to its
+    /// footprint), turn the nominal right by up to this angle, degrees (0: off).
+    pub right_hand_deg: f64,
+    /// Range of the traffic rule, metres.
+    pub right_hand_range_m: f64,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        Self {
+            avoid_robots: true,
+            world_from_odom: [0.0; 3],
+            peer_timeout_s: 1.0,
+            right_hand_deg: 90.0,
+            right_hand_range_m: 3.0,
+        }
+    }
 }
 
 /// A configuration file that could not be used.

@@ -11,8 +11,10 @@ pub mod planner;
 pub mod stats;
 pub mod tracking;
 
-pub use config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, RobotModel, UnicycleBarrier};
-pub use fleet::{Fleet, FleetState};
+pub use config::{
+    ControllerConfig, Dynamics, FleetConfig, Nominal, PlannerConfig, RobotModel, UnicycleBarrier,
+};
+pub use fleet::{Fleet, FleetState, Peers};
 pub use node::{PlannerNode, PlannerNodeError};
 pub use odom_history::OdomHistory;
 pub use perception::{Circle, PerceptionConfig, PerceptionOutput};

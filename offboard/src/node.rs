@@ -2,6 +2,7 @@
 //! runs `RobotPlanner` on each frame in its own thread, publishes commands and answers stats.
 
 use crate::config::PlannerConfig;
+use crate::fleet::Peers;
 use crate::odom_history::OdomHistory;
 use crate::planner::RobotPlanner;
 use crate::stats::TimingWindow;
@@ -85,6 +86,19 @@ impl PlannerNode {
         robot_id: &RobotId,
         config: PlannerConfig,
     ) -> Result<Self, PlannerNodeError> {
+        Self::spawn_in_fleet(session, keys, robot_id, config, None)
+    }
+
+    /// As [`PlannerNode::spawn`], one of several robots of a planner process that share
+    /// `peers`: each publishes its odometry there and avoids the others.
+    pub fn spawn_in_fleet(
+        session: &zenoh::Session,
+        keys: &KeyScheme,
+        robot_id: &RobotId,
+        config: PlannerConfig,
+        peers: Option<Peers>,
+    ) -> Result<Self, PlannerNodeError> {
+        let peers = peers.filter(|_| config.fleet.avoid_robots);
         let limits = DecodeLimits::default();
         let stats = Arc::new(Mutex::new(StatsState {
             frames: 0,
@@ -101,12 +115,17 @@ impl PlannerNode {
         // Odometry and goal land in shared cells from Zenoh's thread, in arrival order, so a
         // lidar frame published after its odometry always finds it.
         let (cell, stats_c, rid) = (odom.clone(), stats.clone(), id.clone());
+        let (peers_c, fleet_c, radius) =
+            (peers.clone(), config.fleet.clone(), config.robot.radius_m);
         let odom_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Odom))
             .callback(move |sample| {
                 match decode::<Odometry>(&sample.payload().to_bytes(), &limits) {
                     Ok(o) if o.robot_id == rid => {
-                        lock(&cell).push(o.stamp_robot_ns, o.odom_from_base)
+                        lock(&cell).push(o.stamp_robot_ns, o.odom_from_base);
+                        if let Some(p) = &peers_c {
+                            p.update(&rid, &fleet_c, radius, &o);
+                        }
                     }
                     Ok(_) => lock(&stats_c).rejected += 1,
                     Err(e) => {
@@ -179,6 +198,7 @@ impl PlannerNode {
 
         let stop = Arc::new(AtomicBool::new(false));
         let (stop_c, stats_c) = (stop.clone(), stats.clone());
+        let fleet = config.fleet.clone();
         let mut planner = RobotPlanner::new(&id, config, new_session_id());
         let thread = std::thread::Builder::new()
             .name(format!("planner-{id}"))
@@ -211,7 +231,11 @@ impl PlannerNode {
                         continue;
                     };
                     let current_goal = lock(&goal).clone();
-                    let out = planner.plan(&frame, &pose, current_goal.as_ref());
+                    let others = peers
+                        .as_ref()
+                        .map(|p| p.obstacles_for(&id, &fleet))
+                        .unwrap_or_default();
+                    let out = planner.plan_among(&frame, &pose, current_goal.as_ref(), &others);
                     if let Err(e) = cmd_pub.put(encode(&out.command)).wait() {
                         tracing::warn!(error = %e, "command publish failed");
                     }

@@ -44,6 +44,38 @@ pub struct PlanOutput {
     pub infeasible: bool,
 }
 
+/// Obstacles that are other robots of the fleet carry this bit in their track id.
+pub const PEER_TRACK_BIT: u64 = 1 << 63;
+
+/// The fleet's traffic rule: with another robot ahead and near, turn the nominal to the
+/// right by `right_hand_deg`, more the nearer it is. Every robot following it turns a
+/// symmetric jam (which barrier filters alone hold still forever) into a roundabout.
+pub fn keep_right_of_peers(
+    u_nom: &Vector2<f64>,
+    p: &Point2<f64>,
+    obstacles: &[PerceivedObstacle],
+    fleet: &crate::config::FleetConfig,
+) -> Vector2<f64> {
+    let speed = u_nom.norm();
+    if speed < 1e-9 || fleet.right_hand_deg <= 0.0 {
+        return *u_nom;
+    }
+    let heading = u_nom / speed;
+    let urgency = obstacles
+        .iter()
+        .filter(|o| o.track_id & PEER_TRACK_BIT != 0)
+        .filter_map(|o| {
+            let to = Vector2::new(o.circle.cx - p.x, o.circle.cy - p.y);
+            let gap = to.norm() - o.circle.r;
+            let ahead = to.dot(&heading) > 0.5 * to.norm();
+            (ahead && gap < fleet.right_hand_range_m)
+                .then(|| 1.0 - (gap / fleet.right_hand_range_m).max(0.0))
+        })
+        .fold(0.0, f64::max);
+    let angle = -fleet.right_hand_deg.to_radians() * urgency;
+    nalgebra::Rotation2::new(angle) * u_nom
+}
+
 /// What the controller chose for one frame.
 struct Control {
     /// Filtered command, base frame.
@@ -175,6 +207,18 @@ impl RobotPlanner {
         odom_from_base: &Pose2,
         goal: Option<&Goal>,
     ) -> PlanOutput {
+        self.plan_among(frame, odom_from_base, goal, &[])
+    }
+
+    /// As [`RobotPlanner::plan`], with other robots of the fleet as moving obstacles
+    /// (odometry frame, velocities from their odometry).
+    pub fn plan_among(
+        &mut self,
+        frame: &LidarFrame,
+        odom_from_base: &Pose2,
+        goal: Option<&Goal>,
+        peers: &[PerceivedObstacle],
+    ) -> PlanOutput {
         let t0 = Instant::now();
         lidar_to_base(
             &frame.points_lidar_m,
@@ -212,7 +256,7 @@ impl RobotPlanner {
             }
             h
         };
-        let obstacles: Vec<PerceivedObstacle> = self
+        let mut obstacles: Vec<PerceivedObstacle> = self
             .tracker
             .tracks()
             .iter()
@@ -242,6 +286,7 @@ impl RobotPlanner {
                 }
             })
             .collect();
+        obstacles.extend_from_slice(peers);
         let perception_us = t0.elapsed().as_secs_f64() * 1e6;
 
         let t1 = Instant::now();
@@ -347,6 +392,7 @@ impl RobotPlanner {
                     Nominal::ClfTalk => ClfNominal::talk_humanoid(speed).command(&p, &nominal_goal),
                     Nominal::Pid => self.position_pid.command(&p, &nominal_goal, dt_s),
                 };
+                let u_nom = keep_right_of_peers(&u_nom, &p, obstacles, &self.config.fleet);
                 let frontal = FrontalPriority {
                     gain: ctl.frontal_gain,
                 };

@@ -120,6 +120,7 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
         },
         controller: scenario.planner.controller.clone(),
         perception: scenario.planner.perception.clone(),
+        fleet: scenario.planner.fleet.clone(),
     }
 }
 
@@ -214,6 +215,8 @@ struct LocalRoles {
     planners: Vec<Option<PlannerNode>>,
     planner_configs: Vec<(protocol::RobotId, PlannerConfig)>,
     planner_session: Option<zenoh::Session>,
+    /// The robots' shared view of each other (one planner process serves them all).
+    peers: offboard::Peers,
     keys: KeyScheme,
     sessions: Vec<zenoh::Session>,
 }
@@ -251,6 +254,7 @@ impl LocalRoles {
             planners: Vec::new(),
             planner_configs: Vec::new(),
             planner_session: None,
+            peers: offboard::Peers::new(),
             keys: options.keys.clone(),
             sessions: Vec::new(),
         };
@@ -299,6 +303,7 @@ impl LocalRoles {
 
     /// The planner process dies: every node stops and its Zenoh entities vanish.
     fn crash_planners(&mut self) {
+        self.peers = offboard::Peers::new();
         for p in self.planners.iter_mut() {
             if let Some(node) = p.take() {
                 node.stop();
@@ -313,8 +318,14 @@ impl LocalRoles {
         };
         for (slot, (id, config)) in self.planners.iter_mut().zip(&self.planner_configs) {
             if slot.is_none() {
-                let node = PlannerNode::spawn(session, &self.keys, id, config.clone())
-                    .map_err(|e| RunError::Setup(e.to_string()))?;
+                let node = PlannerNode::spawn_in_fleet(
+                    session,
+                    &self.keys,
+                    id,
+                    config.clone(),
+                    Some(self.peers.clone()),
+                )
+                .map_err(|e| RunError::Setup(e.to_string()))?;
                 *slot = Some(node);
             }
         }
@@ -333,6 +344,24 @@ impl Drop for LocalRoles {
             let _ = s.close().wait();
         }
     }
+}
+
+/// Distance from a disc footprint to the nearest obstacle or other robot (negative: overlap).
+fn clearance_among(world: &World, others: &[([f64; 2], f64)], p: [f64; 2], radius_m: f64) -> f64 {
+    others
+        .iter()
+        .map(|(q, r)| (p[0] - q[0]).hypot(p[1] - q[1]) - r - radius_m)
+        .fold(world.clearance(p, radius_m), f64::min)
+}
+
+/// `robot`'s clearance among the world and the other robots.
+fn robot_clearance(world: &World, robots: &[SimRobot], robot: &SimRobot) -> f64 {
+    let others: Vec<([f64; 2], f64)> = robots
+        .iter()
+        .filter(|o| !std::ptr::eq(*o, robot))
+        .map(|o| (o.position, o.spec.radius_m))
+        .collect();
+    clearance_among(world, &others, robot.position, robot.spec.radius_m)
 }
 
 /// A robot in contact that closes on the obstacle faster than this is at fault (passive
@@ -382,8 +411,8 @@ impl SimRobot {
         (self.odom[0] - self.position[0]).hypot(self.odom[1] - self.position[1])
     }
 
-    fn observe(&mut self, world: &World, t_s: f64) {
-        let c = world.clearance(self.position, self.spec.radius_m);
+    fn observe(&mut self, world: &World, others: &[([f64; 2], f64)], t_s: f64) {
+        let c = clearance_among(world, others, self.position, self.spec.radius_m);
         self.min_clearance_m = self.min_clearance_m.min(c);
         // The mode of the tick that led here.
         if self.mode == DriveMode::Fallback && self.ever_nominal {
@@ -400,7 +429,7 @@ impl SimRobot {
                 self.position[0] + (co * v.vx_mps - s * v.vy_mps) * step,
                 self.position[1] + (s * v.vx_mps + co * v.vy_mps) * step,
             ];
-            let closing = world.clearance(ahead, self.spec.radius_m) - c;
+            let closing = clearance_among(world, others, ahead, self.spec.radius_m) - c;
             if closing < -APPROACH_MPS * step {
                 self.collision_ticks_approaching += 1;
             }
@@ -814,8 +843,16 @@ fn simulate(
             }
             planner_down = crashed;
         }
-        for r in robots.iter_mut() {
-            r.observe(&world, t_s);
+        let bodies: Vec<([f64; 2], f64)> = robots
+            .iter()
+            .map(|r| (r.position, r.spec.radius_m))
+            .collect();
+        for (i, r) in robots.iter_mut().enumerate() {
+            let others: Vec<_> = (0..bodies.len())
+                .filter(|&j| j != i)
+                .map(|j| bodies[j])
+                .collect();
+            r.observe(&world, &others, t_s);
         }
         let all_reached = robots.iter().all(|r| r.time_to_goal_s.is_some());
         let final_tick = tick >= last_tick || (scenario.stop_when_all_reached && all_reached);
@@ -914,7 +951,7 @@ fn simulate(
         if let Some(rec) = recorder {
             rec.log_world(now_ns, &true_obstacles(&world));
             for r in &robots {
-                let clearance = world.clearance(r.position, r.spec.radius_m);
+                let clearance = robot_clearance(&world, &robots, r);
                 rec.log_truth(
                     r.spec.id.as_str(),
                     now_ns,
@@ -948,7 +985,7 @@ fn simulate(
                     v.vx_mps,
                     v.vy_mps,
                     v.omega_radps,
-                    world.clearance(r.position, r.spec.radius_m)
+                    robot_clearance(&world, &robots, r)
                 );
                 if let Err(e) = std::io::Write::write_all(out, line.as_bytes()) {
                     tracing::warn!(error = %e, "trace write failed; tracing stops");

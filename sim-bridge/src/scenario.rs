@@ -122,6 +122,9 @@ pub struct PlannerOverrides {
     /// Perception settings.
     #[serde(default)]
     pub perception: PerceptionConfig,
+    /// How each robot's planner treats the other robots.
+    #[serde(default)]
+    pub fleet: offboard::FleetConfig,
 }
 
 /// Static obstacles.

@@ -1,0 +1,45 @@
+//! Contract: robots served by one planner avoid each other as moving obstacles (their
+//! odometry in the shared world frame): `fleet/swap8` brings eight robots through one centre
+//! with no contact, and the same run without inter-robot avoidance collides, so avoidance is
+//! what keeps them apart. The keep-right rule is what resolves the jam.
+
+use sim_bridge::{run, RunOptions, Scenario};
+use tests::scenario_path;
+
+fn swap8(edit: impl FnOnce(&mut Scenario)) -> sim_bridge::Summary {
+    let mut scenario = Scenario::from_file(&scenario_path("fleet/swap8.toml")).unwrap();
+    edit(&mut scenario);
+    run(&scenario, &RunOptions::default()).unwrap()
+}
+
+#[test]
+fn eight_robots_swap_sides_without_contact() {
+    let s = swap8(|_| {});
+    assert!(s.passed, "{}", s.human());
+    assert_eq!(s.robots.len(), 8);
+    for r in &s.robots {
+        assert!(r.reached_goal && r.collision_ticks == 0, "{}", s.human());
+        assert!(r.min_clearance_m > 0.0, "{}", s.human());
+    }
+}
+
+#[test]
+fn without_inter_robot_avoidance_the_swap_collides() {
+    let s = swap8(|sc| sc.planner.fleet.avoid_robots = false);
+    let contact: u64 = s.robots.iter().map(|r| r.collision_ticks).sum();
+    assert!(contact > 0, "{}", s.human());
+}
+
+#[test]
+fn without_the_keep_right_rule_the_swap_jams_safely() {
+    let s = swap8(|sc| {
+        sc.planner.fleet.right_hand_deg = 0.0;
+        sc.duration_s = 25.0;
+    });
+    assert!(s.robots.iter().any(|r| !r.reached_goal), "{}", s.human());
+    assert!(
+        s.robots.iter().all(|r| r.collision_ticks == 0),
+        "{}",
+        s.human()
+    );
+}
