@@ -390,12 +390,14 @@ impl Agent {
             }
             shared.impairment.due_up(now_ns)
         };
-        let mut newest_sent: Option<u64> = None;
+        // In lock-step every frame is answered before the next leaves: the planner keeps only
+        // the newest frame, so frames released together (a link delay ending) would otherwise
+        // be answered or skipped depending on thread timing, and a seeded run would not repeat.
         for (bytes, frame) in due_up {
             match frame {
                 Some(f) => {
                     self.publish_lidar(bytes, f)?;
-                    newest_sent = newest_sent.max(Some(f.0));
+                    self.lockstep_wait(tick, f.0)?;
                 }
                 None => self.odom_pub.put(bytes).wait().map_err(zerr)?,
             }
@@ -415,16 +417,19 @@ impl Agent {
                 .send(now_ns, encode(frame), Some(tag));
             if let Some(bytes) = lidar_now {
                 self.publish_lidar(bytes, tag)?;
-                newest_sent = newest_sent.max(Some(frame.seq));
-            }
-        }
-        if let (true, Some(seq)) = (tick.lockstep, newest_sent) {
-            if self.planner_listening()? {
-                self.wait_for_answer(seq);
+                self.lockstep_wait(tick, frame.seq)?;
             }
         }
         let actuation = self.decide(tick, now_ns)?;
         Ok(actuation)
+    }
+
+    /// In lock-step with a live planner, waits (bounded) for the answer to frame `seq`.
+    fn lockstep_wait(&mut self, tick: &RobotTick, seq: u64) -> Result<(), AgentError> {
+        if tick.lockstep && self.planner_listening()? {
+            self.wait_for_answer(seq);
+        }
+        Ok(())
     }
 
     /// Whether the robot's planner is alive. The first time, in lock-step, wait (bounded) for

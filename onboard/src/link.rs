@@ -194,7 +194,11 @@ pub type FrameTag = Option<(u64, u64)>;
 #[derive(Debug)]
 pub struct Impairment {
     faults: Vec<LinkFault>,
-    rng: ChaCha8Rng,
+    /// One stream per direction: commands arrive on Zenoh's thread while sensor data leaves
+    /// from the control loop, and one shared stream would make the draws' order (and so a
+    /// seeded run) depend on thread timing.
+    rng_up: ChaCha8Rng,
+    rng_down: ChaCha8Rng,
     held_up: VecDeque<(u64, Vec<u8>, FrameTag)>,
     held_down: VecDeque<(u64, Vec<u8>)>,
     /// Messages dropped so far.
@@ -206,7 +210,8 @@ impl Impairment {
     pub fn new(faults: Vec<LinkFault>, seed: u64) -> Self {
         Self {
             faults,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng_up: ChaCha8Rng::seed_from_u64(seed),
+            rng_down: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15),
             held_up: VecDeque::new(),
             held_down: VecDeque::new(),
             dropped: 0,
@@ -224,6 +229,11 @@ impl Impairment {
     pub fn judge(&mut self, now_ns: u64, up: bool) -> Verdict {
         let t_s = now_ns as f64 * 1e-9;
         let mut delay_ms: f64 = 0.0;
+        let rng = if up {
+            &mut self.rng_up
+        } else {
+            &mut self.rng_down
+        };
         for f in self
             .faults
             .iter()
@@ -234,17 +244,17 @@ impl Impairment {
                 FaultKind::PlannerCrash => {}
                 FaultKind::Delay { delay_ms: d } => delay_ms = delay_ms.max(d),
                 FaultKind::Jitter { min_ms, max_ms } => {
-                    delay_ms = delay_ms.max(self.rng.random_range(min_ms..=max_ms))
+                    delay_ms = delay_ms.max(rng.random_range(min_ms..=max_ms))
                 }
                 FaultKind::Loss {
                     probability,
                     min_ms,
                     max_ms,
                 } => {
-                    if self.rng.random_bool(probability) {
+                    if rng.random_bool(probability) {
                         return Verdict::Drop;
                     }
-                    delay_ms = delay_ms.max(self.rng.random_range(min_ms..=max_ms));
+                    delay_ms = delay_ms.max(rng.random_range(min_ms..=max_ms));
                 }
                 FaultKind::DelayRamp { from_ms, to_ms } => {
                     let f_t = if f.duration_s > 0.0 {
