@@ -710,15 +710,6 @@ fn simulate(
         })
         .collect();
     wait_for_tokens(session, keys, &needed, options.peer_wait)?;
-    if recorder.is_some() {
-        // A barrier: a peer answers a query only after the declarations sent before it, so
-        // once both answer, the recorder hears their very first messages.
-        for r in &scenario.robots {
-            let _: Option<RobotStatus> = query_one(session, keys.key(&r.id, Topic::AgentStats));
-            let _: Option<PlannerStats> = query_one(session, keys.key(&r.id, Topic::PlannerStats));
-        }
-    }
-
     if let Some(rec) = recorder {
         for robot in &scenario.robots {
             rec.log_planner_config(robot.id.as_str(), &planner_config_for(scenario, robot));
@@ -863,6 +854,18 @@ fn simulate(
                     .put(encode(&r.goal_message(goal_seq)))
                     .wait()
                     .map_err(zerr)?;
+            }
+            if tick == 0 && (lockstep || recorder.is_some()) {
+                // A barrier: a peer answers a query only after what was sent before it on
+                // the same link, so once agent and planner answer, both hold the goal before
+                // the first frame (a seeded run repeats) and the recorder, subscribed before,
+                // hears their very first messages.
+                for r in &robots {
+                    let _: Option<RobotStatus> =
+                        query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
+                    let _: Option<PlannerStats> =
+                        query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+                }
             }
         }
         for r in robots.iter_mut() {
