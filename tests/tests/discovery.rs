@@ -61,6 +61,19 @@ fn wait_token(
     }
 }
 
+/// The planner tokens alive now.
+fn alive_planners(session: &zenoh::Session) -> Vec<String> {
+    session
+        .liveliness()
+        .get("cbf/*/alive/planner")
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .unwrap()
+        .iter()
+        .filter_map(|r| r.result().ok().map(|s| s.key_expr().as_str().to_owned()))
+        .collect()
+}
+
 #[test]
 fn a_discovering_planner_serves_robots_that_come_and_go() {
     let [ep_a, ep_b, ep_c, ep_p] = std::array::from_fn(|_| zconfig::free_local_endpoint().unwrap());
@@ -103,15 +116,7 @@ fn a_discovering_planner_serves_robots_that_come_and_go() {
     // Robot b leaves: its loop stops (its planner token goes), a's stays.
     drop(b);
     wait_token(&tokens, "cbf/b/alive/planner", false);
-    let alive: Vec<String> = watcher
-        .liveliness()
-        .get("cbf/*/alive/planner")
-        .timeout(Duration::from_secs(3))
-        .wait()
-        .unwrap()
-        .iter()
-        .filter_map(|r| r.result().ok().map(|s| s.key_expr().as_str().to_owned()))
-        .collect();
+    let alive = alive_planners(&watcher);
     assert_eq!(alive, vec!["cbf/a/alive/planner".to_owned()]);
 
     // Robot c joins later, dialling the planner itself: a loop starts for it.
@@ -147,14 +152,6 @@ fn a_robot_outside_the_pattern_is_not_served() {
         .wait()
         .unwrap();
     wait_token(&tokens, "cbf/car7/alive/planner", true);
-    let served: Vec<String> = watcher
-        .liveliness()
-        .get("cbf/*/alive/planner")
-        .timeout(Duration::from_secs(3))
-        .wait()
-        .unwrap()
-        .iter()
-        .filter_map(|r| r.result().ok().map(|s| s.key_expr().as_str().to_owned()))
-        .collect();
+    let served = alive_planners(&watcher);
     assert_eq!(served, vec!["cbf/car7/alive/planner".to_owned()]);
 }
