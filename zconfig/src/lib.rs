@@ -16,9 +16,9 @@ pub struct ZenohArgs {
     /// Endpoints to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
-    /// Zenoh mode: peer or client.
-    #[arg(long, default_value = "peer")]
-    pub mode: String,
+    /// Zenoh mode: peer, client or router (default: the config file's, else peer).
+    #[arg(long)]
+    pub mode: Option<String>,
     /// Turn multicast scouting on (off by default: endpoints are explicit).
     #[arg(long)]
     pub multicast_scouting: bool,
@@ -60,7 +60,7 @@ impl ZenohArgs {
         Self {
             listen: listen.to_vec(),
             connect: connect.to_vec(),
-            mode: "peer".into(),
+            mode: Some("peer".into()),
             ..Self::default()
         }
     }
@@ -83,7 +83,11 @@ impl ZenohArgs {
                     message: e.to_string(),
                 })
         };
-        set("mode", format!("{:?}", self.mode))?;
+        match (&self.mode, &self.zenoh_config) {
+            (Some(mode), _) => set("mode", format!("{mode:?}"))?,
+            (None, None) => set("mode", "\"peer\"".into())?,
+            (None, Some(_)) => {}
+        }
         if self.zenoh_config.is_none() || self.multicast_scouting {
             set(
                 "scouting/multicast/enabled",
