@@ -1,0 +1,218 @@
+//! Contract: a robot accepts commands only from an authenticated planner. The agent's Zenoh
+//! session checks user/password (Zenoh usrpwd authentication) and applies Zenoh access
+//! control: only the user `planner` may put on `<prefix>/<robot>/cmd` or declare a planner
+//! token; everyone authenticated may exchange sensors and state. The real planner drives;
+//! an authenticated user without the right, and an unauthenticated session, cannot.
+
+use sim_bridge::{run, Roles, RunOptions, Scenario};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tests::{binary, repo_root, scenario_path, ChildGuard};
+use zenoh::Wait;
+
+struct Secrets {
+    dir: PathBuf,
+}
+
+impl Secrets {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("security-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("usrpwd.txt"),
+            "planner:planner-secret\nsim:sim-secret\nrogue:rogue-secret\n",
+        )
+        .unwrap();
+        Self { dir }
+    }
+
+    /// The robot's configuration: the shipped template, with its dictionary and endpoint.
+    fn robot(&self, listen: &str) -> PathBuf {
+        let template =
+            std::fs::read_to_string(repo_root().join("config/zenoh/secure-robot.json5")).unwrap();
+        let text = template.replace("tcp/0.0.0.0:7447", listen).replace(
+            "config/secrets/usrpwd.txt",
+            &self.dir.join("usrpwd.txt").display().to_string(),
+        );
+        let path = self.dir.join("robot.json5");
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// A user's configuration: credentials and where to connect.
+    fn user(&self, user: Option<(&str, &str)>, connect: &[&str], listen: &[&str]) -> PathBuf {
+        // A session that listens (the planner, for the simulator) checks its callers too.
+        let dictionary = if listen.is_empty() {
+            String::new()
+        } else {
+            format!(", dictionary_file: {:?}", self.dir.join("usrpwd.txt"))
+        };
+        let auth = user.map_or(String::new(), |(u, p)| {
+            format!(
+                r#"transport: {{ auth: {{ usrpwd: {{ user: "{u}", password: "{p}"{dictionary} }} }} }},"#
+            )
+        });
+        let list = |eps: &[&str]| {
+            eps.iter()
+                .map(|e| format!("{e:?}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let text = format!(
+            r#"{{ mode: "peer", {auth}
+               connect: {{ endpoints: [{}], retry: {{ period_init_ms: 50, period_max_ms: 200, period_increase_factor: 1.5 }} }},
+               listen: {{ endpoints: [{}] }},
+               scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#,
+            list(connect),
+            list(listen)
+        );
+        let path = self.dir.join(format!(
+            "{}-{}.json5",
+            user.map_or("anon", |u| u.0),
+            connect.len()
+        ));
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+}
+
+fn open(path: &Path) -> zenoh::Session {
+    zenoh::open(zenoh::Config::from_file(path).unwrap())
+        .wait()
+        .unwrap()
+}
+
+fn scenario() -> Scenario {
+    Scenario::from_file(&scenario_path("humanoid/single_obstacle.toml")).unwrap()
+}
+
+fn sim_options(config: PathBuf) -> RunOptions {
+    RunOptions {
+        roles: Roles::SimOnly,
+        zenoh: zconfig::ZenohArgs {
+            zenoh_config: Some(config),
+            ..zconfig::ZenohArgs::default()
+        },
+        peer_wait: Duration::from_secs(30),
+        ..RunOptions::default()
+    }
+}
+
+/// A session that plays planner without the right: it hears every frame and answers it
+/// with "full speed ahead", and declares a planner token.
+struct Intruder {
+    _session: zenoh::Session,
+    _token: Option<zenoh::liveliness::LivelinessToken>,
+    _frames: zenoh::pubsub::Subscriber<()>,
+    heard: Arc<AtomicU64>,
+}
+
+fn intruder(config: &Path) -> Intruder {
+    let session = open(config);
+    let token = session
+        .liveliness()
+        .declare_token("cbf/g1/alive/planner")
+        .wait()
+        .ok();
+    let cmd = session.declare_publisher("cbf/g1/cmd").wait().unwrap();
+    let heard = Arc::new(AtomicU64::new(0));
+    let heard_c = heard.clone();
+    let frames = session
+        .declare_subscriber("cbf/g1/lidar")
+        .callback(move |sample| {
+            let Ok(frame) = protocol::decode::<protocol::LidarFrame>(
+                &sample.payload().to_bytes(),
+                &protocol::DecodeLimits::default(),
+            ) else {
+                return;
+            };
+            let n = heard_c.fetch_add(1, Ordering::Relaxed) + 1;
+            let command = protocol::VelocityCommand {
+                robot_id: "g1".into(),
+                planner_session: 7,
+                seq: n,
+                answers_stamp_robot_ns: frame.stamp_robot_ns,
+                answers_lidar_seq: frame.seq,
+                velocity_base: protocol::Twist2 {
+                    vx_mps: 0.5,
+                    vy_mps: 0.0,
+                    omega_radps: 0.0,
+                },
+                diagnostics: protocol::CommandDiagnostics {
+                    perception_us: 1.0,
+                    qp_us: 1.0,
+                    obstacles: 0,
+                    filter: protocol::FilterReport::Unconstrained,
+                    min_barrier: f64::INFINITY,
+                    nominal_base: protocol::Twist2::default(),
+                    goal_seq: 1,
+                },
+            };
+            let _ = cmd.put(protocol::encode(&command)).wait();
+        })
+        .wait()
+        .unwrap();
+    Intruder {
+        _session: session,
+        _token: token,
+        _frames: frames,
+        heard,
+    }
+}
+
+/// Runs the single-obstacle scenario against a secured robot and the real planner, with
+/// intruders (an authenticated user without the right, and an anonymous session) or not.
+fn drive(name: &str, intruders: bool) -> (sim_bridge::Summary, u64, u64) {
+    let secrets = Secrets::new(name);
+    let [robot_ep, planner_ep] = std::array::from_fn(|_| zconfig::free_local_endpoint().unwrap());
+    let mut agent = Command::new(binary("onboard"));
+    agent
+        .args(["run", "--robot", "g1", "--zenoh-config"])
+        .arg(secrets.robot(&robot_ep));
+    let _agent = ChildGuard::spawn(agent);
+    let mut planner = Command::new(binary("offboard"));
+    planner
+        .args(["run", "--robot", "g1", "--zenoh-config"])
+        .arg(secrets.user(
+            Some(("planner", "planner-secret")),
+            &[&robot_ep],
+            &[&planner_ep],
+        ));
+    let _planner = ChildGuard::spawn(planner);
+    let rogue = intruders
+        .then(|| intruder(&secrets.user(Some(("rogue", "rogue-secret")), &[&robot_ep], &[])));
+    let anonymous = intruders.then(|| intruder(&secrets.user(None, &[&robot_ep], &[])));
+    let sim = secrets.user(Some(("sim", "sim-secret")), &[&robot_ep, &planner_ep], &[]);
+    let summary = run(&scenario(), &sim_options(sim)).unwrap();
+    let heard = |i: &Option<Intruder>| i.as_ref().map_or(0, |i| i.heard.load(Ordering::Relaxed));
+    (summary, heard(&rogue), heard(&anonymous))
+}
+
+#[test]
+fn only_the_authenticated_planner_drives_the_robot() {
+    let (alone, _, _) = drive("alone", false);
+    let r = &alone.robots[0];
+    assert!(alone.passed, "{}", alone.human());
+    assert!(
+        r.ticks_driven_by_planner * 10 >= r.ticks * 9,
+        "{}",
+        alone.human()
+    );
+
+    let (intruded, rogue_heard, anonymous_heard) = drive("intruded", true);
+    // The rogue is authenticated: it hears the frames and answers every one...
+    assert!(rogue_heard > 50, "the rogue heard {rogue_heard} frames");
+    // ...the anonymous session is refused at the door...
+    assert_eq!(anonymous_heard, 0);
+    // ...and nothing it sent reached the agent: the run is the run without intruders, bit
+    // for bit (runs are deterministic), where "full speed ahead" would have hit the pole.
+    let (a, b) = (&alone.robots[0], &intruded.robots[0]);
+    assert!(intruded.passed, "{}", intruded.human());
+    assert_eq!(a.min_clearance_m, b.min_clearance_m);
+    assert_eq!(a.time_to_goal_s, b.time_to_goal_s);
+    assert_eq!(a.commands_applied, b.commands_applied);
+    assert_eq!(b.rejected_messages, 0, "{}", intruded.human());
+}
