@@ -4,7 +4,6 @@
 use crate::config::{Dynamics, PlannerConfig, RobotModel};
 use crate::node::{PlannerNode, PlannerNodeError};
 use protocol::{decode, DecodeLimits, KeyScheme, Kinematics, RobotDescription, RobotId, Topic};
-use std::collections::btree_map::Entry;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -36,8 +35,43 @@ pub fn robot_model(d: &RobotDescription) -> RobotModel {
 pub struct FleetState {
     /// Robots with a running control loop.
     pub served: Vec<String>,
+    /// Robots another planner serves, which this one takes over if that planner dies.
+    pub standby: Vec<String>,
     /// Robots that appeared but gave no usable description (counted, retried on reappear).
     pub refused: u64,
+}
+
+/// What the fleet's manager hears.
+enum Event {
+    /// A robot's agent appeared or went.
+    Agent(RobotId, bool),
+    /// A planner's claim on a robot appeared or went.
+    Claim(RobotId, String, bool),
+}
+
+/// One robot as this planner process sees it.
+#[derive(Default)]
+struct Claimed {
+    agent_alive: bool,
+    /// Other planners' live claims.
+    others: std::collections::BTreeSet<String>,
+    my_claim: Option<zenoh::liveliness::LivelinessToken>,
+    standby: bool,
+    node: Option<PlannerNode>,
+}
+
+fn claim(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    robot: &RobotId,
+    me: &str,
+) -> Option<zenoh::liveliness::LivelinessToken> {
+    session
+        .liveliness()
+        .declare_token(format!("{}/{robot}/claim/{me}", keys.prefix()))
+        .wait()
+        .inspect_err(|e| tracing::warn!(%robot, error = %e, "claim not declared"))
+        .ok()
 }
 
 /// A planner process's set of control loops, one per discovered robot.
@@ -85,6 +119,12 @@ fn describe(
 impl Fleet {
     /// Serves the robots whose id matches `robots` (one key-expression chunk: `*` for all,
     /// `car$*` for ids starting with "car"), each with `base` and the robot's description.
+    ///
+    /// Several planner processes may serve overlapping patterns: a planner claims a robot
+    /// with a liveliness token `<prefix>/<robot>/claim/<planner id>` and serves it only while
+    /// its claim is the oldest one it knows (a planner that finds a claim already there
+    /// stands by; simultaneous claims go to the smallest id). When the serving planner dies
+    /// its claim vanishes with its session, and a standby takes the robot over.
     pub fn spawn(
         session: &zenoh::Session,
         keys: &KeyScheme,
@@ -92,8 +132,39 @@ impl Fleet {
         base: PlannerConfig,
     ) -> Result<Self, PlannerNodeError> {
         let zerr = |e: zenoh::Error| PlannerNodeError::Zenoh(e.to_string());
-        let (tx, rx) = mpsc::channel::<(RobotId, bool)>();
-        let scheme = keys.clone();
+        let me = format!("{:016x}", crate::node::new_session_id());
+        let (tx, rx) = mpsc::channel::<Event>();
+        // Claims first: their history arrives before any robot does, so a planner that
+        // starts beside a serving one stands by instead of claiming too.
+        let (prefix, tx_claims) = (keys.prefix().to_owned(), tx.clone());
+        let claims = session
+            .liveliness()
+            .declare_subscriber(format!("{prefix}/{robots}/claim/*"))
+            .history(true)
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let Some(rest) = key
+                    .strip_prefix(prefix.as_str())
+                    .and_then(|r| r.strip_prefix('/'))
+                else {
+                    return;
+                };
+                let mut parts = rest.split('/');
+                if let (Some(robot), Some("claim"), Some(id), None) =
+                    (parts.next(), parts.next(), parts.next(), parts.next())
+                {
+                    if let Ok(robot) = RobotId::new(robot) {
+                        let _ = tx_claims.send(Event::Claim(
+                            robot,
+                            id.to_owned(),
+                            sample.kind() == SampleKind::Put,
+                        ));
+                    }
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let (scheme, tx_agents) = (keys.clone(), tx.clone());
         let agents = session
             .liveliness()
             .declare_subscriber(format!(
@@ -104,7 +175,7 @@ impl Fleet {
             .history(true)
             .callback(move |sample| {
                 if let Some((robot, Topic::AliveAgent)) = scheme.parse(sample.key_expr().as_str()) {
-                    let _ = tx.send((robot, sample.kind() == SampleKind::Put));
+                    let _ = tx_agents.send(Event::Agent(robot, sample.kind() == SampleKind::Put));
                 }
             })
             .wait()
@@ -116,61 +187,113 @@ impl Fleet {
         let thread = std::thread::Builder::new()
             .name("fleet".into())
             .spawn(move || {
-                let _keep = agents;
-                let mut nodes: BTreeMap<String, PlannerNode> = BTreeMap::new();
+                let _keep = (agents, claims);
+                let mut robots: BTreeMap<String, Claimed> = BTreeMap::new();
                 let peers = Peers::new();
                 while !stop_c.load(Ordering::Relaxed) {
-                    let Ok((robot, alive)) = rx.recv_timeout(Duration::from_millis(100)) else {
+                    let Ok(event) = rx.recv_timeout(Duration::from_millis(100)) else {
                         continue;
                     };
-                    let id = robot.to_string();
-                    match nodes.entry(id) {
-                        Entry::Occupied(entry) if !alive => {
-                            tracing::info!(
-                                robot = entry.key(),
-                                "robot left: its control loop stops"
-                            );
-                            entry.remove().stop();
-                        }
-                        Entry::Vacant(entry) if alive => {
-                            let Some(description) = describe(&session, &keys, &robot) else {
-                                lock(&state_c).refused += 1;
-                                tracing::warn!(
-                                    robot = entry.key(),
-                                    "robot without a usable description: not served"
-                                );
-                                continue;
-                            };
-                            let mut config = base.clone();
-                            config.robot = robot_model(&description);
-                            match PlannerNode::spawn_in_fleet(
-                                &session,
-                                &keys,
-                                &robot,
-                                config,
-                                Some(peers.clone()),
-                            ) {
-                                Ok(node) => {
-                                    tracing::info!(
-                                        robot = entry.key(),
-                                        "robot joined: control loop started"
-                                    );
-                                    entry.insert(node);
+                    let robot = match event {
+                        Event::Agent(robot, alive) => {
+                            let entry = robots.entry(robot.to_string()).or_default();
+                            entry.agent_alive = alive;
+                            if alive && entry.my_claim.is_none() {
+                                // Stand by if someone already serves it; else claim it.
+                                entry.standby = !entry.others.is_empty();
+                                if !entry.standby {
+                                    entry.my_claim = claim(&session, &keys, &robot, &me);
                                 }
-                                Err(e) => tracing::warn!(
-                                    robot = entry.key(),
-                                    error = %e,
-                                    "control loop not started"
-                                ),
+                            }
+                            if !alive {
+                                entry.my_claim = None;
+                            }
+                            robot
+                        }
+                        Event::Claim(robot, id, alive) if id != me => {
+                            let entry = robots.entry(robot.to_string()).or_default();
+                            if alive {
+                                entry.others.insert(id);
+                            } else {
+                                entry.others.remove(&id);
+                                // The server went: a standby claims now.
+                                if entry.others.is_empty()
+                                    && entry.agent_alive
+                                    && entry.my_claim.is_none()
+                                {
+                                    entry.standby = false;
+                                    entry.my_claim = claim(&session, &keys, &robot, &me);
+                                }
+                            }
+                            robot
+                        }
+                        Event::Claim(..) => continue,
+                    };
+                    let id = robot.to_string();
+                    let Some(entry) = robots.get_mut(&id) else {
+                        continue;
+                    };
+                    // Serve while my claim is the smallest among the live ones.
+                    let serve = entry.agent_alive
+                        && entry.my_claim.is_some()
+                        && entry
+                            .others
+                            .iter()
+                            .all(|other| other.as_str() > me.as_str());
+                    if !serve {
+                        if let Some(node) = entry.node.take() {
+                            tracing::info!(robot = id, "control loop stops");
+                            node.stop();
+                        }
+                        if entry.my_claim.is_some() && !entry.others.is_empty() && entry.agent_alive
+                        {
+                            // Lost a simultaneous claim: withdraw and stand by.
+                            entry.my_claim = None;
+                            entry.standby = true;
+                        }
+                    } else if entry.node.is_none() {
+                        let Some(description) = describe(&session, &keys, &robot) else {
+                            lock(&state_c).refused += 1;
+                            tracing::warn!(
+                                robot = id,
+                                "robot without a usable description: not served"
+                            );
+                            continue;
+                        };
+                        let mut config = base.clone();
+                        config.robot = robot_model(&description);
+                        match PlannerNode::spawn_in_fleet(
+                            &session,
+                            &keys,
+                            &robot,
+                            config,
+                            Some(peers.clone()),
+                        ) {
+                            Ok(node) => {
+                                tracing::info!(robot = id, planner = me, "control loop started");
+                                entry.node = Some(node);
+                            }
+                            Err(e) => {
+                                tracing::warn!(robot = id, error = %e, "control loop not started")
                             }
                         }
-                        // A repeated join or a leave of a robot not served.
-                        _ => {}
                     }
-                    lock(&state_c).served = nodes.keys().cloned().collect();
+                    let mut st = lock(&state_c);
+                    st.served = robots
+                        .iter()
+                        .filter(|(_, c)| c.node.is_some())
+                        .map(|(id, _)| id.clone())
+                        .collect();
+                    st.standby = robots
+                        .iter()
+                        .filter(|(_, c)| c.standby && c.node.is_none() && c.agent_alive)
+                        .map(|(id, _)| id.clone())
+                        .collect();
                 }
-                for (_, node) in nodes {
-                    node.stop();
+                for (_, c) in robots {
+                    if let Some(node) = c.node {
+                        node.stop();
+                    }
                 }
             })
             .map_err(|e| PlannerNodeError::Zenoh(e.to_string()))?;
