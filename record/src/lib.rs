@@ -7,8 +7,7 @@ pub mod records;
 mod writer;
 
 pub use read::{
-    read_channels, read_json_channel, read_replay_events, read_world, ChannelSummary, ReadError,
-    ReplayEvent,
+    read_channels, read_replay_events, ChannelSummary, ReadError, ReplayEvent, TopicMessages,
 };
 pub use records::{
     BarrierRecord, CommandRecord, LidarMetaRecord, PlannerAliveRecord, PlannerConfigRecord,

@@ -214,72 +214,83 @@ pub fn read_replay_events(
     Ok(events)
 }
 
-/// Every message of a JSON channel, parsed, with its log time.
-pub fn read_json_channel<T: serde::de::DeserializeOwned>(
-    mcap_bytes: &[u8],
-    topic: &str,
-) -> Result<Vec<(u64, T)>, ReadError> {
-    let mut out = Vec::new();
-    for message in mcap::MessageStream::new(mcap_bytes)? {
-        let message = message?;
-        if message.channel.topic == topic {
-            out.push((
-                message.log_time,
-                parse_json(topic, message.log_time, &message.data)?,
-            ));
-        }
-    }
-    Ok(out)
-}
+/// The messages of some topics, read in one pass over a recording (decompressing it once).
+#[derive(Debug, Default)]
+pub struct TopicMessages(HashMap<String, Vec<(u64, Vec<u8>)>>);
 
-/// The simulator's true obstacles over time (`/world/obstacles`).
-pub fn read_world(mcap_bytes: &[u8]) -> Result<Vec<(u64, Vec<TrueObstacle>)>, ReadError> {
-    use foxglove::messages::SceneUpdate;
-    let mut out = Vec::new();
-    for message in mcap::MessageStream::new(mcap_bytes)? {
-        let message = message?;
-        if message.channel.topic != topics::WORLD_OBSTACLES {
-            continue;
+impl TopicMessages {
+    /// Every message on `wanted` topics, with its log time, in recorded order.
+    pub fn read(mcap_bytes: &[u8], wanted: &[String]) -> Result<Self, ReadError> {
+        let mut out: HashMap<String, Vec<(u64, Vec<u8>)>> =
+            wanted.iter().map(|t| (t.clone(), Vec::new())).collect();
+        for message in mcap::MessageStream::new(mcap_bytes)? {
+            let message = message?;
+            if let Some(list) = out.get_mut(&message.channel.topic) {
+                list.push((message.log_time, message.data.into_owned()));
+            }
         }
-        let update =
-            SceneUpdate::decode(message.data.as_ref()).map_err(|e| ReadError::Message {
+        Ok(Self(out))
+    }
+
+    fn of(&self, topic: &str) -> &[(u64, Vec<u8>)] {
+        self.0.get(topic).map_or(&[], Vec::as_slice)
+    }
+
+    /// The messages of a JSON channel, parsed.
+    pub fn json<T: serde::de::DeserializeOwned>(
+        &self,
+        topic: &str,
+    ) -> Result<Vec<(u64, T)>, ReadError> {
+        self.of(topic)
+            .iter()
+            .map(|(t, data)| Ok((*t, parse_json(topic, *t, data)?)))
+            .collect()
+    }
+
+    /// The simulator's true obstacles over time (`/world/obstacles`, if it was read).
+    pub fn world(&self) -> Result<Vec<(u64, Vec<TrueObstacle>)>, ReadError> {
+        use foxglove::messages::SceneUpdate;
+        let mut out = Vec::new();
+        for (log_time_ns, data) in self.of(topics::WORLD_OBSTACLES) {
+            let update = SceneUpdate::decode(data.as_slice()).map_err(|e| ReadError::Message {
                 topic: topics::WORLD_OBSTACLES.to_owned(),
-                log_time_ns: message.log_time,
+                log_time_ns: *log_time_ns,
                 reason: e.to_string(),
             })?;
-        let xy = |p: &Option<foxglove::messages::Pose>| {
-            p.as_ref()
-                .and_then(|p| p.position.as_ref())
-                .map_or([0.0; 2], |v| [v.x, v.y])
-        };
-        let yaw = |p: &Option<foxglove::messages::Pose>| {
-            p.as_ref()
-                .and_then(|p| p.orientation.as_ref())
-                .map_or(0.0, |q| {
-                    (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-                })
-        };
-        let mut obstacles = Vec::new();
-        for e in &update.entities {
-            for c in &e.cylinders {
-                let size = c.size.unwrap_or_default();
-                obstacles.push(TrueObstacle::Circle {
-                    centre_m: xy(&c.pose),
-                    radius_m: size.x / 2.0,
-                    height_m: size.z,
-                });
+            let xy = |p: &Option<foxglove::messages::Pose>| {
+                p.as_ref()
+                    .and_then(|p| p.position.as_ref())
+                    .map_or([0.0; 2], |v| [v.x, v.y])
+            };
+            let yaw = |p: &Option<foxglove::messages::Pose>| {
+                p.as_ref()
+                    .and_then(|p| p.orientation.as_ref())
+                    .map_or(0.0, |q| {
+                        (2.0 * (q.w * q.z + q.x * q.y)).atan2(1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+                    })
+            };
+            let mut obstacles = Vec::new();
+            for e in &update.entities {
+                for c in &e.cylinders {
+                    let size = c.size.unwrap_or_default();
+                    obstacles.push(TrueObstacle::Circle {
+                        centre_m: xy(&c.pose),
+                        radius_m: size.x / 2.0,
+                        height_m: size.z,
+                    });
+                }
+                for c in &e.cubes {
+                    let size = c.size.unwrap_or_default();
+                    obstacles.push(TrueObstacle::Box {
+                        centre_m: xy(&c.pose),
+                        size_m: [size.x, size.y],
+                        yaw_rad: yaw(&c.pose),
+                        height_m: size.z,
+                    });
+                }
             }
-            for c in &e.cubes {
-                let size = c.size.unwrap_or_default();
-                obstacles.push(TrueObstacle::Box {
-                    centre_m: xy(&c.pose),
-                    size_m: [size.x, size.y],
-                    yaw_rad: yaw(&c.pose),
-                    height_m: size.z,
-                });
-            }
+            out.push((*log_time_ns, obstacles));
         }
-        out.push((message.log_time, obstacles));
+        Ok(out)
     }
-    Ok(out)
 }

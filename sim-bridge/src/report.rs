@@ -474,19 +474,31 @@ pub fn write_report(
         reason,
     };
     let bytes = std::fs::read(recording).map_err(|e| file_err(recording, e.to_string()))?;
-    let world = record::read_world(&bytes)?;
+    let mut wanted = vec![topics::WORLD_OBSTACLES.to_owned()];
+    for r in &summary.robots {
+        wanted.extend([
+            topics::truth(&r.id),
+            topics::cmd(&r.id),
+            topics::tracks(&r.id),
+        ]);
+    }
+    let recorded = record::TopicMessages::read(&bytes, &wanted)?;
+    let world = recorded.world()?;
     let mut robots: BTreeMap<String, RobotSeries> = BTreeMap::new();
     for r in &summary.robots {
-        let truth = record::read_json_channel::<TruthRecord>(&bytes, &topics::truth(&r.id))?
+        let truth = recorded
+            .json::<TruthRecord>(&topics::truth(&r.id))?
             .into_iter()
             .map(|(_, t)| t)
             .collect();
         let secs = |ns: u64| ns as f64 * 1e-9;
-        let commands = record::read_json_channel::<CommandRecord>(&bytes, &topics::cmd(&r.id))?
+        let commands = recorded
+            .json::<CommandRecord>(&topics::cmd(&r.id))?
             .into_iter()
             .map(|(t, c)| (secs(t), c))
             .collect();
-        let tracks = record::read_json_channel::<ObstacleList>(&bytes, &topics::tracks(&r.id))?
+        let tracks = recorded
+            .json::<ObstacleList>(&topics::tracks(&r.id))?
             .into_iter()
             .map(|(t, l)| (secs(t), l))
             .collect();
