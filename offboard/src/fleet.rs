@@ -3,7 +3,7 @@
 
 use crate::config::{Dynamics, PlannerConfig, RobotModel};
 use crate::node::{PlannerNode, PlannerNodeError};
-use protocol::{decode, DecodeLimits, KeyScheme, Kinematics, RobotDescription, RobotId, Topic};
+use protocol::{KeyScheme, Kinematics, RobotDescription, RobotId, Topic};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -91,29 +91,12 @@ fn describe(
     robot: &RobotId,
 ) -> Option<RobotDescription> {
     let key = keys.key(robot, Topic::Description);
-    let replies = session
-        .get(key.as_str())
-        .timeout(Duration::from_secs(2))
-        .wait()
-        .ok()?;
-    while let Ok(reply) = replies.recv() {
-        match reply.result() {
-            Ok(sample) => {
-                match decode::<RobotDescription>(
-                    &sample.payload().to_bytes(),
-                    &DecodeLimits::default(),
-                ) {
-                    Ok(d) if d.robot_id == robot.as_str() => return Some(d),
-                    Ok(d) => {
-                        tracing::warn!(%key, other = d.robot_id, "description of another robot")
-                    }
-                    Err(e) => tracing::warn!(%key, error = %e, "description rejected"),
-                }
-            }
-            Err(e) => tracing::warn!(%key, error = ?e.payload(), "description query failed"),
-        }
-    }
-    None
+    zconfig::query_first(
+        session,
+        &key,
+        Duration::from_secs(2),
+        |d: &RobotDescription| d.robot_id == robot.as_str(),
+    )
 }
 
 impl Fleet {

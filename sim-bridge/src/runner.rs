@@ -591,20 +591,7 @@ fn wait_for_tokens(
 }
 
 fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) -> Option<M> {
-    let replies = session
-        .get(key.as_str())
-        .timeout(Duration::from_secs(3))
-        .wait()
-        .ok()?;
-    while let Ok(reply) = replies.recv() {
-        if let Ok(sample) = reply.result() {
-            match decode::<M>(&sample.payload().to_bytes(), &DecodeLimits::default()) {
-                Ok(m) => return Some(m),
-                Err(e) => tracing::warn!(%key, error = %e, "stats reply rejected"),
-            }
-        }
-    }
-    None
+    zconfig::query_first(session, &key, Duration::from_secs(3), |_| true)
 }
 
 /// Runs a scenario to its end and summarises it.

@@ -154,6 +154,32 @@ pub fn wait_for_subscriber(
     }
 }
 
+/// Queries `key` and returns the first reply that decodes as `M` and that `accept` takes,
+/// within `timeout`; replies that do not decode are logged and skipped.
+pub fn query_first<M: protocol::WireMessage>(
+    session: &zenoh::Session,
+    key: &str,
+    timeout: std::time::Duration,
+    accept: impl Fn(&M) -> bool,
+) -> Option<M> {
+    use zenoh::Wait;
+    let replies = session.get(key).timeout(timeout).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        match reply.result() {
+            Ok(sample) => match protocol::decode::<M>(
+                &sample.payload().to_bytes(),
+                &protocol::DecodeLimits::default(),
+            ) {
+                Ok(m) if accept(&m) => return Some(m),
+                Ok(_) => tracing::warn!(key, "{} reply refused", M::NAME),
+                Err(e) => tracing::warn!(key, error = %e, "{} reply rejected", M::NAME),
+            },
+            Err(e) => tracing::warn!(key, error = ?e.payload(), "query failed"),
+        }
+    }
+    None
+}
+
 /// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago.
 pub fn free_local_endpoint() -> std::io::Result<String> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
