@@ -354,16 +354,6 @@ fn clearance_among(world: &World, others: &[([f64; 2], f64)], p: [f64; 2], radiu
         .fold(world.clearance(p, radius_m), f64::min)
 }
 
-/// `robot`'s clearance among the world and the other robots.
-fn robot_clearance(world: &World, robots: &[SimRobot], robot: &SimRobot) -> f64 {
-    let others: Vec<([f64; 2], f64)> = robots
-        .iter()
-        .filter(|o| !std::ptr::eq(*o, robot))
-        .map(|o| (o.position, o.spec.radius_m))
-        .collect();
-    clearance_among(world, &others, robot.position, robot.spec.radius_m)
-}
-
 /// A robot in contact that closes on the obstacle faster than this is at fault (passive
 /// safety allows contact only by an obstacle coming at a robot at rest or moving away).
 const APPROACH_MPS: f64 = 0.05;
@@ -384,6 +374,8 @@ struct SimRobot {
     last_actuation_ns: u64,
     lidar_seq: u64,
     min_clearance_m: f64,
+    /// Clearance at this tick (set by `observe`; positions hold until `integrate`).
+    clearance_m: f64,
     collision_ticks: u64,
     collision_ticks_approaching: u64,
     time_to_goal_s: Option<f64>,
@@ -413,6 +405,7 @@ impl SimRobot {
 
     fn observe(&mut self, world: &World, others: &[([f64; 2], f64)], t_s: f64) {
         let c = clearance_among(world, others, self.position, self.spec.radius_m);
+        self.clearance_m = c;
         self.min_clearance_m = self.min_clearance_m.min(c);
         // The mode of the tick that led here.
         if self.mode == DriveMode::Fallback && self.ever_nominal {
@@ -756,6 +749,7 @@ fn simulate(
             last_actuation_ns: 0,
             lidar_seq: 0,
             min_clearance_m: f64::INFINITY,
+            clearance_m: f64::INFINITY,
             collision_ticks: 0,
             collision_ticks_approaching: 0,
             time_to_goal_s: None,
@@ -941,7 +935,7 @@ fn simulate(
         if let Some(rec) = recorder {
             rec.log_world(now_ns, &true_obstacles(&world));
             for r in &robots {
-                let clearance = robot_clearance(&world, &robots, r);
+                let clearance = r.clearance_m;
                 rec.log_truth(
                     r.spec.id.as_str(),
                     now_ns,
@@ -975,7 +969,7 @@ fn simulate(
                     v.vx_mps,
                     v.vy_mps,
                     v.omega_radps,
-                    robot_clearance(&world, &robots, r)
+                    r.clearance_m
                 );
                 if let Err(e) = std::io::Write::write_all(out, line.as_bytes()) {
                     tracing::warn!(error = %e, "trace write failed; tracing stops");
