@@ -161,6 +161,10 @@ pub struct FleetConfig {
     pub right_hand_deg: f64,
     /// Range of the traffic rule, metres.
     pub right_hand_range_m: f64,
+    /// The lidar sees the other robots too: its points within a peer's footprint grown by
+    /// this many metres are that peer's body and are removed before perception, so the
+    /// peer's odometry (pose and velocity) stands for it. Anything outside stays an obstacle.
+    pub peer_mask_m: f64,
 }
 
 impl Default for FleetConfig {
@@ -171,6 +175,7 @@ impl Default for FleetConfig {
             peer_timeout_s: 1.0,
             right_hand_deg: 90.0,
             right_hand_range_m: 3.0,
+            peer_mask_m: 0.1,
         }
     }
 }

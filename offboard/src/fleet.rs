@@ -7,7 +7,7 @@ use protocol::{KeyScheme, Kinematics, RobotDescription, RobotId, Topic};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 use zenoh::sample::SampleKind;
@@ -78,7 +78,7 @@ fn claim(
 pub struct Fleet {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
-    state: Arc<Mutex<FleetState>>,
+    state: Arc<(Mutex<FleetState>, Condvar)>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -164,7 +164,7 @@ impl Fleet {
             .wait()
             .map_err(zerr)?;
         let stop = Arc::new(AtomicBool::new(false));
-        let state = Arc::new(Mutex::new(FleetState::default()));
+        let state = Arc::new((Mutex::new(FleetState::default()), Condvar::new()));
         let (stop_c, state_c, session, keys) =
             (stop.clone(), state.clone(), session.clone(), keys.clone());
         let thread = std::thread::Builder::new()
@@ -236,7 +236,8 @@ impl Fleet {
                         }
                     } else if entry.node.is_none() {
                         let Some(description) = describe(&session, &keys, &robot) else {
-                            lock(&state_c).refused += 1;
+                            lock(&state_c.0).refused += 1;
+                            state_c.1.notify_all();
                             tracing::warn!(
                                 robot = id,
                                 "robot without a usable description: not served"
@@ -261,7 +262,7 @@ impl Fleet {
                             }
                         }
                     }
-                    let mut st = lock(&state_c);
+                    let mut st = lock(&state_c.0);
                     st.served = robots
                         .iter()
                         .filter(|(_, c)| c.node.is_some())
@@ -272,6 +273,8 @@ impl Fleet {
                         .filter(|(_, c)| c.standby && c.node.is_none() && c.agent_alive)
                         .map(|(id, _)| id.clone())
                         .collect();
+                    drop(st);
+                    state_c.1.notify_all();
                 }
                 for (_, c) in robots {
                     if let Some(node) = c.node {
@@ -289,7 +292,17 @@ impl Fleet {
 
     /// The robots served now.
     pub fn state(&self) -> FleetState {
-        lock(&self.state).clone()
+        lock(&self.state.0).clone()
+    }
+
+    /// Waits until `done` holds for the served set, at most `timeout`; false if it never did.
+    pub fn wait_until(&self, timeout: Duration, done: impl FnMut(&FleetState) -> bool) -> bool {
+        self.watch().wait_until(timeout, done)
+    }
+
+    /// A handle that follows the served set from another thread.
+    pub fn watch(&self) -> FleetWatch {
+        FleetWatch(self.state.clone())
     }
 
     /// Stops every control loop.
@@ -301,6 +314,37 @@ impl Fleet {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
+        }
+    }
+}
+
+/// Follows a [`Fleet`]'s served set (after the fleet stops, the last set stays).
+#[derive(Clone)]
+pub struct FleetWatch(Arc<(Mutex<FleetState>, Condvar)>);
+
+impl FleetWatch {
+    /// The robots served now.
+    pub fn state(&self) -> FleetState {
+        lock(&self.0 .0).clone()
+    }
+
+    /// Waits until `done` holds for the served set, at most `timeout`; false if it never did.
+    pub fn wait_until(&self, timeout: Duration, mut done: impl FnMut(&FleetState) -> bool) -> bool {
+        let (cell, changed) = &*self.0;
+        let deadline = std::time::Instant::now() + timeout;
+        let mut state = lock(cell);
+        loop {
+            if done(&state) {
+                return true;
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            state = changed
+                .wait_timeout(state, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
         }
     }
 }

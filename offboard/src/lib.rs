@@ -14,7 +14,7 @@ pub mod tracking;
 pub use config::{
     ControllerConfig, Dynamics, FleetConfig, Nominal, PlannerConfig, RobotModel, UnicycleBarrier,
 };
-pub use fleet::{Fleet, FleetState, Peers};
+pub use fleet::{Fleet, FleetState, FleetWatch, Peers};
 pub use node::{PlannerNode, PlannerNodeError};
 pub use odom_history::OdomHistory;
 pub use perception::{Circle, PerceptionConfig, PerceptionOutput};

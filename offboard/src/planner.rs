@@ -212,6 +212,9 @@ impl RobotPlanner {
 
     /// As [`RobotPlanner::plan`], with other robots of the fleet as moving obstacles
     /// (odometry frame, velocities from their odometry).
+    ///
+    /// The lidar points on a peer's body are taken out first (see
+    /// [`crate::FleetConfig::peer_mask_m`]).
     pub fn plan_among(
         &mut self,
         frame: &LidarFrame,
@@ -224,6 +227,12 @@ impl RobotPlanner {
             &frame.points_lidar_m,
             &frame.base_from_lidar,
             &mut self.points_base,
+        );
+        mask_peers(
+            &mut self.points_base,
+            odom_from_base,
+            peers,
+            self.config.fleet.peer_mask_m,
         );
         let mount = frame.base_from_lidar.translation_m;
         let perception = self
@@ -512,4 +521,70 @@ pub fn head_on_detour(
         })
         .min_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, disc)| disc.centre_odom + Vector2::new(-dir.y, dir.x) * (1.5 * disc.radius_m))
+}
+
+/// Removes the points (base frame) that fall on a peer's footprint grown by `margin_m`:
+/// they are that robot's body, which its odometry already describes.
+fn mask_peers(
+    points_base: &mut Vec<[f64; 3]>,
+    odom_from_base: &Pose2,
+    peers: &[PerceivedObstacle],
+    margin_m: f64,
+) {
+    if peers.is_empty() {
+        return;
+    }
+    let (s, c) = odom_from_base.yaw_rad.sin_cos();
+    let discs: Vec<([f64; 2], f64)> = peers
+        .iter()
+        .map(|p| {
+            let (dx, dy) = (
+                p.circle.cx - odom_from_base.x_m,
+                p.circle.cy - odom_from_base.y_m,
+            );
+            let r = p.circle.r + margin_m.max(0.0);
+            ([c * dx + s * dy, -s * dx + c * dy], r * r)
+        })
+        .collect();
+    points_base.retain(|q| {
+        discs.iter().all(|([x, y], r2)| {
+            let (dx, dy) = (q[0] - x, q[1] - y);
+            dx * dx + dy * dy > *r2
+        })
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn peer_at(cx: f64, cy: f64, r: f64) -> PerceivedObstacle {
+        PerceivedObstacle {
+            circle: Circle { cx, cy, r },
+            velocity: Vector2::zeros(),
+            track_id: PEER_TRACK_BIT,
+            velocity_cov: nalgebra::Matrix2::zeros(),
+            remembered: false,
+            updates: u32::MAX,
+            hull: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn points_on_a_peer_body_are_masked_and_nothing_else() {
+        // The robot stands at (1, 1) facing +y; the peer is 2 m ahead of it, at (1, 3).
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        };
+        let mut points = vec![
+            [2.0, 0.0, 1.0],  // on the peer's body (base frame: 2 m ahead)
+            [1.8, 0.2, 0.5],  // on its edge, inside the 0.1 m margin
+            [2.0, 0.45, 1.0], // an obstacle beside the peer, outside the margin
+            [2.0, -2.0, 0.5], // elsewhere
+        ];
+        mask_peers(&mut points, &pose, &[peer_at(1.0, 3.0, 0.25)], 0.1);
+        assert_eq!(points, vec![[2.0, 0.45, 1.0], [2.0, -2.0, 0.5]]);
+    }
 }

@@ -6,7 +6,7 @@ use crate::lidar::LidarModel;
 use crate::report::TruthRecord;
 use crate::scenario::{LidarPreset, RobotSpec, Scenario};
 use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
-use crate::world::World;
+use crate::world::{self, World};
 use nalgebra::{DVector, Vector2};
 use offboard::{Dynamics, PlannerConfig, PlannerNode, RobotModel};
 use onboard::guard::{GuardConfig, GuardDynamics};
@@ -208,17 +208,99 @@ fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
     zenoh::open(config).wait().map_err(zerr)
 }
 
-/// The in-process agents and planner, stopped on drop.
-struct LocalRoles {
+/// One in-process onboard agent with its own session.
+struct LocalAgent {
+    id: protocol::RobotId,
     stop: Arc<AtomicBool>,
-    agents: Vec<JoinHandle<()>>,
-    planners: Vec<Option<PlannerNode>>,
-    planner_configs: Vec<(protocol::RobotId, PlannerConfig)>,
-    planner_session: Option<zenoh::Session>,
-    /// The robots' shared view of each other (one planner process serves them all).
-    peers: offboard::Peers,
+    thread: Option<JoinHandle<()>>,
+    session: zenoh::Session,
+}
+
+impl LocalAgent {
+    fn start(
+        scenario: &Scenario,
+        options: &RunOptions,
+        index: usize,
+        listen: &str,
+        connect: &[String],
+    ) -> Result<Self, RunError> {
+        let robot = &scenario.robots[index];
+        let seed = options.seed.unwrap_or(scenario.seed);
+        let session = open(&ZenohArgs::endpoints(&[listen.to_owned()], connect))?;
+        let config = agent_config_for(
+            &options.keys,
+            scenario,
+            robot,
+            &all_faults(scenario, options),
+            robot_seed(seed, index) ^ 0x5eed,
+        );
+        let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
+            .map_err(|e| RunError::Setup(e.to_string()))?;
+        let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_c = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name(format!("agent-{}", robot.id))
+            .spawn(move || {
+                if let Err(e) = agent.run(&mut link, &stop_c) {
+                    tracing::error!(error = %e, "agent stopped");
+                }
+            })
+            .map_err(|e| RunError::Setup(e.to_string()))?;
+        Ok(Self {
+            id: robot.id.clone(),
+            stop,
+            thread: Some(thread),
+            session,
+        })
+    }
+
+    /// The robot powers off: the agent stops and its Zenoh entities vanish with its session.
+    fn shut_down(mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        let _ = self.session.close().wait();
+    }
+}
+
+/// A discovering planner process: its own session and a [`offboard::Fleet`].
+struct DiscoveringPlanner {
+    spec: crate::scenario::PlannerSpec,
+    endpoint: String,
+    live: Option<(zenoh::Session, offboard::Fleet)>,
+}
+
+impl DiscoveringPlanner {
+    fn serves(&self, robot: &str) -> bool {
+        self.live
+            .as_ref()
+            .is_some_and(|(_, f)| f.state().served.iter().any(|r| r == robot))
+    }
+}
+
+/// The planner side of the in-process roles.
+enum LocalPlanners {
+    /// One planner process with a control loop per robot of the file.
+    PerRobot {
+        session: zenoh::Session,
+        nodes: Vec<Option<PlannerNode>>,
+        configs: Vec<(protocol::RobotId, PlannerConfig)>,
+        /// The robots' shared view of each other (one planner process serves them all).
+        peers: offboard::Peers,
+    },
+    /// Planner processes that discover robots as they appear and claim them.
+    Discovering(Vec<DiscoveringPlanner>),
+}
+
+/// The in-process agents and planners, stopped on drop.
+struct LocalRoles {
+    agents: Vec<LocalAgent>,
+    planners: LocalPlanners,
     keys: KeyScheme,
-    sessions: Vec<zenoh::Session>,
+    /// What a robot joining mid-run dials: the simulator's endpoint.
+    sim_endpoint: String,
 }
 
 /// All faults of a run: the scenario's, then the command line's.
@@ -236,94 +318,168 @@ fn robot_seed(seed: u64, index: usize) -> u64 {
     seed.wrapping_mul(1_000_003).wrapping_add(index as u64)
 }
 
+/// Whether a planner's robot pattern (one key chunk) matches a robot id.
+fn pattern_matches(keys: &KeyScheme, pattern: &str, robot: &str) -> bool {
+    let (Ok(p), Ok(r)) = (
+        zenoh::key_expr::KeyExpr::try_from(format!("{}/{pattern}", keys.prefix())),
+        zenoh::key_expr::KeyExpr::try_from(format!("{}/{robot}", keys.prefix())),
+    ) else {
+        return false;
+    };
+    p.intersects(&r)
+}
+
+/// The discovering planners a scenario runs: its `[[planners]]`, or one serving every robot
+/// when robots join or leave; none for the classic one-loop-per-robot process.
+fn discovering_planners(scenario: &Scenario) -> Vec<crate::scenario::PlannerSpec> {
+    if scenario.planners.is_empty() && scenario.robots.iter().any(RobotSpec::joins_or_leaves) {
+        vec![crate::scenario::PlannerSpec {
+            id: "planner".into(),
+            robots: "*".into(),
+            crash_s: None,
+        }]
+    } else {
+        scenario.planners.clone()
+    }
+}
+
 impl LocalRoles {
     fn start(scenario: &Scenario, options: &RunOptions) -> Result<(Self, ZenohArgs), RunError> {
         let setup = |e: std::io::Error| RunError::Setup(e.to_string());
+        let present: Vec<usize> = (0..scenario.robots.len())
+            .filter(|&i| scenario.robots[i].join_s == 0.0)
+            .collect();
         let mut agent_eps = options.agent_listen.clone();
-        while agent_eps.len() < scenario.robots.len() {
+        while agent_eps.len() < present.len() {
             agent_eps.push(zconfig::free_local_endpoint().map_err(setup)?);
         }
-        let planner_ep = match &options.planner_listen {
-            Some(ep) => ep.clone(),
-            None => zconfig::free_local_endpoint().map_err(setup)?,
-        };
-        let stop = Arc::new(AtomicBool::new(false));
+        agent_eps.truncate(present.len());
         let mut roles = LocalRoles {
-            stop: stop.clone(),
             agents: Vec::new(),
-            planners: Vec::new(),
-            planner_configs: Vec::new(),
-            planner_session: None,
-            peers: offboard::Peers::new(),
+            planners: LocalPlanners::Discovering(Vec::new()),
             keys: options.keys.clone(),
-            sessions: Vec::new(),
+            sim_endpoint: zconfig::free_local_endpoint().map_err(setup)?,
         };
-        let faults = all_faults(scenario, options);
-        let seed = options.seed.unwrap_or(scenario.seed);
-        for (i, (robot, ep)) in scenario.robots.iter().zip(&agent_eps).enumerate() {
-            let session = open(&ZenohArgs::endpoints(std::slice::from_ref(ep), &[]))?;
-            let config = agent_config_for(
-                &options.keys,
-                scenario,
-                robot,
-                &faults,
-                robot_seed(seed, i) ^ 0x5eed,
-            );
-            let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
-                .map_err(|e| RunError::Setup(e.to_string()))?;
-            let mut agent =
-                Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
-            let stop = stop.clone();
-            let handle = std::thread::Builder::new()
-                .name(format!("agent-{}", robot.id))
-                .spawn(move || {
-                    if let Err(e) = agent.run(&mut link, &stop) {
-                        tracing::error!(error = %e, "agent stopped");
-                    }
-                })
-                .map_err(setup)?;
-            roles.agents.push(handle);
-            roles.sessions.push(session);
-        }
-        roles.planner_session = Some(open(&ZenohArgs::endpoints(
-            std::slice::from_ref(&planner_ep),
-            &agent_eps,
-        ))?);
-        for robot in &scenario.robots {
+        for (&i, ep) in present.iter().zip(&agent_eps) {
             roles
-                .planner_configs
-                .push((robot.id.clone(), planner_config_for(scenario, robot)));
-            roles.planners.push(None);
+                .agents
+                .push(LocalAgent::start(scenario, options, i, ep, &[])?);
         }
-        roles.restart_planners()?;
-        let mut connect = agent_eps;
-        connect.push(planner_ep);
-        Ok((roles, ZenohArgs::endpoints(&[], &connect)))
+        let discovering = discovering_planners(scenario);
+        let mut connect = agent_eps.clone();
+        if discovering.is_empty() {
+            let planner_ep = match &options.planner_listen {
+                Some(ep) => ep.clone(),
+                None => zconfig::free_local_endpoint().map_err(setup)?,
+            };
+            roles.planners = LocalPlanners::PerRobot {
+                session: open(&ZenohArgs::endpoints(
+                    std::slice::from_ref(&planner_ep),
+                    &agent_eps,
+                ))?,
+                nodes: scenario.robots.iter().map(|_| None).collect(),
+                configs: scenario
+                    .robots
+                    .iter()
+                    .map(|r| (r.id.clone(), planner_config_for(scenario, r)))
+                    .collect(),
+                peers: offboard::Peers::new(),
+            };
+            roles.restart_planners()?;
+            connect.push(planner_ep);
+        } else {
+            if all_faults(scenario, options)
+                .iter()
+                .any(|f| f.kind == FaultKind::PlannerCrash)
+            {
+                return Err(RunError::Setup(
+                    "planner_crash faults need the one-loop-per-robot planner; discovering planners die by their crash_s".into(),
+                ));
+            }
+            let mut planners: Vec<DiscoveringPlanner> = Vec::new();
+            for (k, spec) in discovering.into_iter().enumerate() {
+                let endpoint = match (&options.planner_listen, k) {
+                    (Some(ep), 0) => ep.clone(),
+                    _ => zconfig::free_local_endpoint().map_err(setup)?,
+                };
+                let earlier: Vec<String> = planners.iter().map(|p| p.endpoint.clone()).collect();
+                let dial: Vec<String> = agent_eps.iter().chain(&earlier).cloned().collect();
+                let session = open(&ZenohArgs::endpoints(
+                    std::slice::from_ref(&endpoint),
+                    &dial,
+                ))?;
+                let mine: Vec<String> = present
+                    .iter()
+                    .map(|&i| scenario.robots[i].id.to_string())
+                    .filter(|id| pattern_matches(&roles.keys, &spec.robots, id))
+                    .collect();
+                // A later planner must know the earlier ones' claims before it hears the
+                // robots, or it would claim too (the smallest id would win, not the oldest).
+                let claimed: Vec<String> = mine
+                    .iter()
+                    .filter(|id| planners.iter().any(|p| p.serves(id)))
+                    .cloned()
+                    .collect();
+                wait_for_claims(&session, &roles.keys, &claimed, options.peer_wait)?;
+                let base = planner_config_for(scenario, &scenario.robots[0]);
+                let fleet = offboard::Fleet::spawn(&session, &roles.keys, &spec.robots, base)
+                    .map_err(|e| RunError::Setup(e.to_string()))?;
+                let settled = fleet.wait_until(options.peer_wait, |st| {
+                    mine.iter()
+                        .all(|id| st.served.contains(id) || st.standby.contains(id))
+                });
+                if !settled {
+                    return Err(RunError::MissingPeer(format!(
+                        "planner {} did not take up its robots within {:.0} s",
+                        spec.id,
+                        options.peer_wait.as_secs_f64()
+                    )));
+                }
+                tracing::info!(planner = spec.id, state = ?fleet.state(), "planner up");
+                connect.push(endpoint.clone());
+                planners.push(DiscoveringPlanner {
+                    spec,
+                    endpoint,
+                    live: Some((session, fleet)),
+                });
+            }
+            roles.planners = LocalPlanners::Discovering(planners);
+        }
+        let sim = ZenohArgs::endpoints(std::slice::from_ref(&roles.sim_endpoint), &connect);
+        Ok((roles, sim))
     }
 
     /// The planner process dies: every node stops and its Zenoh entities vanish.
     fn crash_planners(&mut self) {
-        self.peers = offboard::Peers::new();
-        for p in self.planners.iter_mut() {
-            if let Some(node) = p.take() {
-                node.stop();
+        if let LocalPlanners::PerRobot { nodes, peers, .. } = &mut self.planners {
+            *peers = offboard::Peers::new();
+            for p in nodes.iter_mut() {
+                if let Some(node) = p.take() {
+                    node.stop();
+                }
             }
         }
     }
 
     /// A new planner (new session ids, fresh tracks) for every robot without one.
     fn restart_planners(&mut self) -> Result<(), RunError> {
-        let Some(session) = &self.planner_session else {
+        let LocalPlanners::PerRobot {
+            session,
+            nodes,
+            configs,
+            peers,
+        } = &mut self.planners
+        else {
             return Ok(());
         };
-        for (slot, (id, config)) in self.planners.iter_mut().zip(&self.planner_configs) {
+        for (slot, (id, config)) in nodes.iter_mut().zip(configs.iter()) {
             if slot.is_none() {
                 let node = PlannerNode::spawn_in_fleet(
                     session,
                     &self.keys,
                     id,
                     config.clone(),
-                    Some(self.peers.clone()),
+                    Some(peers.clone()),
                 )
                 .map_err(|e| RunError::Setup(e.to_string()))?;
                 *slot = Some(node);
@@ -331,17 +487,143 @@ impl LocalRoles {
         }
         Ok(())
     }
+
+    /// What an agent joining mid-run dials: the simulator and the live planners.
+    fn join_endpoints(&self) -> Vec<String> {
+        let mut dial = vec![self.sim_endpoint.clone()];
+        if let LocalPlanners::Discovering(planners) = &self.planners {
+            dial.extend(
+                planners
+                    .iter()
+                    .filter(|p| p.live.is_some())
+                    .map(|p| p.endpoint.clone()),
+            );
+        }
+        dial
+    }
+
+    /// Takes a robot's agent out of the roles (the caller shuts it down).
+    fn detach_agent(&mut self, robot: &str) -> Option<LocalAgent> {
+        let k = self.agents.iter().position(|a| a.id.as_str() == robot)?;
+        Some(self.agents.swap_remove(k))
+    }
+
+    /// Watches on the live discovering planners (None with the one-loop-per-robot planner).
+    fn fleet_watches(&self) -> Option<Vec<offboard::FleetWatch>> {
+        match &self.planners {
+            LocalPlanners::Discovering(planners) => Some(
+                planners
+                    .iter()
+                    .filter_map(|p| p.live.as_ref().map(|(_, f)| f.watch()))
+                    .collect(),
+            ),
+            LocalPlanners::PerRobot { .. } => None,
+        }
+    }
+
+    /// Takes out the discovering planners whose `crash_s` has come (the caller kills them);
+    /// also the robots they served that a surviving planner stands by for.
+    fn crash_due(&mut self, t_s: f64) -> (Vec<(zenoh::Session, offboard::Fleet)>, Vec<String>) {
+        let LocalPlanners::Discovering(planners) = &mut self.planners else {
+            return (Vec::new(), Vec::new());
+        };
+        let mut dying = Vec::new();
+        let mut orphans = Vec::new();
+        for p in planners.iter_mut() {
+            if p.live.is_some() && p.spec.crash_s.is_some_and(|c| t_s + 1e-9 >= c) {
+                if let Some((session, fleet)) = p.live.take() {
+                    let served = fleet.state().served;
+                    tracing::info!(t_s, planner = p.spec.id, ?served, "planner crash");
+                    orphans.extend(served);
+                    dying.push((session, fleet));
+                }
+            }
+        }
+        orphans.retain(|robot| {
+            planners.iter().any(|p| {
+                p.live
+                    .as_ref()
+                    .is_some_and(|(_, f)| f.state().standby.contains(robot))
+            })
+        });
+        (dying, orphans)
+    }
+
+    /// Waits until a surviving discovering planner serves `robot`.
+    fn wait_taken_over(&self, robot: &str, wait: Duration) -> bool {
+        let LocalPlanners::Discovering(planners) = &self.planners else {
+            return false;
+        };
+        let deadline = Instant::now() + wait;
+        planners
+            .iter()
+            .filter_map(|p| p.live.as_ref())
+            .any(|(_, f)| {
+                f.wait_until(deadline.saturating_duration_since(Instant::now()), |st| {
+                    st.served.iter().any(|r| r == robot)
+                })
+            })
+    }
+}
+
+/// Waits until `session` sees a live claim token on each robot in `robots`.
+fn wait_for_claims(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    robots: &[String],
+    wait: Duration,
+) -> Result<(), RunError> {
+    let deadline = Instant::now() + wait;
+    let mut seen: HashSet<String> = HashSet::new();
+    while robots.iter().any(|r| !seen.contains(r)) {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(RunError::MissingPeer(format!(
+                "a new planner did not see the claims on {robots:?} within {:.0} s",
+                wait.as_secs_f64()
+            )));
+        }
+        let replies = session
+            .liveliness()
+            .get(format!("{}/*/claim/*", keys.prefix()))
+            .timeout(left.min(Duration::from_millis(500)))
+            .wait()
+            .map_err(zerr)?;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                if let Some((robot, _)) = sample
+                    .key_expr()
+                    .as_str()
+                    .strip_prefix(keys.prefix())
+                    .and_then(|k| k.trim_start_matches('/').split_once('/'))
+                {
+                    seen.insert(robot.to_owned());
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 impl Drop for LocalRoles {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
+        for a in &self.agents {
+            a.stop.store(true, Ordering::Relaxed);
+        }
         for a in self.agents.drain(..) {
-            let _ = a.join();
+            a.shut_down();
         }
         self.crash_planners();
-        for s in self.sessions.drain(..).chain(self.planner_session.take()) {
-            let _ = s.close().wait();
+        match std::mem::replace(&mut self.planners, LocalPlanners::Discovering(Vec::new())) {
+            LocalPlanners::PerRobot { session, .. } => {
+                let _ = session.close().wait();
+            }
+            LocalPlanners::Discovering(planners) => {
+                for (session, fleet) in planners.into_iter().filter_map(|p| p.live) {
+                    fleet.stop();
+                    let _ = session.close().wait();
+                }
+            }
         }
     }
 }
@@ -387,6 +669,19 @@ struct SimRobot {
     /// (seq, stamp) of recent lidar frames, to age the commands that answer them.
     lidar_stamps: VecDeque<(u64, u64)>,
     command_age_ms: Option<f64>,
+    /// The robot's hardware link while it is in the run (None before it joins, after it
+    /// leaves).
+    link: Option<SimLink>,
+    joined_s: Option<f64>,
+    left_s: Option<f64>,
+    /// Agent and planner figures queried as the robot left.
+    stats_at_leave: Option<(Option<RobotStatus>, Option<PlannerStats>)>,
+    loop_stopped_on_leave: Option<bool>,
+    join_started: bool,
+}
+
+/// What the simulator publishes to one robot.
+struct SimLink {
     state_pub: zenoh::pubsub::Publisher<'static>,
     goal_pub: zenoh::pubsub::Publisher<'static>,
 }
@@ -428,7 +723,7 @@ impl SimRobot {
             }
         }
         if self.time_to_goal_s.is_none() && self.distance_to_goal() <= self.spec.goal_tolerance_m {
-            self.time_to_goal_s = Some(t_s);
+            self.time_to_goal_s = Some(t_s - self.joined_s.unwrap_or(0.0));
         }
     }
 
@@ -587,9 +882,213 @@ fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) ->
     zconfig::query_first(session, &key, Duration::from_secs(3), |_| true)
 }
 
+/// The liveliness tokens that show a robot's agent and planner are up.
+fn tokens_of(keys: &KeyScheme, robot: &RobotSpec) -> [(String, String); 2] {
+    [
+        (
+            keys.key(&robot.id, Topic::AliveAgent),
+            format!("the onboard agent of robot {}", robot.id),
+        ),
+        (
+            keys.key(&robot.id, Topic::AlivePlanner),
+            format!("the planner of robot {}", robot.id),
+        ),
+    ]
+}
+
+/// Declares the simulator's publishers to a robot once its agent and planner listen.
+fn attach(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    spec: &RobotSpec,
+    wait: Duration,
+) -> Result<SimLink, RunError> {
+    let state_pub = session
+        .declare_publisher(keys.key(&spec.id, Topic::HwState))
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::InteractiveHigh)
+        .express(true)
+        .wait()
+        .map_err(zerr)?;
+    let goal_pub = session
+        .declare_publisher(keys.key(&spec.id, Topic::Goal))
+        .wait()
+        .map_err(zerr)?;
+    let deadline = Instant::now() + wait;
+    if !zconfig::wait_for_subscriber(&state_pub, deadline).map_err(zerr)? {
+        return Err(RunError::MissingPeer(format!(
+            "no agent subscribes to {}",
+            keys.key(&spec.id, Topic::HwState)
+        )));
+    }
+    if !zconfig::wait_for_subscriber(&goal_pub, deadline).map_err(zerr)? {
+        return Err(RunError::MissingPeer(format!(
+            "no planner subscribes to {}",
+            keys.key(&spec.id, Topic::Goal)
+        )));
+    }
+    Ok(SimLink {
+        state_pub,
+        goal_pub,
+    })
+}
+
+/// Hands the current goal to a robot's new planner before its next frame, so the run
+/// repeats: the first query finds the planner (its subscriptions precede its queryable on
+/// the link), the second returns only after the goal reached it.
+fn sync_goal(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    r: &SimRobot,
+    goal_seq: u64,
+) -> Result<(), RunError> {
+    let Some(link) = &r.link else {
+        return Ok(());
+    };
+    let _: Option<PlannerStats> = query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+    link.goal_pub
+        .put(encode(&r.goal_message(goal_seq)))
+        .wait()
+        .map_err(zerr)?;
+    let _: Option<RobotStatus> = query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
+    let _: Option<PlannerStats> = query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+    Ok(())
+}
+
+/// A robot's join or leave, or a planner's death, carried out beside the simulator loop.
+enum Pending {
+    Join {
+        index: usize,
+        work: JoinHandle<Result<(LocalAgent, SimLink), RunError>>,
+    },
+    Leave {
+        index: usize,
+        work: JoinHandle<LeaveOutcome>,
+    },
+    Crash(JoinHandle<()>),
+}
+
+/// The robot's figures as it left, and whether the planners stopped its loop.
+type LeaveOutcome = ((Option<RobotStatus>, Option<PlannerStats>), Option<bool>);
+
+impl Pending {
+    fn is_finished(&self) -> bool {
+        match self {
+            Pending::Join { work, .. } => work.is_finished(),
+            Pending::Leave { work, .. } => work.is_finished(),
+            Pending::Crash(work) => work.is_finished(),
+        }
+    }
+}
+
+/// Starts a joining robot's agent and attaches the simulator once agent and planner are up.
+fn spawn_join(
+    scenario: &Scenario,
+    options: &RunOptions,
+    session: &zenoh::Session,
+    index: usize,
+    dial: Vec<String>,
+) -> JoinHandle<Result<(LocalAgent, SimLink), RunError>> {
+    let (scenario, options, session) = (scenario.clone(), options.clone(), session.clone());
+    std::thread::spawn(move || {
+        let spec = &scenario.robots[index];
+        let listen = zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?;
+        let agent = LocalAgent::start(&scenario, &options, index, &listen, &dial)?;
+        let keys = &options.keys;
+        wait_for_tokens(&session, keys, &tokens_of(keys, spec), options.peer_wait)?;
+        let link = attach(&session, keys, spec, options.peer_wait)?;
+        Ok((agent, link))
+    })
+}
+
+/// Queries a leaving robot's figures, powers its agent off and waits (3 s at most) for
+/// the discovering planners to stop its loop.
+fn spawn_leave(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    robot: &protocol::RobotId,
+    agent: Option<LocalAgent>,
+    watches: Option<Vec<offboard::FleetWatch>>,
+) -> JoinHandle<LeaveOutcome> {
+    let (session, keys, robot) = (session.clone(), keys.clone(), robot.clone());
+    std::thread::spawn(move || {
+        let stats = (
+            query_one(&session, keys.key(&robot, Topic::AgentStats)),
+            query_one(&session, keys.key(&robot, Topic::PlannerStats)),
+        );
+        if let Some(agent) = agent {
+            agent.shut_down();
+        }
+        let stopped = watches.map(|ws| {
+            ws.iter().all(|w| {
+                w.wait_until(Duration::from_secs(3), |st| {
+                    !st.served.iter().any(|r| r == robot.as_str())
+                })
+            })
+        });
+        (stats, stopped)
+    })
+}
+
+/// Applies a finished join or leave to the simulated robots; the index of a robot that
+/// joined.
+#[allow(clippy::too_many_arguments)]
+fn settle(
+    pending: Pending,
+    robots: &mut [SimRobot],
+    roles: &mut LocalRoles,
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    goal_seq: u64,
+    lockstep: bool,
+    t_s: f64,
+) -> Result<Option<usize>, RunError> {
+    let failed = |what: &str| RunError::Setup(format!("{what} thread panicked"));
+    match pending {
+        Pending::Join { index, work } => {
+            let (agent, link) = work.join().map_err(|_| failed("join"))??;
+            roles.agents.push(agent);
+            let r = &mut robots[index];
+            r.link = Some(link);
+            r.joined_s = Some(t_s);
+            if goal_seq > 0 {
+                if lockstep {
+                    sync_goal(session, keys, r, goal_seq)?;
+                } else if let Some(link) = &r.link {
+                    link.goal_pub
+                        .put(encode(&r.goal_message(goal_seq)))
+                        .wait()
+                        .map_err(zerr)?;
+                }
+            }
+            return Ok(Some(index));
+        }
+        Pending::Leave { index, work } => {
+            let (stats, stopped) = work.join().map_err(|_| failed("leave"))?;
+            robots[index].stats_at_leave = Some(stats);
+            robots[index].loop_stopped_on_leave = stopped;
+        }
+        Pending::Crash(work) => work.join().map_err(|_| failed("planner crash"))?,
+    }
+    Ok(None)
+}
+
 /// Runs a scenario to its end and summarises it.
 pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunError> {
     let wall_start = Instant::now();
+    if options.roles == Roles::SimOnly {
+        if let Some(r) = scenario.robots.iter().find(|r| r.joins_or_leaves()) {
+            return Err(RunError::Setup(format!(
+                "robot {} joins or leaves mid-run: that needs the in-process roles (not --sim-only)",
+                r.id
+            )));
+        }
+        if !scenario.planners.is_empty() {
+            tracing::warn!(
+                "[[planners]] run in-process only; with --sim-only the planners are elsewhere"
+            );
+        }
+    }
     let (mut local, sim_args) = match options.roles {
         Roles::InProcess => {
             let (roles, args) = LocalRoles::start(scenario, options)?;
@@ -676,25 +1175,35 @@ fn simulate(
     let needed: Vec<(String, String)> = scenario
         .robots
         .iter()
-        .flat_map(|r| {
-            [
-                (
-                    keys.key(&r.id, Topic::AliveAgent),
-                    format!("the onboard agent of robot {}", r.id),
-                ),
-                (
-                    keys.key(&r.id, Topic::AlivePlanner),
-                    format!("the planner of robot {}", r.id),
-                ),
-            ]
-        })
+        .filter(|r| r.join_s == 0.0)
+        .flat_map(|r| tokens_of(keys, r))
         .collect();
     wait_for_tokens(session, keys, &needed, options.peer_wait)?;
     if let Some(rec) = recorder {
-        for robot in &scenario.robots {
+        for robot in scenario.robots.iter().filter(|r| r.join_s == 0.0) {
             rec.log_planner_config(robot.id.as_str(), &planner_config_for(scenario, robot));
         }
     }
+    // Which planner sessions command each robot (a takeover or restart adds one).
+    let planner_sessions: Arc<std::sync::Mutex<HashMap<String, HashSet<u64>>>> = Default::default();
+    let sessions_c = planner_sessions.clone();
+    let _commands = session
+        .declare_subscriber(keys.key_all_robots(Topic::Cmd))
+        .callback(move |sample| {
+            if let Ok(c) = decode::<protocol::VelocityCommand>(
+                &sample.payload().to_bytes(),
+                &DecodeLimits::default(),
+            ) {
+                sessions_c
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .entry(c.robot_id)
+                    .or_default()
+                    .insert(c.planner_session);
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
     let mut world = World::from_specs(&scenario.world.obstacles);
     let seed = options.seed.unwrap_or(scenario.seed);
     let actuations = session
@@ -703,30 +1212,11 @@ fn simulate(
         .map_err(zerr)?;
     let mut robots = Vec::new();
     for (i, spec) in scenario.robots.iter().enumerate() {
-        let state_pub = session
-            .declare_publisher(keys.key(&spec.id, Topic::HwState))
-            .congestion_control(CongestionControl::Drop)
-            .priority(Priority::InteractiveHigh)
-            .express(true)
-            .wait()
-            .map_err(zerr)?;
-        let goal_pub = session
-            .declare_publisher(keys.key(&spec.id, Topic::Goal))
-            .wait()
-            .map_err(zerr)?;
-        let deadline = Instant::now() + options.peer_wait;
-        if !zconfig::wait_for_subscriber(&state_pub, deadline).map_err(zerr)? {
-            return Err(RunError::MissingPeer(format!(
-                "no agent subscribes to {}",
-                keys.key(&spec.id, Topic::HwState)
-            )));
-        }
-        if !zconfig::wait_for_subscriber(&goal_pub, deadline).map_err(zerr)? {
-            return Err(RunError::MissingPeer(format!(
-                "no planner subscribes to {}",
-                keys.key(&spec.id, Topic::Goal)
-            )));
-        }
+        let link = if spec.join_s == 0.0 {
+            Some(attach(session, keys, spec, options.peer_wait)?)
+        } else {
+            None
+        };
         let mut lidar = match spec.lidar {
             LidarPreset::Humanoid => LidarModel::humanoid(),
             LidarPreset::Car => LidarModel::car(),
@@ -760,8 +1250,12 @@ fn simulate(
             min_clearance_fallback_m: f64::INFINITY,
             lidar_stamps: VecDeque::new(),
             command_age_ms: None,
-            state_pub,
-            goal_pub,
+            joined_s: link.is_some().then_some(0.0),
+            link,
+            left_s: None,
+            stats_at_leave: None,
+            loop_stopped_on_leave: None,
+            join_started: spec.join_s == 0.0,
         });
     }
 
@@ -783,6 +1277,7 @@ fn simulate(
         .collect();
     let mut goal_seq = 0;
     let mut tick = 0;
+    let mut pending: Vec<Pending> = Vec::new();
     let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
     let watchdog_ns = 100_000_000;
     let mut trace = match &options.trace {
@@ -814,34 +1309,110 @@ fn simulate(
                 roles.restart_planners()?;
             }
             planner_down = crashed;
+            for (i, r) in robots.iter_mut().enumerate() {
+                if r.joined_s.is_none() && !r.join_started && t_s + 1e-9 >= r.spec.join_s {
+                    tracing::info!(t_s, robot = %r.spec.id, "robot joins");
+                    r.join_started = true;
+                    let work = spawn_join(scenario, options, session, i, roles.join_endpoints());
+                    pending.push(Pending::Join { index: i, work });
+                } else if r.link.is_some() && r.spec.leave_s.is_some_and(|l| t_s + 1e-9 >= l) {
+                    tracing::info!(t_s, robot = %r.spec.id, "robot leaves");
+                    r.link = None;
+                    r.left_s = Some(t_s);
+                    r.velocity_base = Twist2::default();
+                    let agent = roles.detach_agent(r.spec.id.as_str());
+                    let work = spawn_leave(session, keys, &r.spec.id, agent, roles.fleet_watches());
+                    pending.push(Pending::Leave { index: i, work });
+                }
+            }
+            let (dying, orphans) = roles.crash_due(t_s);
+            if !dying.is_empty() {
+                // The dead process's own teardown must not stall the robots' clock.
+                pending.push(Pending::Crash(std::thread::spawn(move || {
+                    for (session, fleet) in dying {
+                        fleet.stop();
+                        let _ = session.close().wait();
+                    }
+                })));
+            }
+            // In simulated time the clock holds for joins, leaves and takeovers, as it does
+            // while the processes start: the run repeats. In real time it runs on.
+            let mut k = 0;
+            while k < pending.len() {
+                if lockstep || pending[k].is_finished() {
+                    let p = pending.swap_remove(k);
+                    let joined = settle(
+                        p,
+                        &mut robots,
+                        roles,
+                        session,
+                        keys,
+                        goal_seq,
+                        lockstep,
+                        t_s,
+                    )?;
+                    if let (Some(rec), Some(i)) = (recorder, joined) {
+                        let spec = &robots[i].spec;
+                        rec.log_planner_config(
+                            spec.id.as_str(),
+                            &planner_config_for(scenario, spec),
+                        );
+                    }
+                } else {
+                    k += 1;
+                }
+            }
+            for robot in orphans.iter().filter(|_| lockstep) {
+                let Some(&i) = index.get(robot) else {
+                    continue;
+                };
+                if roles.wait_taken_over(robot, options.peer_wait) {
+                    wait_for_tokens(
+                        session,
+                        keys,
+                        &tokens_of(keys, &robots[i].spec),
+                        options.peer_wait,
+                    )?;
+                    sync_goal(session, keys, &robots[i], goal_seq)?;
+                } else {
+                    tracing::warn!(robot, "no planner took the robot over");
+                }
+            }
         }
-        let bodies: Vec<([f64; 2], f64)> = robots
+        let bodies: Vec<Option<([f64; 2], f64)>> = robots
             .iter()
-            .map(|r| (r.position, r.spec.radius_m))
+            .map(|r| r.link.is_some().then_some((r.position, r.spec.radius_m)))
             .collect();
         for (i, r) in robots.iter_mut().enumerate() {
+            if r.link.is_none() {
+                continue;
+            }
             let others: Vec<_> = (0..bodies.len())
                 .filter(|&j| j != i)
-                .map(|j| bodies[j])
+                .filter_map(|j| bodies[j])
                 .collect();
             r.observe(&world, &others, t_s);
         }
-        let all_reached = robots.iter().all(|r| r.time_to_goal_s.is_some());
+        let all_reached = robots
+            .iter()
+            .all(|r| r.time_to_goal_s.is_some() || r.left_s.is_some());
         let final_tick = tick >= last_tick || (scenario.stop_when_all_reached && all_reached);
         if tick.is_multiple_of(goal_every) {
             goal_seq += 1;
             for r in &robots {
-                r.goal_pub
-                    .put(encode(&r.goal_message(goal_seq)))
-                    .wait()
-                    .map_err(zerr)?;
+                if let Some(link) = &r.link {
+                    link.goal_pub
+                        .put(encode(&r.goal_message(goal_seq)))
+                        .wait()
+                        .map_err(zerr)?;
+                }
             }
             if tick == 0 && (lockstep || recorder.is_some()) {
                 // A barrier: a peer answers a query only after what was sent before it on
                 // the same link, so once agent and planner answer, both hold the goal before
                 // the first frame (a seeded run repeats) and the recorder, subscribed before,
                 // hears their very first messages.
-                for r in &robots {
+                for r in robots.iter().filter(|r| r.link.is_some()) {
                     let _: Option<RobotStatus> =
                         query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
                     let _: Option<PlannerStats> =
@@ -849,7 +1420,44 @@ fn simulate(
                 }
             }
         }
-        for r in robots.iter_mut() {
+        // What the lidars see this tick: the world, and the other robots' bodies.
+        let bodies_world: Vec<(usize, world::Obstacle)> = if scenario.world.robots_visible {
+            robots
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.link.is_some())
+                .map(|(i, r)| {
+                    let body = world::Obstacle::robot_body(
+                        r.spec.id.as_str(),
+                        r.position,
+                        r.spec.radius_m,
+                        r.spec.body_height(),
+                    );
+                    (i, body)
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        for (i, r) in robots.iter_mut().enumerate() {
+            let Some(link) = &r.link else {
+                continue;
+            };
+            let lidar_due = tick == 0 || frames_by(tick) > frames_by(tick - 1);
+            let seen;
+            let scan_world = if lidar_due && bodies_world.len() > 1 {
+                let mut w = world.clone();
+                w.obstacles.extend(
+                    bodies_world
+                        .iter()
+                        .filter(|(j, _)| *j != i)
+                        .map(|(_, b)| b.clone()),
+                );
+                seen = w;
+                &seen
+            } else {
+                &world
+            };
             let odometry = Odometry {
                 robot_id: r.spec.id.to_string(),
                 seq: tick,
@@ -861,7 +1469,7 @@ fn simulate(
                 },
                 velocity_base: r.odom_velocity(),
             };
-            let lidar = (tick == 0 || frames_by(tick) > frames_by(tick - 1)).then(|| {
+            let lidar = lidar_due.then(|| {
                 r.lidar_seq += 1;
                 if r.lidar_stamps.len() == 64 {
                     r.lidar_stamps.pop_front();
@@ -873,7 +1481,7 @@ fn simulate(
                     stamp_robot_ns: now_ns,
                     base_from_lidar: r.lidar.base_from_lidar,
                     points_lidar_m: r.lidar.scan(
-                        &world,
+                        scan_world,
                         [r.position[0], r.position[1], r.yaw_rad],
                         t_s,
                         &mut r.rng,
@@ -889,12 +1497,12 @@ fn simulate(
                 lockstep,
                 final_tick,
             };
-            r.state_pub.put(encode(&state)).wait().map_err(zerr)?;
+            link.state_pub.put(encode(&state)).wait().map_err(zerr)?;
         }
         // Collect this tick's actuations: simulated clock waits (the agent bounds its own
         // lock-step wait), real time waits until the next tick is due.
         let deadline = clock.wall_deadline(now_ns + dt_ns, Duration::from_secs(10));
-        let mut answered = vec![false; robots.len()];
+        let mut answered: Vec<bool> = robots.iter().map(|r| r.link.is_none()).collect();
         while answered.iter().any(|a| !a) {
             let sample = match actuations.recv_deadline(deadline) {
                 Ok(Some(s)) => s,
@@ -910,7 +1518,8 @@ fn simulate(
             let Some(&i) = index.get(&act.robot_id) else {
                 continue;
             };
-            if act.tick == tick || (!lockstep && act.tick + 1 == tick) {
+            if robots[i].link.is_some() && (act.tick == tick || (!lockstep && act.tick + 1 == tick))
+            {
                 let r = &mut robots[i];
                 r.set_velocity(act.velocity_base, now_ns);
                 r.mode = act.mode;
@@ -934,7 +1543,7 @@ fn simulate(
         }
         if let Some(rec) = recorder {
             rec.log_world(now_ns, &true_obstacles(&world));
-            for r in &robots {
+            for r in robots.iter().filter(|r| r.link.is_some()) {
                 let clearance = r.clearance_m;
                 rec.log_truth(
                     r.spec.id.as_str(),
@@ -958,7 +1567,7 @@ fn simulate(
             break;
         }
         if let Some(out) = trace.as_mut() {
-            for (r, mode) in robots.iter().zip(&modes) {
+            for (r, mode) in robots.iter().zip(&modes).filter(|(r, _)| r.link.is_some()) {
                 let v = r.velocity_base;
                 let line = format!(
                     "{t_s:.3},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{mode:?},{:.4}\n",
@@ -978,24 +1587,43 @@ fn simulate(
                 }
             }
         }
-        for r in robots.iter_mut() {
+        for r in robots.iter_mut().filter(|r| r.link.is_some()) {
             r.integrate(dt_s);
         }
         tick += 1;
         clock.advance_to(tick * dt_ns);
     }
     let sim_time_s = tick as f64 * dt_s;
+    if let Some(roles) = local {
+        let t_s = clock.now_ns() as f64 * 1e-9;
+        for p in pending.drain(..) {
+            settle(
+                p,
+                &mut robots,
+                roles,
+                session,
+                keys,
+                goal_seq,
+                lockstep,
+                t_s,
+            )?;
+        }
+    }
 
     let mut summaries = Vec::new();
     let mut failures = Vec::new();
     let (mut perception, mut qp, mut infeasible) =
         (Percentiles::default(), Percentiles::default(), 0);
     for r in &robots {
-        let status: Option<RobotStatus> =
-            query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
-        let planner: Option<PlannerStats> =
-            query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
-        if let Some(rec) = recorder {
+        let (status, planner): (Option<RobotStatus>, Option<PlannerStats>) = match &r.stats_at_leave
+        {
+            Some(stats) => stats.clone(),
+            None => (
+                query_one(session, keys.key(&r.spec.id, Topic::AgentStats)),
+                query_one(session, keys.key(&r.spec.id, Topic::PlannerStats)),
+            ),
+        };
+        if let (Some(rec), None) = (recorder, &r.left_s) {
             // Messages still in flight when the run ended belong in the recording.
             let id = r.spec.id.as_str();
             let wait = Duration::from_secs(3);
@@ -1075,10 +1703,34 @@ fn simulate(
                 p99: s.command_age_ms.p99,
                 max: s.command_age_ms.max,
             }),
+            joined_s: r.joined_s.unwrap_or(r.spec.join_s),
+            left_s: r.left_s,
+            planner_sessions: planner_sessions
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .get(r.spec.id.as_str())
+                .map_or(0, |s| s.len() as u64),
+            loop_stopped_on_leave: r.loop_stopped_on_leave,
         });
     }
     for s in &summaries {
-        if let Some(limit) = scenario.expect.reach_goal_within_s {
+        if s.loop_stopped_on_leave == Some(false) {
+            failures.push(format!(
+                "robot {}: its planner still ran a control loop 3 s after the robot left",
+                s.id
+            ));
+        }
+        if let Some(n) = scenario.expect.min_planner_sessions {
+            if s.planner_sessions < n {
+                failures.push(format!(
+                    "robot {}: commanded by {} planner session(s), expected at least {n}",
+                    s.id, s.planner_sessions
+                ));
+            }
+        }
+        // A robot that left short of its goal is judged on what it did while there.
+        let left_early = s.left_s.is_some() && s.time_to_goal_s.is_none();
+        if let Some(limit) = scenario.expect.reach_goal_within_s.filter(|_| !left_early) {
             match s.time_to_goal_s {
                 Some(t) if t <= limit => {}
                 Some(t) => failures.push(format!(
@@ -1134,7 +1786,7 @@ fn simulate(
                 e.min_fallback_time_s.unwrap_or(0.0)
             ));
         }
-        if let Some(mode) = e.end_mode {
+        if let Some(mode) = e.end_mode.filter(|_| s.left_s.is_none()) {
             if s.end_mode != mode {
                 failures.push(format!(
                     "robot {}: ended in {:?}, expected {mode:?}",

@@ -37,12 +37,41 @@ pub struct Scenario {
     /// Planner settings for every robot (robot limits come from the robot entries).
     #[serde(default)]
     pub planner: PlannerOverrides,
+    /// Discovering planner processes (`[[planners]]`), listed in start order. Without any,
+    /// one planner process runs a loop per robot of the file (or, when robots join or leave,
+    /// one discovering planner serves them all).
+    #[serde(default)]
+    pub planners: Vec<PlannerSpec>,
     /// The link between each robot and its planner: budget, fallback, scripted faults.
     #[serde(default)]
     pub link: LinkSpec,
     /// What must hold.
     #[serde(default)]
     pub expect: Expect,
+}
+
+/// A discovering planner process (`[[planners]]`): it serves the robots whose id matches
+/// `robots` as they appear, claiming each; one listed later stands by for robots an
+/// earlier one serves and takes them over when it dies.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerSpec {
+    /// Name in logs and failures.
+    pub id: String,
+    /// Robot ids served: one Zenoh key chunk (`*` for all, `r$*` for ids starting with r).
+    #[serde(default = "all_robots")]
+    pub robots: String,
+    /// The process dies at this simulated time, seconds (its sessions close).
+    #[serde(default, deserialize_with = "non_negative_opt")]
+    pub crash_s: Option<f64>,
+}
+
+fn all_robots() -> String {
+    "*".into()
+}
+
+fn non_negative_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    non_negative(d).map(Some)
 }
 
 /// The guard's nominal in FALLBACK.
@@ -128,12 +157,25 @@ pub struct PlannerOverrides {
 }
 
 /// Static obstacles.
-#[derive(Clone, Debug, Default, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct World {
     /// Obstacles.
     #[serde(default)]
     pub obstacles: Vec<ObstacleSpec>,
+    /// The robots' bodies show in each other's lidar scans (as they would: they are solid);
+    /// false hides them, leaving only the planner's shared odometry to keep them apart.
+    #[serde(default = "yes")]
+    pub robots_visible: bool,
+}
+
+impl Default for World {
+    fn default() -> Self {
+        Self {
+            obstacles: Vec::new(),
+            robots_visible: true,
+        }
+    }
 }
 
 /// An obstacle: a vertical prism over a circle or a rectangle.
@@ -245,6 +287,33 @@ pub struct RobotSpec {
     /// Odometry drift: heading bias, degrees per second (a gyro's bias: also at rest).
     #[serde(default, deserialize_with = "finite")]
     pub odom_yaw_drift_degps: f64,
+    /// The robot joins (its agent starts, its body appears at `start`) at this simulated
+    /// time, seconds; `time_to_goal_s` and `reach_goal_within_s` count from here.
+    #[serde(default, deserialize_with = "non_negative")]
+    pub join_s: f64,
+    /// The robot leaves (its agent stops, its body is taken out of the world) at this
+    /// simulated time, seconds; a robot that leaves short of its goal is not held to it.
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub leave_s: Option<f64>,
+    /// Height of the robot's body as other robots' lidars see it, metres (the lidar
+    /// preset's: 1.5 for a humanoid, 0.3 for a car).
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub body_height_m: Option<f64>,
+}
+
+impl RobotSpec {
+    /// Whether the robot is not there for the whole run.
+    pub fn joins_or_leaves(&self) -> bool {
+        self.join_s > 0.0 || self.leave_s.is_some()
+    }
+
+    /// Body height, metres.
+    pub fn body_height(&self) -> f64 {
+        self.body_height_m.unwrap_or(match self.lidar {
+            LidarPreset::Humanoid => 1.5,
+            LidarPreset::Car => 0.3,
+        })
+    }
 }
 
 fn default_omega() -> f64 {
@@ -301,6 +370,10 @@ pub struct Expect {
     /// Every robot spends at least this long in FALLBACK, s.
     #[serde(default)]
     pub min_fallback_time_s: Option<f64>,
+    /// Every robot is driven by commands from at least this many planner sessions (2: it
+    /// was taken over).
+    #[serde(default)]
+    pub min_planner_sessions: Option<u64>,
 }
 
 impl Default for Expect {
@@ -314,6 +387,7 @@ impl Default for Expect {
             max_fallback_engagements: None,
             end_mode: None,
             min_fallback_time_s: None,
+            min_planner_sessions: None,
         }
     }
 }
@@ -544,6 +618,70 @@ impl Scenario {
                     format!("duplicate robot id {}", r.id),
                 ));
             }
+            if r.join_s >= self.duration_s {
+                return Err(malformed(
+                    path,
+                    text,
+                    at("[[robots]]", i),
+                    Some(format!("robots[{i}].join_s")),
+                    format!(
+                        "the robot would join at {} s, after the run ends ({} s)",
+                        r.join_s, self.duration_s
+                    ),
+                ));
+            }
+            if r.leave_s.is_some_and(|l| l <= r.join_s) {
+                return Err(malformed(
+                    path,
+                    text,
+                    at("[[robots]]", i),
+                    Some(format!("robots[{i}].leave_s")),
+                    "must be later than join_s".into(),
+                ));
+            }
+        }
+        for (i, p) in self.planners.iter().enumerate() {
+            let chunk_ok = !p.robots.is_empty()
+                && !p.robots.contains(['/', '?', '#'])
+                && zenoh::key_expr::KeyExpr::try_from(format!("x/{}", p.robots)).is_ok();
+            let problem = if self.planners[..i].iter().any(|o| o.id == p.id) {
+                Some(("id", format!("duplicate planner id {}", p.id)))
+            } else if protocol::RobotId::new(&p.id).is_err() {
+                Some(("id", "use letters, digits, '_' and '-'".to_owned()))
+            } else if !chunk_ok {
+                Some((
+                    "robots",
+                    format!(
+                        "`{}` is not one Zenoh key chunk (`*`, `r$*`, `g1`)",
+                        p.robots
+                    ),
+                ))
+            } else {
+                None
+            };
+            if let Some((field, message)) = problem {
+                return Err(malformed(
+                    path,
+                    text,
+                    at("[[planners]]", i),
+                    Some(format!("planners[{i}].{field}")),
+                    message,
+                ));
+            }
+        }
+        let crash_fault = self
+            .link
+            .faults
+            .iter()
+            .position(|f| f.kind == onboard::link::FaultKind::PlannerCrash);
+        if let (Some(i), false) = (crash_fault, self.planners.is_empty()) {
+            return Err(malformed(
+                path,
+                text,
+                at("[[link.faults]]", i),
+                Some(format!("link.faults[{i}]")),
+                "with [[planners]], a planner dies by its `crash_s`".into(),
+            ));
         }
         Ok(())
     }
@@ -624,5 +762,39 @@ reach_goal_within_s = 8.0
             e.contains("world.obstacles[0].radius") && e.starts_with("bad.toml:5:"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn fleet_membership_fields_are_checked() {
+        let joins = GOOD.replace(
+            "goal = [2.0, 0.0]",
+            "goal = [2.0, 0.0]\njoin_s = 3.0\nleave_s = 6.0",
+        );
+        let s = Scenario::from_toml("j.toml", &joins).unwrap();
+        assert!(s.robots[0].joins_or_leaves());
+        assert_eq!(s.robots[0].leave_s, Some(6.0));
+
+        let e = error_of(&GOOD.replace("goal = [2.0, 0.0]", "goal = [2.0, 0.0]\njoin_s = 12.0"));
+        assert!(
+            e.contains("robots[0].join_s") && e.contains("after the run ends"),
+            "{e}"
+        );
+        let e = error_of(&joins.replace("leave_s = 6.0", "leave_s = 2.0"));
+        assert!(e.contains("robots[0].leave_s"), "{e}");
+
+        let planners = format!("{GOOD}\n[[planners]]\nid = \"a\"\n\n[[planners]]\nid = \"a\"\n");
+        let e = error_of(&planners);
+        assert!(
+            e.contains("planners[1].id") && e.contains("duplicate"),
+            "{e}"
+        );
+        let e = error_of(&format!(
+            "{GOOD}\n[[planners]]\nid = \"a\"\nrobots = \"r/x\"\n"
+        ));
+        assert!(e.contains("planners[0].robots"), "{e}");
+        let e = error_of(&format!(
+            "{GOOD}\n[[planners]]\nid = \"a\"\n\n[[link.faults]]\nkind = \"planner_crash\"\nstart_s = 1.0\nduration_s = 1.0\n"
+        ));
+        assert!(e.contains("link.faults[0]") && e.contains("crash_s"), "{e}");
     }
 }

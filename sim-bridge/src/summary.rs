@@ -96,6 +96,16 @@ pub struct RobotSummary {
     pub impairment_dropped: u64,
     /// Age of the applied command (robot clock: now - echoed sensor stamp), ms.
     pub command_age_ms: LatencyMs,
+    /// When the robot joined the run, simulated seconds (0 for robots there from the start).
+    pub joined_s: f64,
+    /// When it left, simulated seconds (None: it stayed to the end).
+    pub left_s: Option<f64>,
+    /// Distinct planner sessions whose commands were published for this robot (2 or more:
+    /// it was taken over, or its planner restarted).
+    pub planner_sessions: u64,
+    /// For a robot that left: whether the in-process planner stopped its control loop
+    /// (within 3 s wall); None if it did not leave or the planner runs elsewhere.
+    pub loop_stopped_on_leave: Option<bool>,
 }
 
 /// The whole run.
@@ -135,6 +145,11 @@ impl Summary {
             self.clock
         );
         for r in &self.robots {
+            let presence = match (r.joined_s > 0.0, r.left_s) {
+                (false, None) => String::new(),
+                (_, Some(left)) => format!(" (present {:.2}-{left:.2} s)", r.joined_s),
+                (true, None) => format!(" (joined at {:.2} s)", r.joined_s),
+            };
             let goal = match r.time_to_goal_s {
                 Some(t) => format!("reached goal at {t:.2} s"),
                 None => format!(
@@ -148,8 +163,8 @@ impl Summary {
                 format!("min clearance {:.3} m", r.min_clearance_m)
             };
             s += &format!(
-                "  robot {}: {goal}; {clearance}; collision ticks {} ({} closing in); commands applied {}; rejected {}; \
-                 latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; fallback {} ({:.2} s)\n",
+                "  robot {}{presence}: {goal}; {clearance}; collision ticks {} ({} closing in); commands applied {}; rejected {}; \
+                 latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; fallback {} ({:.2} s); planner sessions {}\n",
                 r.id,
                 r.collision_ticks,
                 r.collision_ticks_approaching,
@@ -159,7 +174,8 @@ impl Summary {
                 r.latency_ms.p99,
                 r.latency_ms.max,
                 r.fallback_engagements,
-                r.fallback_time_s
+                r.fallback_time_s,
+                r.planner_sessions
             );
         }
         s += &format!(

@@ -62,6 +62,21 @@ impl Obstacle {
         }
     }
 
+    /// A robot's body as others' lidars see it: a disc prism where the robot is now.
+    pub fn robot_body(name: &str, centre: [f64; 2], radius_m: f64, height_m: f64) -> Self {
+        Self {
+            name: name.to_owned(),
+            shape: SharedShape::new(Ball::new(radius_m as f32)),
+            pose: Pose::new(Vector::new(centre[0] as f32, centre[1] as f32), 0.0),
+            height_m,
+            bounding_radius_m: radius_m,
+            centre,
+            waypoints: Vec::new(),
+            velocity: [0.0, 0.0],
+            yaw_rad: 0.0,
+        }
+    }
+
     /// Moves a scripted obstacle to its place at `t_s`.
     pub fn set_time(&mut self, t_s: f64) {
         let w = &self.waypoints;

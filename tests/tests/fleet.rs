@@ -1,7 +1,8 @@
 //! Contract: robots served by one planner avoid each other as moving obstacles (their
-//! odometry in the shared world frame): `fleet/swap8` brings eight robots through one centre
-//! with no contact, and the same run without inter-robot avoidance collides, so avoidance is
-//! what keeps them apart. The keep-right rule is what resolves the jam.
+//! odometry in the shared world frame; their bodies are masked out of the lidar):
+//! `fleet/swap8` brings eight robots through one centre with no contact. With neither the
+//! shared odometry nor the bodies in the scans the same run collides; with the scans alone
+//! it stays apart but jams. The keep-right rule is what resolves the jam.
 
 use sim_bridge::{run, RunOptions, Scenario};
 use tests::scenario_path;
@@ -24,10 +25,29 @@ fn eight_robots_swap_sides_without_contact() {
 }
 
 #[test]
-fn without_inter_robot_avoidance_the_swap_collides() {
-    let s = swap8(|sc| sc.planner.fleet.avoid_robots = false);
+fn without_shared_odometry_or_lidar_the_swap_collides() {
+    let s = swap8(|sc| {
+        sc.planner.fleet.avoid_robots = false;
+        sc.world.robots_visible = false;
+    });
     let contact: u64 = s.robots.iter().map(|r| r.collision_ticks).sum();
     assert!(contact > 0, "{}", s.human());
+}
+
+#[test]
+fn seeing_each_other_by_lidar_alone_keeps_robots_apart_but_jams() {
+    let s = swap8(|sc| {
+        sc.planner.fleet.avoid_robots = false;
+        sc.duration_s = 25.0;
+    });
+    assert!(
+        s.robots
+            .iter()
+            .all(|r| r.collision_ticks == 0 && r.min_clearance_m > 0.0),
+        "{}",
+        s.human()
+    );
+    assert!(s.robots.iter().any(|r| !r.reached_goal), "{}", s.human());
 }
 
 #[test]
