@@ -1,6 +1,8 @@
 //! Planner capacity: one planner process (one Zenoh session, a control loop per robot)
 //! serving N robots at 20 Hz with ~1500-point frames from a load generator in its own
 //! session over TCP loopback; prints p50/p99 sensor-to-command latency per fleet size.
+//! Robots' lidars are not phase-locked, so by default robot i publishes i/N of a period
+//! after robot 0; `--in-phase` sends every robot's frame at once (the worst burst).
 //! Run: `cargo bench -p sim-bridge --bench capacity` (`-- 1 10 50` for other sizes).
 
 use offboard::{PlannerConfig, PlannerNode};
@@ -38,7 +40,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn run(n: usize, points: &[[f32; 3]], seconds: f64) -> (f64, f64, usize, usize) {
+fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64, usize, usize) {
     let keys = KeyScheme::default();
     let ep = zconfig::free_local_endpoint().expect("a free port");
     let planner_session = zenoh::open(
@@ -116,6 +118,12 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64) -> (f64, f64, usize, usize) 
     for k in 1..=ticks {
         let stamp = k * 50_000_000;
         for (i, (odom, lidar, _)) in publishers.iter().enumerate() {
+            if !in_phase {
+                let due = start + period * (k as u32 - 1) + period * (i as u32) / (n as u32);
+                if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+            }
             let o = Odometry {
                 robot_id: format!("r{i}"),
                 seq: k,
@@ -157,6 +165,7 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64) -> (f64, f64, usize, usize) 
 }
 
 fn main() {
+    let in_phase = std::env::args().any(|a| a == "--in-phase");
     let sizes: Vec<usize> = std::env::args()
         .skip(1)
         .filter_map(|a| a.parse().ok())
@@ -168,13 +177,18 @@ fn main() {
     };
     let points = frame_points();
     println!(
-        "planner capacity: 20 Hz, {} points per frame, 5 s per fleet size",
-        points.len()
+        "planner capacity: 20 Hz, {} points per frame, 5 s per fleet size, {}",
+        points.len(),
+        if in_phase {
+            "every robot's frame at once"
+        } else {
+            "robots' frames spread over the period"
+        }
     );
     println!("| robots | p50 ms | p99 ms | commands / frames |");
     println!("| --- | --- | --- | --- |");
     for n in sizes {
-        let (p50, p99, answered, published) = run(n, &points, 5.0);
+        let (p50, p99, answered, published) = run(n, &points, 5.0, in_phase);
         println!("| {n} | {p50:.2} | {p99:.2} | {answered} / {published} |");
     }
 }
