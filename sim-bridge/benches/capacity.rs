@@ -1,6 +1,7 @@
 //! Planner capacity: one planner process (one Zenoh session, a control loop per robot)
 //! serving N robots at 20 Hz with ~1500-point frames from a load generator in its own
 //! session over TCP loopback; prints p50/p99 sensor-to-command latency per fleet size.
+//! The first second is a warm-up, not measured.
 //! Robots' lidars are not phase-locked, so by default robot i publishes i/N of a period
 //! after robot 0; `--in-phase` sends every robot's frame at once (the worst burst).
 //! Run: `cargo bench -p sim-bridge --bench capacity` (`-- 1 10 50` for other sizes).
@@ -113,7 +114,9 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64
     }
     let period = Duration::from_millis(50);
     let start = Instant::now();
-    let ticks = (seconds / 0.05) as u64;
+    // The first second (threads and routes warming up) is sent but not measured.
+    let warmup = 20;
+    let ticks = warmup + (seconds / 0.05) as u64;
     let mut published = 0;
     for k in 1..=ticks {
         let stamp = k * 50_000_000;
@@ -139,9 +142,13 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64
                 points_lidar_m: points.to_vec(),
             };
             let _ = odom.put(encode(&o)).wait();
-            sent.lock().unwrap().insert((i, k), Instant::now());
+            if k > warmup {
+                sent.lock().unwrap().insert((i, k), Instant::now());
+            }
             let _ = lidar.put(encode(&f)).wait();
-            published += 1;
+            if k > warmup {
+                published += 1;
+            }
         }
         let next = start + period * (k as u32);
         if let Some(wait) = next.checked_duration_since(Instant::now()) {
