@@ -60,6 +60,23 @@ struct Claimed {
     node: Option<PlannerNode>,
 }
 
+/// The key of planner `planner`'s claim on `robots` (a key chunk; `*` in either for all).
+pub fn claim_key(keys: &KeyScheme, robots: &str, planner: &str) -> String {
+    format!("{}/{robots}/claim/{planner}", keys.prefix())
+}
+
+/// The robot and the planner id of a claim key.
+pub fn parse_claim_key(keys: &KeyScheme, key: &str) -> Option<(RobotId, String)> {
+    let rest = key.strip_prefix(keys.prefix())?.strip_prefix('/')?;
+    let mut parts = rest.split('/');
+    match (parts.next(), parts.next(), parts.next(), parts.next()) {
+        (Some(robot), Some("claim"), Some(id), None) => {
+            Some((RobotId::new(robot).ok()?, id.to_owned()))
+        }
+        _ => None,
+    }
+}
+
 fn claim(
     session: &zenoh::Session,
     keys: &KeyScheme,
@@ -68,7 +85,7 @@ fn claim(
 ) -> Option<zenoh::liveliness::LivelinessToken> {
     session
         .liveliness()
-        .declare_token(format!("{}/{robot}/claim/{me}", keys.prefix()))
+        .declare_token(claim_key(keys, robot.as_str(), me))
         .wait()
         .inspect_err(|e| tracing::warn!(%robot, error = %e, "claim not declared"))
         .ok()
@@ -119,30 +136,17 @@ impl Fleet {
         let (tx, rx) = mpsc::channel::<Event>();
         // Claims first: their history arrives before any robot does, so a planner that
         // starts beside a serving one stands by instead of claiming too.
-        let (prefix, tx_claims) = (keys.prefix().to_owned(), tx.clone());
+        let (claim_scheme, tx_claims) = (keys.clone(), tx.clone());
         let claims = session
             .liveliness()
-            .declare_subscriber(format!("{prefix}/{robots}/claim/*"))
+            .declare_subscriber(claim_key(keys, robots, "*"))
             .history(true)
             .callback(move |sample| {
-                let key = sample.key_expr().as_str();
-                let Some(rest) = key
-                    .strip_prefix(prefix.as_str())
-                    .and_then(|r| r.strip_prefix('/'))
-                else {
-                    return;
-                };
-                let mut parts = rest.split('/');
-                if let (Some(robot), Some("claim"), Some(id), None) =
-                    (parts.next(), parts.next(), parts.next(), parts.next())
+                if let Some((robot, id)) =
+                    parse_claim_key(&claim_scheme, sample.key_expr().as_str())
                 {
-                    if let Ok(robot) = RobotId::new(robot) {
-                        let _ = tx_claims.send(Event::Claim(
-                            robot,
-                            id.to_owned(),
-                            sample.kind() == SampleKind::Put,
-                        ));
-                    }
+                    let _ =
+                        tx_claims.send(Event::Claim(robot, id, sample.kind() == SampleKind::Put));
                 }
             })
             .wait()

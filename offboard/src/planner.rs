@@ -2,7 +2,9 @@
 //! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
-use crate::perception::{circle_to_odom, lidar_to_base, point_to_odom, Circle, Pipeline};
+use crate::perception::{
+    circle_to_odom, lidar_to_base, point_to_base, point_to_odom, Circle, Pipeline,
+};
 use crate::tracking::{Detection, Tracker, TrackerConfig};
 use nalgebra::{Point2, Vector2};
 use protocol::{
@@ -534,16 +536,14 @@ fn mask_peers(
     if peers.is_empty() {
         return;
     }
-    let (s, c) = odom_from_base.yaw_rad.sin_cos();
     let discs: Vec<([f64; 2], f64)> = peers
         .iter()
         .map(|p| {
-            let (dx, dy) = (
-                p.circle.cx - odom_from_base.x_m,
-                p.circle.cy - odom_from_base.y_m,
-            );
             let r = p.circle.r + margin_m.max(0.0);
-            ([c * dx + s * dy, -s * dx + c * dy], r * r)
+            (
+                point_to_base([p.circle.cx, p.circle.cy], odom_from_base),
+                r * r,
+            )
         })
         .collect();
     points_base.retain(|q| {

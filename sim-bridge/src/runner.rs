@@ -299,8 +299,8 @@ struct LocalRoles {
     agents: Vec<LocalAgent>,
     planners: LocalPlanners,
     keys: KeyScheme,
-    /// What a robot joining mid-run dials: the simulator's endpoint.
-    sim_endpoint: String,
+    /// What a robot joining mid-run dials: the simulator's endpoint (None if none joins).
+    sim_endpoint: Option<String>,
 }
 
 /// All faults of a run: the scenario's, then the command line's.
@@ -358,7 +358,7 @@ impl LocalRoles {
             agents: Vec::new(),
             planners: LocalPlanners::Discovering(Vec::new()),
             keys: options.keys.clone(),
-            sim_endpoint: zconfig::free_local_endpoint().map_err(setup)?,
+            sim_endpoint: None,
         };
         for (&i, ep) in present.iter().zip(&agent_eps) {
             roles
@@ -445,7 +445,12 @@ impl LocalRoles {
             }
             roles.planners = LocalPlanners::Discovering(planners);
         }
-        let sim = ZenohArgs::endpoints(std::slice::from_ref(&roles.sim_endpoint), &connect);
+        // Only for robots that join later; picked last, as the simulator opens right after.
+        if scenario.robots.iter().any(|r| r.join_s > 0.0) {
+            roles.sim_endpoint = Some(zconfig::free_local_endpoint().map_err(setup)?);
+        }
+        let listen: Vec<String> = roles.sim_endpoint.iter().cloned().collect();
+        let sim = ZenohArgs::endpoints(&listen, &connect);
         Ok((roles, sim))
     }
 
@@ -490,7 +495,7 @@ impl LocalRoles {
 
     /// What an agent joining mid-run dials: the simulator and the live planners.
     fn join_endpoints(&self) -> Vec<String> {
-        let mut dial = vec![self.sim_endpoint.clone()];
+        let mut dial: Vec<String> = self.sim_endpoint.iter().cloned().collect();
         if let LocalPlanners::Discovering(planners) = &self.planners {
             dial.extend(
                 planners
@@ -585,19 +590,16 @@ fn wait_for_claims(
         }
         let replies = session
             .liveliness()
-            .get(format!("{}/*/claim/*", keys.prefix()))
+            .get(offboard::fleet::claim_key(keys, "*", "*"))
             .timeout(left.min(Duration::from_millis(500)))
             .wait()
             .map_err(zerr)?;
         while let Ok(reply) = replies.recv() {
             if let Ok(sample) = reply.result() {
-                if let Some((robot, _)) = sample
-                    .key_expr()
-                    .as_str()
-                    .strip_prefix(keys.prefix())
-                    .and_then(|k| k.trim_start_matches('/').split_once('/'))
+                if let Some((robot, _)) =
+                    offboard::fleet::parse_claim_key(keys, sample.key_expr().as_str())
                 {
-                    seen.insert(robot.to_owned());
+                    seen.insert(robot.to_string());
                 }
             }
         }
@@ -675,7 +677,7 @@ struct SimRobot {
     joined_s: Option<f64>,
     left_s: Option<f64>,
     /// Agent and planner figures queried as the robot left.
-    stats_at_leave: Option<(Option<RobotStatus>, Option<PlannerStats>)>,
+    stats_at_leave: Option<RobotStats>,
     loop_stopped_on_leave: Option<bool>,
     join_started: bool,
 }
@@ -882,6 +884,20 @@ fn query_one<M: protocol::WireMessage>(session: &zenoh::Session, key: String) ->
     zconfig::query_first(session, &key, Duration::from_secs(3), |_| true)
 }
 
+/// A robot's agent and planner figures.
+type RobotStats = (Option<RobotStatus>, Option<PlannerStats>);
+
+fn query_stats(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    robot: &protocol::RobotId,
+) -> RobotStats {
+    (
+        query_one(session, keys.key(robot, Topic::AgentStats)),
+        query_one(session, keys.key(robot, Topic::PlannerStats)),
+    )
+}
+
 /// The liveliness tokens that show a robot's agent and planner are up.
 fn tokens_of(keys: &KeyScheme, robot: &RobotSpec) -> [(String, String); 2] {
     [
@@ -969,7 +985,7 @@ enum Pending {
 }
 
 /// The robot's figures as it left, and whether the planners stopped its loop.
-type LeaveOutcome = ((Option<RobotStatus>, Option<PlannerStats>), Option<bool>);
+type LeaveOutcome = (RobotStats, Option<bool>);
 
 impl Pending {
     fn is_finished(&self) -> bool {
@@ -1012,10 +1028,7 @@ fn spawn_leave(
 ) -> JoinHandle<LeaveOutcome> {
     let (session, keys, robot) = (session.clone(), keys.clone(), robot.clone());
     std::thread::spawn(move || {
-        let stats = (
-            query_one(&session, keys.key(&robot, Topic::AgentStats)),
-            query_one(&session, keys.key(&robot, Topic::PlannerStats)),
-        );
+        let stats = query_stats(&session, &keys, &robot);
         if let Some(agent) = agent {
             agent.shut_down();
         }
@@ -1362,7 +1375,8 @@ fn simulate(
                     k += 1;
                 }
             }
-            for robot in orphans.iter().filter(|_| lockstep) {
+            let orphans = if lockstep { orphans } else { Vec::new() };
+            for robot in &orphans {
                 let Some(&i) = index.get(robot) else {
                     continue;
                 };
@@ -1420,32 +1434,33 @@ fn simulate(
                 }
             }
         }
+        let lidar_due = tick == 0 || frames_by(tick) > frames_by(tick - 1);
         // What the lidars see this tick: the world, and the other robots' bodies.
-        let bodies_world: Vec<(usize, world::Obstacle)> = if scenario.world.robots_visible {
-            robots
-                .iter()
-                .enumerate()
-                .filter(|(_, r)| r.link.is_some())
-                .map(|(i, r)| {
-                    let body = world::Obstacle::robot_body(
-                        r.spec.id.as_str(),
-                        r.position,
-                        r.spec.radius_m,
-                        r.spec.body_height(),
-                    );
-                    (i, body)
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
+        let bodies_world: Vec<(usize, world::Obstacle)> =
+            if lidar_due && scenario.world.robots_visible {
+                robots
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, r)| r.link.is_some())
+                    .map(|(i, r)| {
+                        let body = world::Obstacle::robot_body(
+                            r.spec.id.as_str(),
+                            r.position,
+                            r.spec.radius_m,
+                            r.spec.body_height(),
+                        );
+                        (i, body)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
         for (i, r) in robots.iter_mut().enumerate() {
             let Some(link) = &r.link else {
                 continue;
             };
-            let lidar_due = tick == 0 || frames_by(tick) > frames_by(tick - 1);
             let seen;
-            let scan_world = if lidar_due && bodies_world.len() > 1 {
+            let scan_world = if bodies_world.len() > 1 {
                 let mut w = world.clone();
                 w.obstacles.extend(
                     bodies_world
@@ -1615,13 +1630,9 @@ fn simulate(
     let (mut perception, mut qp, mut infeasible) =
         (Percentiles::default(), Percentiles::default(), 0);
     for r in &robots {
-        let (status, planner): (Option<RobotStatus>, Option<PlannerStats>) = match &r.stats_at_leave
-        {
+        let (status, planner) = match &r.stats_at_leave {
             Some(stats) => stats.clone(),
-            None => (
-                query_one(session, keys.key(&r.spec.id, Topic::AgentStats)),
-                query_one(session, keys.key(&r.spec.id, Topic::PlannerStats)),
-            ),
+            None => query_stats(session, keys, &r.spec.id),
         };
         if let (Some(rec), None) = (recorder, &r.left_s) {
             // Messages still in flight when the run ended belong in the recording.

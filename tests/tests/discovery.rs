@@ -41,11 +41,7 @@ fn agent(robot: &str, listen: &str, connect: Option<&str>) -> ChildGuard {
 }
 
 /// Waits for a Put (`alive`) or Delete of `key`'s liveliness token.
-fn wait_token(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    key: &str,
-    alive: bool,
-) {
+fn wait_token(sub: &TokenSubscriber, key: &str, alive: bool) {
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let sample = sub.recv_deadline(deadline).unwrap().unwrap_or_else(|| {
@@ -59,6 +55,19 @@ fn wait_token(
             return;
         }
     }
+}
+
+type TokenSubscriber =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// Follows every robot's planner token, those alive already first.
+fn planner_tokens(session: &zenoh::Session) -> TokenSubscriber {
+    session
+        .liveliness()
+        .declare_subscriber("cbf/*/alive/planner")
+        .history(true)
+        .wait()
+        .unwrap()
 }
 
 /// The planner tokens alive now.
@@ -92,12 +101,7 @@ fn a_discovering_planner_serves_robots_that_come_and_go() {
     ]);
     let _planner = ChildGuard::spawn(planner);
     let watcher = session_connecting_early(std::slice::from_ref(&ep_p));
-    let tokens = watcher
-        .liveliness()
-        .declare_subscriber("cbf/*/alive/planner")
-        .history(true)
-        .wait()
-        .unwrap();
+    let tokens = planner_tokens(&watcher);
 
     // Both robots drive, each by its own loop in the one planner process.
     let scenario = Scenario::from_toml("two.toml", TWO_ROBOTS).unwrap();
@@ -145,12 +149,7 @@ fn a_robot_outside_the_pattern_is_not_served() {
         Some(&ep_p),
     );
     let watcher = session_connecting_early(std::slice::from_ref(&ep_p));
-    let tokens = watcher
-        .liveliness()
-        .declare_subscriber("cbf/*/alive/planner")
-        .history(true)
-        .wait()
-        .unwrap();
+    let tokens = planner_tokens(&watcher);
     wait_token(&tokens, "cbf/car7/alive/planner", true);
     let served = alive_planners(&watcher);
     assert_eq!(served, vec!["cbf/car7/alive/planner".to_owned()]);

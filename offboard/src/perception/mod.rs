@@ -281,10 +281,7 @@ pub struct FieldOfView {
 impl FieldOfView {
     /// Whether all of `circle` (odometry frame) is in view.
     pub fn sees(&self, circle: &Circle) -> bool {
-        let p = &self.odom_from_base;
-        let (s, c) = p.yaw_rad.sin_cos();
-        let (dx, dy) = (circle.cx - p.x_m, circle.cy - p.y_m);
-        let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+        let [bx, by] = point_to_base([circle.cx, circle.cy], &self.odom_from_base);
         let r = circle.r;
         let in_box = bx - r >= self.crop_min[0]
             && bx + r <= self.crop_max[0]
@@ -425,6 +422,13 @@ pub fn point_to_odom(p: [f64; 2], odom_from_base: &Pose2) -> [f64; 2] {
         odom_from_base.x_m + co * p[0] - s * p[1],
         odom_from_base.y_m + s * p[0] + co * p[1],
     ]
+}
+
+/// An odometry-frame x-y point in the base frame (the inverse of [`point_to_odom`]).
+pub fn point_to_base(p: [f64; 2], odom_from_base: &Pose2) -> [f64; 2] {
+    let (s, c) = odom_from_base.yaw_rad.sin_cos();
+    let (dx, dy) = (p[0] - odom_from_base.x_m, p[1] - odom_from_base.y_m);
+    [c * dx + s * dy, -s * dx + c * dy]
 }
 
 /// SplitMix64: a tiny deterministic generator for RANSAC sampling and shuffles.
