@@ -206,6 +206,7 @@ fn stale_sessions_and_other_robots_keys_never_drive() {
     };
     let stop = Arc::new(AtomicBool::new(false));
     let rogue_stop = stop.clone();
+    let (ready_tx, ready) = std::sync::mpsc::channel();
     let rogue = std::thread::spawn(move || {
         // Connected to both: it hears the planner and reaches the robot.
         let session = tests::session_connecting_early(&[agent_ep, planner_ep]);
@@ -228,6 +229,7 @@ fn stale_sessions_and_other_robots_keys_never_drive() {
             .declare_publisher(keys.key(&g2, Topic::Cmd))
             .wait()
             .unwrap();
+        let _ = ready_tx.send(());
         let mut recorded = Vec::new();
         while !rogue_stop.load(Ordering::Relaxed) {
             match recorder.recv_timeout(Duration::from_millis(20)) {
@@ -249,6 +251,11 @@ fn stale_sessions_and_other_robots_keys_never_drive() {
         }
         recorded.len()
     });
+    // The run lasts a fraction of a second: the rogue must be in place (dialling every
+    // 20 ms) before it starts, not still opening its session under a loaded machine.
+    ready
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the rogue session opens");
     let summary = run_with(scenario, options);
     stop.store(true, Ordering::Relaxed);
     let recorded = rogue.join().unwrap();

@@ -19,6 +19,7 @@ fn tracked_obstacles_are_published_for_viewers() {
     };
     let stop = Arc::new(AtomicBool::new(false));
     let viewer_stop = stop.clone();
+    let (ready_tx, ready) = std::sync::mpsc::channel();
     let viewer = std::thread::spawn(move || {
         let session = tests::session_connecting_early(&[planner_ep]);
         let key = KeyScheme::default().key(&RobotId::new("g1").unwrap(), Topic::Obstacles);
@@ -27,6 +28,7 @@ fn tracked_obstacles_are_published_for_viewers() {
             .with(zenoh::handlers::FifoChannel::new(4096))
             .wait()
             .unwrap();
+        let _ = ready_tx.send(());
         let mut lists = Vec::new();
         while !viewer_stop.load(Ordering::Relaxed) {
             if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(20)) {
@@ -40,6 +42,10 @@ fn tracked_obstacles_are_published_for_viewers() {
         }
         lists
     });
+    // The viewer dials every 20 ms from before the run starts, so it hears the whole run.
+    ready
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the viewer session opens");
     let summary = within(Duration::from_secs(120), move || {
         run(&scenario, &options).expect("run completes")
     });

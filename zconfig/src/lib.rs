@@ -181,7 +181,37 @@ pub fn query_first<M: protocol::WireMessage>(
 }
 
 /// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago.
+///
+/// The port is drawn at random below the kernel's ephemeral range (Linux:
+/// `ip_local_port_range`), so neither an outgoing connection nor another `bind(0)` takes it
+/// in the moment before the caller listens on it (with many sessions connecting in parallel,
+/// `bind(0)`'s port was sometimes taken by then).
 pub fn free_local_endpoint() -> std::io::Result<String> {
+    use std::hash::{BuildHasher, Hasher};
+    static DRAWS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let (low, high) = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| {
+            let mut it = s.split_whitespace().map(|v| v.parse::<u32>().ok());
+            Some((it.next()??, it.next()??))
+        })
+        .unwrap_or((32768, 60999));
+    let (start, end) = if low >= 11_000 {
+        (10_000, low)
+    } else {
+        (high + 1, 65_536)
+    };
+    if end > start + 1000 {
+        for _ in 0..64 {
+            let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+            h.write_u64(DRAWS.fetch_add(1, std::sync::atomic::Ordering::Relaxed));
+            h.write_u32(std::process::id());
+            let port = start + (h.finish() % u64::from(end - start)) as u32;
+            if let Ok(listener) = std::net::TcpListener::bind(("127.0.0.1", port as u16)) {
+                return Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()));
+            }
+        }
+    }
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))
 }
