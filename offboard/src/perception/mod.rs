@@ -478,6 +478,7 @@ pub struct Pipeline {
     voxel_index: VoxelIndex,
     sums: Vec<[f64; 4]>,
     cropped: Vec<[f64; 3]>,
+    near: Vec<[f64; 3]>,
     candidates: Vec<[f64; 3]>,
     score_xyz: [Vec<f32>; 3],
     nonfloor: Vec<[f64; 3]>,
@@ -552,6 +553,7 @@ impl Pipeline {
             voxel_index,
             sums: Vec::new(),
             cropped: Vec::new(),
+            near: Vec::new(),
             candidates: Vec::new(),
             score_xyz: [Vec::new(), Vec::new(), Vec::new()],
             nonfloor: Vec::new(),
@@ -646,54 +648,43 @@ impl Pipeline {
                 // is on the cell index below), so most points never reach the divisions.
                 let lo = [0, 1, 2].map(|i| (kmin[i] - 1) as f64 * leaf);
                 let hi = [0, 1, 2].map(|i| (kmin[i] + dims[i] as i64 + 1) as f64 * leaf);
-                // NaN fails every comparison and infinities are outside, so no invalid point
-                // enters the grid; count them apart, with a vectorised pass (exact only if any).
-                let bad_coords: usize = points
-                    .as_flattened()
-                    .iter()
-                    .map(|c| usize::from(!c.is_finite()))
-                    .sum();
-                if bad_coords > 0 {
+                if box_prefilter(points, lo, hi, &mut self.near) {
                     invalid += points
                         .iter()
                         .filter(|p| !p.iter().all(|c| c.is_finite()))
                         .count();
                 }
+                let near = &self.near;
+                // floor(p / leaf) without divisions: q = p x (1 / leaf) is within 4e-7 of
+                // p / leaf while cell indices stay below 2^30, so the floors agree unless q
+                // lies that close to an integer, and there the division decides. Adding
+                // 1.5 x 2^52 rounds q - 1/2 to an integer held in the low mantissa bits.
                 let [k0, k1, k2] = *kmin;
-                let [d0, d1, d2] = dims.map(|d| d as u64);
-                for p in points {
-                    // Points in scan order come in long runs inside or outside the box, so
-                    // this branch predicts well.
-                    if !((p[0] >= lo[0])
-                        & (p[0] <= hi[0])
-                        & (p[1] >= lo[1])
-                        & (p[1] <= hi[1])
-                        & (p[2] >= lo[2])
-                        & (p[2] <= hi[2]))
-                    {
-                        continue;
-                    }
-                    let (kx, ky, kz) = (
-                        floor_i64(p[0] / leaf) - k0,
-                        floor_i64(p[1] / leaf) - k1,
-                        floor_i64(p[2] / leaf) - k2,
-                    );
-                    // One unsigned comparison per axis also rejects negatives.
-                    if (kx as u64 >= d0) | (ky as u64 >= d1) | (kz as u64 >= d2) {
-                        continue;
-                    }
-                    let cell = ((kx as u64 * d1 + ky as u64) * d2 + kz as u64) as usize;
-                    let s = &mut slot[cell];
-                    if *s == 0 {
-                        sums.push([0.0; 4]);
-                        *s = sums.len() as u32;
-                        touched.push(cell as u32);
-                    }
-                    let acc = &mut sums[*s as usize - 1];
-                    acc[0] += p[0];
-                    acc[1] += p[1];
-                    acc[2] += p[2];
-                    acc[3] += 1.0;
+                let dims = dims.map(|d| d as u64);
+                let inv_leaf = 1.0 / leaf;
+                let small_cells = [k0, k1, k2]
+                    .iter()
+                    .zip(dims.iter())
+                    .all(|(&k, &d)| k.unsigned_abs() + d + 1 < 1 << 30);
+                const ROUND: f64 = 6_755_399_441_055_744.0;
+                let round_bits = ROUND.to_bits() as i64;
+                for p in near.iter() {
+                    let q = [p[0] * inv_leaf, p[1] * inv_leaf, p[2] * inv_leaf];
+                    let y = [(q[0] - 0.5) + ROUND, (q[1] - 0.5) + ROUND, (q[2] - 0.5) + ROUND];
+                    let f = [q[0] - (y[0] - ROUND), q[1] - (y[1] - ROUND), q[2] - (y[2] - ROUND)];
+                    let clear = small_cells
+                        & (f[0] > 1e-6)
+                        & (f[0] < 1.0 - 1e-6)
+                        & (f[1] > 1e-6)
+                        & (f[1] < 1.0 - 1e-6)
+                        & (f[2] > 1e-6)
+                        & (f[2] < 1.0 - 1e-6);
+                    let k = if clear {
+                        y.map(|c| c.to_bits() as i64 - round_bits)
+                    } else {
+                        p.map(|c| floor_i64(c / leaf))
+                    };
+                    add_to_voxel(p, [k[0] - k0, k[1] - k1, k[2] - k2], dims, slot, sums, touched);
                 }
                 for &c in touched.iter() {
                     slot[c as usize] = 0;
@@ -733,7 +724,12 @@ impl Pipeline {
             }
         }
         for s in &self.sums {
-            let c = [s[0] / s[3], s[1] / s[3], s[2] / s[3]];
+            // Most voxels hold one point: x / 1 is x, without the divisions.
+            let c = if s[3] == 1.0 {
+                [s[0], s[1], s[2]]
+            } else {
+                [s[0] / s[3], s[1] / s[3], s[2] / s[3]]
+            };
             if inside(&c) {
                 self.cropped.push(c);
             }
@@ -1197,12 +1193,100 @@ fn floor_i64(x: f64) -> i64 {
     t - i64::from((t as f64) > x)
 }
 
+/// Appends to `near` the points inside the box [lo, hi]; returns whether any point has a
+/// non-finite coordinate (those are never inside).
+///
+/// The box test runs branch-free over blocks of 16 points, and a block wholly outside is
+/// skipped at once (scan order gives long runs outside). x - x is NaN for NaN and infinities
+/// (0 otherwise), so eight running sums flag a frame holding any.
+// `x - x` is the point: it is NaN exactly when x is not finite.
+#[allow(clippy::eq_op)]
+fn box_prefilter(
+    points: &[[f64; 3]],
+    lo: [f64; 3],
+    hi: [f64; 3],
+    near: &mut Vec<[f64; 3]>,
+) -> bool {
+    let in_box = |p: &[f64; 3]| {
+        (p[0] >= lo[0])
+            & (p[0] <= hi[0])
+            & (p[1] >= lo[1])
+            & (p[1] <= hi[1])
+            & (p[2] >= lo[2])
+            & (p[2] <= hi[2])
+    };
+    near.clear();
+    let mut poison = [0.0f64; 8];
+    let blocks = points.chunks_exact(16);
+    let tail = blocks.remainder();
+    for block in blocks {
+        let mut inside = [0u8; 16];
+        for (o, p) in inside.iter_mut().zip(block) {
+            *o = u8::from(in_box(p));
+        }
+        for c in block.as_flattened().chunks_exact(8) {
+            for k in 0..8 {
+                poison[k] += c[k] - c[k];
+            }
+        }
+        if u128::from_le_bytes(inside) == 0 {
+            continue;
+        }
+        for (p, &o) in block.iter().zip(&inside) {
+            if o != 0 {
+                near.push(*p);
+            }
+        }
+    }
+    for p in tail {
+        poison[0] += (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]);
+        if in_box(p) {
+            near.push(*p);
+        }
+    }
+    poison.iter().any(|&v| v != 0.0)
+}
+
+/// Adds `p` to the voxel at cell `k` (offsets from the dense grid's corner), if inside.
+#[inline(always)]
+fn add_to_voxel(
+    p: &[f64; 3],
+    k: [i64; 3],
+    dims: [u64; 3],
+    slot: &mut [u32],
+    sums: &mut Vec<[f64; 4]>,
+    touched: &mut Vec<u32>,
+) {
+    let [kx, ky, kz] = k.map(|v| v as u64);
+    // One unsigned comparison per axis also rejects negatives.
+    if (kx >= dims[0]) | (ky >= dims[1]) | (kz >= dims[2]) {
+        return;
+    }
+    let cell = ((kx * dims[1] + ky) * dims[2] + kz) as usize;
+    let s = &mut slot[cell];
+    if *s == 0 {
+        // A new voxel starts with the point itself (no read back of a freshly stored zero).
+        sums.push([p[0], p[1], p[2], 1.0]);
+        *s = sums.len() as u32;
+        touched.push(cell as u32);
+        return;
+    }
+    let acc = &mut sums[*s as usize - 1];
+    acc[0] += p[0];
+    acc[1] += p[1];
+    acc[2] += p[2];
+    acc[3] += 1.0;
+}
+
 /// x-y distance (plain sqrt: `hypot` is a slow libm call and these values never overflow).
 #[inline]
 fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
     (dx * dx + dy * dy).sqrt()
 }
+
+
+
 
 fn find(parent: &mut [u32], mut i: u32) -> u32 {
     while parent[i as usize] != i {
@@ -1221,6 +1305,9 @@ fn median_of(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
     *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
+
+
+
 
 fn shuffle<T>(v: &mut [T], seed: u64) {
     let mut rng = SplitMix64(seed);
