@@ -464,9 +464,18 @@ enum VoxelIndex {
 enum ClusterGrid {
     Dense {
         dims: [usize; 2],
+        /// Per cell: index in `order` of its first point (cells + 1 entries).
         start: Vec<u32>,
+        /// Points grouped by cell.
         order: Vec<u32>,
         cell_of: Vec<u32>,
+        /// Per cell: how many occupied cells come before it (cells + 1 entries).
+        occupied_before: Vec<u32>,
+        /// Occupied cells in index order.
+        occupied: Vec<u32>,
+        /// Per occupied cell: how many cells away its points can link, their largest
+        /// tolerance and their x-y bounding box (min x, min y, max x, max y).
+        cell_reach: Vec<(i64, f64, [f64; 4])>,
     },
     Sparse(HashMap<(i64, i64), Vec<u32>>),
 }
@@ -545,6 +554,9 @@ impl Pipeline {
                 start: vec![0; cells + 1],
                 order: Vec::new(),
                 cell_of: Vec::new(),
+                occupied_before: vec![0; cells + 1],
+                occupied: Vec::new(),
+                cell_reach: Vec::new(),
             })
         })()
         .unwrap_or_else(|| ClusterGrid::Sparse(HashMap::new()));
@@ -670,8 +682,16 @@ impl Pipeline {
                 let round_bits = ROUND.to_bits() as i64;
                 for p in near.iter() {
                     let q = [p[0] * inv_leaf, p[1] * inv_leaf, p[2] * inv_leaf];
-                    let y = [(q[0] - 0.5) + ROUND, (q[1] - 0.5) + ROUND, (q[2] - 0.5) + ROUND];
-                    let f = [q[0] - (y[0] - ROUND), q[1] - (y[1] - ROUND), q[2] - (y[2] - ROUND)];
+                    let y = [
+                        (q[0] - 0.5) + ROUND,
+                        (q[1] - 0.5) + ROUND,
+                        (q[2] - 0.5) + ROUND,
+                    ];
+                    let f = [
+                        q[0] - (y[0] - ROUND),
+                        q[1] - (y[1] - ROUND),
+                        q[2] - (y[2] - ROUND),
+                    ];
                     let clear = small_cells
                         & (f[0] > 1e-6)
                         & (f[0] < 1.0 - 1e-6)
@@ -684,7 +704,14 @@ impl Pipeline {
                     } else {
                         p.map(|c| floor_i64(c / leaf))
                     };
-                    add_to_voxel(p, [k[0] - k0, k[1] - k1, k[2] - k2], dims, slot, sums, touched);
+                    add_to_voxel(
+                        p,
+                        [k[0] - k0, k[1] - k1, k[2] - k2],
+                        dims,
+                        slot,
+                        sums,
+                        touched,
+                    );
                 }
                 for &c in touched.iter() {
                     slot[c as usize] = 0;
@@ -938,6 +965,9 @@ impl Pipeline {
                 start,
                 order,
                 cell_of,
+                occupied_before,
+                occupied,
+                cell_reach,
             } => {
                 let (x0, y0) = (self.config.crop_min[0], self.config.crop_min[1]);
                 let [nx, ny] = *dims;
@@ -951,6 +981,18 @@ impl Pipeline {
                 for &c in cell_of.iter() {
                     start[c as usize + 1] += 1;
                 }
+                // Occupied cells in index order, and for every cell how many come before
+                // it, so the occupied cells of a column's run of cells are one slice.
+                occupied.clear();
+                let mut before = 0u32;
+                for c in 0..start.len() - 1 {
+                    occupied_before[c] = before;
+                    if start[c + 1] > 0 {
+                        occupied.push(c as u32);
+                        before += 1;
+                    }
+                }
+                occupied_before[start.len() - 1] = before;
                 for c in 1..start.len() {
                     start[c] += start[c - 1];
                 }
@@ -965,31 +1007,75 @@ impl Pipeline {
                     fill[c as usize] += 1;
                 }
                 let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
-                // Occupied cells, each once, in point order.
-                let occupied = &mut self.label;
-                occupied.clear();
-                for &c in cell_of.iter() {
-                    let m = members(c as usize);
-                    if m.len() == 1 || parent[m[1] as usize] == m[1] {
-                        occupied.push(c);
-                        for &j in &m[1..] {
-                            parent[j as usize] = m[0];
-                        }
-                    }
-                }
-                neighbours(frame_reach, &mut offsets);
+                cell_reach.clear();
                 for &c in occupied.iter() {
+                    let m = members(c as usize);
+                    for &j in &m[1..] {
+                        parent[j as usize] = m[0];
+                    }
+                    let mut t = tol;
+                    let mut bounds = [
+                        f64::INFINITY,
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                        f64::NEG_INFINITY,
+                    ];
+                    for &i in m {
+                        let p = &pts[i as usize];
+                        t = t.max(ptol[i as usize]);
+                        bounds = [
+                            bounds[0].min(p[0]),
+                            bounds[1].min(p[1]),
+                            bounds[2].max(p[0]),
+                            bounds[3].max(p[1]),
+                        ];
+                    }
+                    cell_reach.push((reach(t), t, bounds));
+                }
+                // Forward half of the cells within the frame's reach: the rest of this
+                // column, then the next columns; two cells k apart are tested only if k is
+                // within the reach of one of them.
+                for (rank, &c) in occupied.iter().enumerate() {
                     let c = c as usize;
-                    let (cx, cy) = ((c / ny) as i64, (c % ny) as i64);
+                    let (cx, cy) = (c / ny, (c % ny) as i64);
                     let here = members(c);
-                    for &(dx, dy) in &offsets {
-                        let (ax, ay) = (cx + dx, cy + dy);
-                        if ax < 0 || ay < 0 || ax >= nx as i64 || ay >= ny as i64 {
+                    let (r_here, t_here, b_here) = cell_reach[rank];
+                    for dx in 0..=frame_reach as usize {
+                        let x = cx + dx;
+                        if x >= nx {
+                            break;
+                        }
+                        let y_lo = if dx == 0 {
+                            cy + 1
+                        } else {
+                            (cy - frame_reach).max(0)
+                        };
+                        let y_hi = (cy + frame_reach).min(ny as i64 - 1);
+                        if y_lo > y_hi {
                             continue;
                         }
-                        let there = members(ax as usize * ny + ay as usize);
-                        if !there.is_empty() {
-                            link(parent, here, there);
+                        let (lo_cell, hi_cell) = (x * ny + y_lo as usize, x * ny + y_hi as usize);
+                        let ranks = occupied_before[lo_cell] as usize
+                            ..occupied_before[hi_cell + 1] as usize;
+                        for other in ranks {
+                            let c2 = occupied[other] as usize;
+                            let k = (dx as i64).max((cy - (c2 % ny) as i64).abs());
+                            let (r_there, t_there, b_there) = cell_reach[other];
+                            if k > r_here.max(r_there) {
+                                continue;
+                            }
+                            // No pair can link when the two bounding boxes lie farther apart
+                            // than either cell's largest tolerance.
+                            let gap_x = (b_there[0] - b_here[2])
+                                .max(b_here[0] - b_there[2])
+                                .max(0.0);
+                            let gap_y = (b_there[1] - b_here[3])
+                                .max(b_here[1] - b_there[3])
+                                .max(0.0);
+                            let t = t_here.max(t_there);
+                            if gap_x * gap_x + gap_y * gap_y <= t * t {
+                                link(parent, here, members(c2));
+                            }
                         }
                     }
                 }
@@ -1285,9 +1371,6 @@ fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
     (dx * dx + dy * dy).sqrt()
 }
 
-
-
-
 fn find(parent: &mut [u32], mut i: u32) -> u32 {
     while parent[i as usize] != i {
         let g = parent[parent[i as usize] as usize];
@@ -1305,9 +1388,6 @@ fn median_of(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
     *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
-
-
-
 
 fn shuffle<T>(v: &mut [T], seed: u64) {
     let mut rng = SplitMix64(seed);
