@@ -1285,9 +1285,39 @@ fn floor_i64(x: f64) -> i64 {
 /// The box test runs branch-free over blocks of 16 points, and a block wholly outside is
 /// skipped at once (scan order gives long runs outside). x - x is NaN for NaN and infinities
 /// (0 otherwise), so eight running sums flag a frame holding any.
+fn box_prefilter(
+    points: &[[f64; 3]],
+    lo: [f64; 3],
+    hi: [f64; 3],
+    near: &mut Vec<[f64; 3]>,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { box_prefilter_avx2(points, lo, hi, near) };
+        }
+    }
+    box_prefilter_body(points, lo, hi, near)
+}
+
+/// [`box_prefilter_body`] compiled for AVX2 (four lanes instead of SSE2's two); the same
+/// comparisons, so the same result.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn box_prefilter_avx2(
+    points: &[[f64; 3]],
+    lo: [f64; 3],
+    hi: [f64; 3],
+    near: &mut Vec<[f64; 3]>,
+) -> bool {
+    box_prefilter_body(points, lo, hi, near)
+}
+
 // `x - x` is the point: it is NaN exactly when x is not finite.
 #[allow(clippy::eq_op)]
-fn box_prefilter(
+#[inline(always)]
+fn box_prefilter_body(
     points: &[[f64; 3]],
     lo: [f64; 3],
     hi: [f64; 3],
