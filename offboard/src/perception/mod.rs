@@ -657,7 +657,7 @@ impl Pipeline {
                 touched,
             } => {
                 // A cheap branch-free coordinate test first (one leaf of slack: the exact test
-                // is on the cell index below), so most points never reach the divisions.
+                // is on the cell index below), so most points never reach the cell arithmetic.
                 let lo = [0, 1, 2].map(|i| (kmin[i] - 1) as f64 * leaf);
                 let hi = [0, 1, 2].map(|i| (kmin[i] + dims[i] as i64 + 1) as f64 * leaf);
                 if box_prefilter(points, lo, hi, &mut self.near) {
@@ -1510,6 +1510,70 @@ mod tests {
             assert_eq!(fast.clusters, reference.clusters, "seed {seed}");
             assert_eq!(fast.counts.clusters, 3, "seed {seed}");
         }
+    }
+
+    #[test]
+    fn voxel_cells_on_the_boundaries_match_the_division() {
+        // Coordinates on and a hair either side of cell boundaries (k x leaf), where the
+        // multiply-and-round cell index must defer to floor(p / leaf).
+        let leaf = 0.05;
+        let mut pts = Vec::new();
+        for (i, off) in [0.0, 1e-15, -1e-15, 1e-9, -1e-9, 1e-7, 0.02]
+            .iter()
+            .enumerate()
+        {
+            for k in -30..70 {
+                let x = k as f64 * leaf + off;
+                pts.push([x, (k % 9) as f64 * leaf - off, 0.3 + i as f64 * leaf + off]);
+                pts.push([-x, x * 0.5, 1.0 - off]);
+            }
+        }
+        for p in pts.clone() {
+            pts.push([f64::from_bits(p[0].to_bits() + 1), p[1], p[2]]);
+        }
+        let cfg = PerceptionConfig {
+            min_cluster: 1,
+            ..PerceptionConfig::default()
+        };
+        let fast = perceive(&pts, &cfg);
+        let reference = perceive(
+            &pts,
+            &PerceptionConfig {
+                crop_first: false,
+                ..cfg.clone()
+            },
+        );
+        assert_eq!(fast.counts.crop, reference.counts.crop);
+        assert_eq!(fast.clusters, reference.clusters);
+    }
+
+    #[test]
+    fn the_prefilter_builds_agree() {
+        // Whichever build the CPU runs, the portable one gives the same points and flag.
+        let mut pts = cluttered(4, 1.0);
+        pts.insert(37, [f64::NAN, 0.0, 0.0]);
+        let (lo, hi) = ([-2.0, -2.5, -0.2], [4.0, 2.5, 1.8]);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        assert!(box_prefilter(&pts, lo, hi, &mut a));
+        assert!(box_prefilter_body(&pts, lo, hi, &mut b));
+        assert_eq!(a, b);
+        assert!(!box_prefilter_body(&pts[38..], lo, hi, &mut b));
+        let inside = |p: &&[f64; 3]| (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i]);
+        assert_eq!(b.len(), pts[38..].iter().filter(inside).count());
+    }
+
+    #[test]
+    fn non_finite_points_are_counted_wherever_they_are() {
+        let mut pts = vec![[f64::NAN, 0.0, 0.0], [0.0, f64::INFINITY, 0.5]];
+        pts.extend(floor_and_pole());
+        let at = pts.len() / 2;
+        pts.insert(at, [1.0, 0.0, f64::NEG_INFINITY]);
+        let out = perceive(&pts, &PerceptionConfig::default());
+        assert_eq!(out.counts.invalid, 3);
+        assert_eq!(
+            out.clusters,
+            perceive(&floor_and_pole(), &PerceptionConfig::default()).clusters
+        );
     }
 
     #[test]
