@@ -504,6 +504,7 @@ pub struct Pipeline {
     point_tol: Vec<f64>,
     offsets: Vec<(i64, i64)>,
     scratch_f: Vec<f64>,
+    hull_scratch: wrapping::HullScratch,
 }
 
 impl Pipeline {
@@ -582,6 +583,7 @@ impl Pipeline {
             point_tol: Vec::new(),
             offsets: Vec::new(),
             scratch_f: Vec::new(),
+            hull_scratch: wrapping::HullScratch::default(),
         }
     }
 
@@ -1201,7 +1203,7 @@ impl Pipeline {
             // Every outline depends only on the convex hull's vertices (reflections and
             // translations of interior points stay interior), so the circles are fitted to
             // those: a few instead of all the cluster's points.
-            wrapping::hull_vertices_into(&self.kept_xy, &mut self.hidden_xy, &mut self.wrap_xy);
+            wrapping::hull_vertices_into(&self.kept_xy, &mut self.hull_scratch, &mut self.wrap_xy);
             let support = self.wrap_xy.len();
             // Welzl is expected-linear on a shuffled order; the circle itself is unique.
             shuffle(&mut self.wrap_xy, cfg.ransac_seed ^ n as u64);

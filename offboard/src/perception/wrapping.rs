@@ -230,18 +230,20 @@ pub fn hidden_side_estimate(
     out.len() > start
 }
 
+/// Scratch buffers for [`hull_vertices_into`].
+#[derive(Debug, Default)]
+pub struct HullScratch {
+    sorted: Vec<[f64; 2]>,
+    bucket_start: Vec<u32>,
+}
+
 /// The convex hull's vertices of x-y points into `out` (Andrew's monotone chain, f64, no
-/// allocation once `sorted` and `out` have grown): a cheap reduction before the enclosing
+/// allocation once `scratch` and `out` have grown): a cheap reduction before the enclosing
 /// circle, which depends only on these. Collinear or coincident inputs give their extremes.
-pub fn hull_vertices_into(
-    points: &[[f64; 2]],
-    sorted: &mut Vec<[f64; 2]>,
-    out: &mut Vec<[f64; 2]>,
-) {
+pub fn hull_vertices_into(points: &[[f64; 2]], scratch: &mut HullScratch, out: &mut Vec<[f64; 2]>) {
     out.clear();
-    sorted.clear();
-    sorted.extend_from_slice(points);
-    sorted.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    sort_by_x_then_y(points, scratch);
+    let sorted = &scratch.sorted;
     if sorted.len() < 3 {
         out.extend_from_slice(sorted);
         return;
@@ -266,6 +268,53 @@ pub fn hull_vertices_into(
         }
         // The last point of each chain starts the other.
         out.pop();
+    }
+}
+
+/// `points` into `scratch.sorted`, ordered by x then y (`f64::total_cmp`). Beyond a few dozen
+/// points, a bucket pass on x first (one bucket per point over the x range, monotone in x),
+/// then a sort within each bucket: expected linear, where a comparison sort of a cluster's
+/// hundreds of points was the costliest step of the wrapping.
+fn sort_by_x_then_y(points: &[[f64; 2]], scratch: &mut HullScratch) {
+    let by_xy = |a: &[f64; 2], b: &[f64; 2]| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1]));
+    let sorted = &mut scratch.sorted;
+    sorted.clear();
+    let (lo, hi) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[0]), hi.max(p[0]))
+        });
+    let n = points.len();
+    let scale = n as f64 / (hi - lo);
+    if n < 48 || !(scale.is_finite() && scale > 0.0) {
+        sorted.extend_from_slice(points);
+        sorted.sort_unstable_by(by_xy);
+        return;
+    }
+    let bucket = |p: &[f64; 2]| (((p[0] - lo) * scale) as usize).min(n - 1);
+    let start = &mut scratch.bucket_start;
+    start.clear();
+    start.resize(n + 1, 0);
+    for p in points {
+        start[bucket(p) + 1] += 1;
+    }
+    for b in 1..=n {
+        start[b] += start[b - 1];
+    }
+    sorted.resize(n, [0.0; 2]);
+    for p in points {
+        let b = bucket(p);
+        sorted[start[b] as usize] = *p;
+        start[b] += 1;
+    }
+    // start[b] is now the end of bucket b, the start of b + 1.
+    let mut begin = 0;
+    for &end in &start[..n] {
+        let end = end as usize;
+        if end - begin > 1 {
+            sorted[begin..end].sort_unstable_by(by_xy);
+        }
+        begin = end;
     }
 }
 
@@ -417,7 +466,7 @@ mod tests {
 
     #[test]
     fn monotone_chain_keeps_the_extremes() {
-        let (mut sorted, mut out) = (Vec::new(), Vec::new());
+        let (mut sorted, mut out) = (HullScratch::default(), Vec::new());
         let square = [
             [0.0, 0.0],
             [1.0, 0.0],
@@ -449,6 +498,37 @@ mod tests {
             min_enclosing_circle(&out).unwrap(),
         );
         assert!((a.r - b.r).abs() < 1e-12 && (a.cx - b.cx).abs() < 1e-12);
+        // Stacks of points sharing x (a lidar's beams on a vertical surface), enough to take
+        // the bucket sort: the same hull as a plain sort and chain over all the points.
+        let stacks: Vec<[f64; 2]> = (0..300)
+            .map(|i| {
+                let a = (i % 20) as f64 * 0.08;
+                [a.cos(), a.sin() + 0.001 * ((i * 7919) % 16) as f64]
+            })
+            .collect();
+        hull_vertices_into(&stacks, &mut sorted, &mut out);
+        let mut by_sort = stacks.clone();
+        by_sort.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        let mut chain: Vec<[f64; 2]> = Vec::new();
+        for pass in 0..2 {
+            let start = chain.len();
+            let order: Vec<&[f64; 2]> = if pass == 0 {
+                by_sort.iter().collect()
+            } else {
+                by_sort.iter().rev().collect()
+            };
+            for p in order {
+                while chain.len() >= start + 2 && {
+                    let (o, a) = (chain[chain.len() - 2], chain[chain.len() - 1]);
+                    (a[0] - o[0]) * (p[1] - o[1]) - (a[1] - o[1]) * (p[0] - o[0]) <= 0.0
+                } {
+                    chain.pop();
+                }
+                chain.push(*p);
+            }
+            chain.pop();
+        }
+        assert_eq!(out, chain);
     }
 
     #[test]
