@@ -779,9 +779,14 @@ impl Pipeline {
         }
         // Hypotheses are scored on an evenly spread subset, in f32 (vectorises).
         let stride = cand.len().div_ceil(cfg.ransac_max_points.max(3));
-        for (axis, v) in self.score_xyz.iter_mut().enumerate() {
-            v.clear();
-            v.extend(cand.iter().step_by(stride).map(|p| p[axis] as f32));
+        let [vx, vy, vz] = &mut self.score_xyz;
+        vx.clear();
+        vy.clear();
+        vz.clear();
+        for p in cand.iter().step_by(stride) {
+            vx.push(p[0] as f32);
+            vy.push(p[1] as f32);
+            vz.push(p[2] as f32);
         }
         let [sx, sy, sz] = &self.score_xyz;
         let cos_max = cfg.floor_max_tilt_deg.to_radians().cos();
@@ -844,27 +849,44 @@ impl Pipeline {
             }
         }
         let (_, n, d) = best?;
-        let mut count = 0usize;
-        let mut centroid = Vector3::zeros();
+        // PCA refit on the inliers in one branch-free pass: sums of e and e e^T about a point
+        // near the plane (the first inlier candidate), which keeps the covariance free of
+        // cancellation.
+        let origin = cand
+            .iter()
+            .map(|p| Vector3::from(*p))
+            .find(|v| (n.dot(v) + d).abs() < cfg.floor_thresh)?;
+        let mut count = 0.0f64;
+        let mut sum = [0.0f64; 3];
+        let mut sum2 = [0.0f64; 6];
         for p in cand {
-            let v = Vector3::from(*p);
-            if (n.dot(&v) + d).abs() < cfg.floor_thresh {
-                centroid += v;
-                count += 1;
-            }
+            let w = f64::from(u8::from(
+                (n.x * p[0] + n.y * p[1] + n.z * p[2] + d).abs() < cfg.floor_thresh,
+            ));
+            let e = [
+                w * (p[0] - origin.x),
+                w * (p[1] - origin.y),
+                w * (p[2] - origin.z),
+            ];
+            count += w;
+            sum[0] += e[0];
+            sum[1] += e[1];
+            sum[2] += e[2];
+            sum2[0] += e[0] * e[0];
+            sum2[1] += e[0] * e[1];
+            sum2[2] += e[0] * e[2];
+            sum2[3] += e[1] * e[1];
+            sum2[4] += e[1] * e[2];
+            sum2[5] += e[2] * e[2];
         }
-        if count < 3 {
+        if count < 3.0 {
             return None;
         }
-        centroid /= count as f64;
-        let mut cov = Matrix3::zeros();
-        for p in cand {
-            let v = Vector3::from(*p);
-            if (n.dot(&v) + d).abs() < cfg.floor_thresh {
-                let e = v - centroid;
-                cov += e * e.transpose();
-            }
-        }
+        let mean = Vector3::from(sum) / count;
+        let centroid = origin + mean;
+        let c = |k: usize, i: usize, j: usize| sum2[k] - sum[i] * sum[j] / count;
+        let (xy, xz, yz) = (c(1, 0, 1), c(2, 0, 2), c(4, 1, 2));
+        let cov = Matrix3::new(c(0, 0, 0), xy, xz, xy, c(3, 1, 1), yz, xz, yz, c(5, 2, 2));
         let eig = SymmetricEigen::new(cov);
         let (min_idx, _) = eig
             .eigenvalues
