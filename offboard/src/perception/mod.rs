@@ -1002,34 +1002,32 @@ impl Pipeline {
                     (cx * ny + cy) as u32
                 }));
                 start.iter_mut().for_each(|s| *s = 0);
-                for &c in cell_of.iter() {
-                    start[c as usize + 1] += 1;
-                }
+                count_runs(cell_of, start);
                 // Occupied cells in index order, and for every cell how many come before
                 // it, so the occupied cells of a column's run of cells are one slice.
+                // With the prefix sums of the counts in the same pass, the running total in
+                // a register (summing in place chains every cell through a store and a load).
                 occupied.clear();
                 let mut before = 0u32;
+                let mut total = 0u32;
                 for c in 0..start.len() - 1 {
                     occupied_before[c] = before;
-                    if start[c + 1] > 0 {
+                    let count = start[c + 1];
+                    if count > 0 {
                         occupied.push(c as u32);
                         before += 1;
                     }
+                    total += count;
+                    start[c + 1] = total;
                 }
                 occupied_before[start.len() - 1] = before;
-                for c in 1..start.len() {
-                    start[c] += start[c - 1];
-                }
                 order.clear();
                 order.resize(n, 0);
                 // Counting sort: points grouped by cell, in index order within a cell.
                 let fill = &mut self.comp_start;
                 fill.clear();
                 fill.extend_from_slice(&start[..start.len() - 1]);
-                for (i, &c) in cell_of.iter().enumerate() {
-                    order[fill[c as usize] as usize] = i as u32;
-                    fill[c as usize] += 1;
-                }
+                scatter_runs(cell_of, fill, order);
                 let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
                 cell_reach.clear();
                 for &c in occupied.iter() {
@@ -1147,11 +1145,11 @@ impl Pipeline {
         }
         self.comp_start.clear();
         self.comp_start.resize(components as usize + 1, 0);
-        for &l in &self.label {
-            self.comp_start[l as usize + 1] += 1;
-        }
-        for c in 1..self.comp_start.len() {
-            self.comp_start[c] += self.comp_start[c - 1];
+        count_runs(&self.label, &mut self.comp_start);
+        let mut total = 0;
+        for s in self.comp_start.iter_mut() {
+            total += *s;
+            *s = total;
         }
         self.members.clear();
         self.members.resize(n, 0);
@@ -1159,11 +1157,7 @@ impl Pipeline {
         self.comp_of_root.clear();
         self.comp_of_root
             .extend_from_slice(&self.comp_start[..components as usize]);
-        for (i, &l) in self.label.iter().enumerate() {
-            let slot = &mut self.comp_of_root[l as usize];
-            self.members[*slot as usize] = i as u32;
-            *slot += 1;
-        }
+        scatter_runs(&self.label, &mut self.comp_of_root, &mut self.members);
         components as usize
     }
 
@@ -1385,6 +1379,43 @@ fn box_prefilter_body(
         }
     }
     poison.iter().any(|&v| v != 0.0)
+}
+
+/// Adds each key's occurrences to `counts[key + 1]`. Consecutive points usually share a cell
+/// or a cluster, so a run of equal keys is counted in a register: a `+=` in memory per point
+/// chains every point through a store and a load.
+fn count_runs(keys: &[u32], counts: &mut [u32]) {
+    let Some((&first, rest)) = keys.split_first() else {
+        return;
+    };
+    let (mut key, mut run) = (first, 1);
+    for &k in rest {
+        if k == key {
+            run += 1;
+        } else {
+            counts[key as usize + 1] += run;
+            (key, run) = (k, 1);
+        }
+    }
+    counts[key as usize + 1] += run;
+}
+
+/// Counting sort's scatter: `out[cursor[keys[i]]++] = i` for every i, with the cursor of a
+/// run of equal keys held in a register (see [`count_runs`]).
+fn scatter_runs(keys: &[u32], cursor: &mut [u32], out: &mut [u32]) {
+    let Some(&first) = keys.first() else {
+        return;
+    };
+    let (mut key, mut at) = (first, cursor[first as usize]);
+    for (i, &k) in keys.iter().enumerate() {
+        if k != key {
+            cursor[key as usize] = at;
+            (key, at) = (k, cursor[k as usize]);
+        }
+        out[at as usize] = i as u32;
+        at += 1;
+    }
+    cursor[key as usize] = at;
 }
 
 /// Adds `p` to the voxel at cell `k` (offsets from the dense grid's corner), if inside.
