@@ -488,6 +488,8 @@ pub struct Pipeline {
     sums: Vec<[f64; 4]>,
     cropped: Vec<[f64; 3]>,
     near: Vec<[f64; 3]>,
+    /// Whether the voxel grid adds points in runs (see [`VoxelRun`]), from the last frame.
+    voxel_runs: bool,
     candidates: Vec<[f64; 3]>,
     score_xyz: [Vec<f32>; 3],
     nonfloor: Vec<[f64; 3]>,
@@ -567,6 +569,7 @@ impl Pipeline {
             sums: Vec::new(),
             cropped: Vec::new(),
             near: Vec::new(),
+            voxel_runs: false,
             candidates: Vec::new(),
             score_xyz: [Vec::new(), Vec::new(), Vec::new()],
             nonfloor: Vec::new(),
@@ -669,52 +672,27 @@ impl Pipeline {
                         .count();
                 }
                 let near = &self.near;
-                // floor(p / leaf) without divisions: q = p x (1 / leaf) is within 4e-7 of
-                // p / leaf while cell indices stay below 2^30, so the floors agree unless q
-                // lies that close to an integer, and there the division decides. Adding
-                // 1.5 x 2^52 rounds q - 1/2 to an integer held in the low mantissa bits.
-                let [k0, k1, k2] = *kmin;
-                let dims = dims.map(|d| d as u64);
-                let inv_leaf = 1.0 / leaf;
-                let small_cells = [k0, k1, k2]
-                    .iter()
-                    .zip(dims.iter())
-                    .all(|(&k, &d)| k.unsigned_abs() + d + 1 < 1 << 30);
-                const ROUND: f64 = 6_755_399_441_055_744.0;
-                let round_bits = ROUND.to_bits() as i64;
-                for p in near.iter() {
-                    let q = [p[0] * inv_leaf, p[1] * inv_leaf, p[2] * inv_leaf];
-                    let y = [
-                        (q[0] - 0.5) + ROUND,
-                        (q[1] - 0.5) + ROUND,
-                        (q[2] - 0.5) + ROUND,
-                    ];
-                    let f = [
-                        q[0] - (y[0] - ROUND),
-                        q[1] - (y[1] - ROUND),
-                        q[2] - (y[2] - ROUND),
-                    ];
-                    let clear = small_cells
-                        & (f[0] > 1e-6)
-                        & (f[0] < 1.0 - 1e-6)
-                        & (f[1] > 1e-6)
-                        & (f[1] < 1.0 - 1e-6)
-                        & (f[2] > 1e-6)
-                        & (f[2] < 1.0 - 1e-6);
-                    let k = if clear {
-                        y.map(|c| c.to_bits() as i64 - round_bits)
-                    } else {
-                        p.map(|c| floor_i64(c / leaf))
-                    };
-                    add_to_voxel(
-                        p,
-                        [k[0] - k0, k[1] - k1, k[2] - k2],
-                        dims,
-                        slot,
-                        sums,
-                        touched,
-                    );
+                let cells = DenseCells::new(leaf, *kmin, *dims);
+                // Two loops rather than a branch per point: each inlines its own adding.
+                if self.voxel_runs {
+                    let mut run = VoxelRun::new();
+                    for p in near.iter() {
+                        if let Some(cell) = cells.index(p) {
+                            run.add(p, cell, slot, sums, touched);
+                        }
+                    }
+                    run.flush(sums);
+                } else {
+                    for p in near.iter() {
+                        if let Some(cell) = cells.index(p) {
+                            add_to_voxel(p, cell, slot, sums, touched);
+                        }
+                    }
                 }
+                // Runs pay off on dense scans (a car's lidar near the robot: several returns
+                // per voxel), and cost a little on sparse ones (a humanoid's: about one);
+                // the last frame decides.
+                self.voxel_runs = near.len() as f64 > 1.5 * sums.len() as f64;
                 for &c in touched.iter() {
                     slot[c as usize] = 0;
                 }
@@ -1418,22 +1396,85 @@ fn scatter_runs(keys: &[u32], cursor: &mut [u32], out: &mut [u32]) {
     cursor[key as usize] = at;
 }
 
-/// Adds `p` to the voxel at cell `k` (offsets from the dense grid's corner), if inside.
+/// Cell indices of the dense voxel index over the crop box.
+///
+/// floor(p / leaf) without divisions: q = p x (1 / leaf) is within 4e-7 of p / leaf while
+/// cell indices stay below 2^30, so the floors agree unless q lies that close to an integer,
+/// and there the division decides. Adding 1.5 x 2^52 rounds q - 1/2 to an integer held in
+/// the low mantissa bits.
+struct DenseCells {
+    leaf: f64,
+    inv_leaf: f64,
+    kmin: [i64; 3],
+    dims: [u64; 3],
+    small_cells: bool,
+}
+
+impl DenseCells {
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+
+    fn new(leaf: f64, kmin: [i64; 3], dims: [usize; 3]) -> Self {
+        let dims = dims.map(|d| d as u64);
+        Self {
+            leaf,
+            inv_leaf: 1.0 / leaf,
+            kmin,
+            dims,
+            small_cells: kmin
+                .iter()
+                .zip(dims.iter())
+                .all(|(&k, &d)| k.unsigned_abs() + d + 1 < 1 << 30),
+        }
+    }
+
+    /// The index of `p`'s cell, if inside the grid.
+    #[inline(always)]
+    fn index(&self, p: &[f64; 3]) -> Option<usize> {
+        const ROUND: f64 = DenseCells::ROUND;
+        let inv = self.inv_leaf;
+        let q = [p[0] * inv, p[1] * inv, p[2] * inv];
+        let y = [
+            (q[0] - 0.5) + ROUND,
+            (q[1] - 0.5) + ROUND,
+            (q[2] - 0.5) + ROUND,
+        ];
+        let f = [
+            q[0] - (y[0] - ROUND),
+            q[1] - (y[1] - ROUND),
+            q[2] - (y[2] - ROUND),
+        ];
+        let clear = self.small_cells
+            & (f[0] > 1e-6)
+            & (f[0] < 1.0 - 1e-6)
+            & (f[1] > 1e-6)
+            & (f[1] < 1.0 - 1e-6)
+            & (f[2] > 1e-6)
+            & (f[2] < 1.0 - 1e-6);
+        let k = if clear {
+            let round_bits = ROUND.to_bits() as i64;
+            y.map(|c| c.to_bits() as i64 - round_bits)
+        } else {
+            p.map(|c| floor_i64(c / self.leaf))
+        };
+        let [kx, ky, kz] = [0, 1, 2].map(|i| (k[i] - self.kmin[i]) as u64);
+        let d = self.dims;
+        // One unsigned comparison per axis also rejects negatives.
+        if (kx >= d[0]) | (ky >= d[1]) | (kz >= d[2]) {
+            return None;
+        }
+        Some(((kx * d[1] + ky) * d[2] + kz) as usize)
+    }
+}
+
+/// Adds `p` to the voxel at `cell` of the dense index.
 #[inline(always)]
 fn add_to_voxel(
     p: &[f64; 3],
-    k: [i64; 3],
-    dims: [u64; 3],
+    cell: usize,
     slot: &mut [u32],
     sums: &mut Vec<[f64; 4]>,
     touched: &mut Vec<u32>,
 ) {
-    let [kx, ky, kz] = k.map(|v| v as u64);
-    // One unsigned comparison per axis also rejects negatives.
-    if (kx >= dims[0]) | (ky >= dims[1]) | (kz >= dims[2]) {
-        return;
-    }
-    let cell = ((kx * dims[1] + ky) * dims[2] + kz) as usize;
     let s = &mut slot[cell];
     if *s == 0 {
         // A new voxel starts with the point itself (no read back of a freshly stored zero).
@@ -1447,6 +1488,62 @@ fn add_to_voxel(
     acc[1] += p[1];
     acc[2] += p[2];
     acc[3] += 1.0;
+}
+
+/// The voxel the last points went to, its sums held in registers: consecutive returns of a
+/// scan often share a voxel, and adding each to the sums in memory chains them through a
+/// store and a load. The sums are the same, added in the same order.
+struct VoxelRun {
+    /// `usize::MAX` before the first point.
+    cell: usize,
+    id: usize,
+    acc: [f64; 4],
+}
+
+impl VoxelRun {
+    fn new() -> Self {
+        Self {
+            cell: usize::MAX,
+            id: 0,
+            acc: [0.0; 4],
+        }
+    }
+
+    #[inline(always)]
+    fn add(
+        &mut self,
+        p: &[f64; 3],
+        cell: usize,
+        slot: &mut [u32],
+        sums: &mut Vec<[f64; 4]>,
+        touched: &mut Vec<u32>,
+    ) {
+        if cell != self.cell {
+            self.flush(sums);
+            let s = &mut slot[cell];
+            if *s == 0 {
+                sums.push([0.0; 4]);
+                *s = sums.len() as u32;
+                touched.push(cell as u32);
+                self.acc = [0.0; 4];
+            } else {
+                self.acc = sums[*s as usize - 1];
+            }
+            (self.id, self.cell) = (*s as usize - 1, cell);
+        }
+        self.acc = [
+            self.acc[0] + p[0],
+            self.acc[1] + p[1],
+            self.acc[2] + p[2],
+            self.acc[3] + 1.0,
+        ];
+    }
+
+    fn flush(&self, sums: &mut [[f64; 4]]) {
+        if self.cell != usize::MAX {
+            sums[self.id] = self.acc;
+        }
+    }
 }
 
 /// x-y distance (plain sqrt: `hypot` is a slow libm call and these values never overflow).
@@ -1615,6 +1712,30 @@ mod tests {
         assert!(!box_prefilter_body(&pts[38..], lo, hi, &mut b));
         let inside = |p: &&[f64; 3]| (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i]);
         assert_eq!(b.len(), pts[38..].iter().filter(inside).count());
+    }
+
+    #[test]
+    fn voxel_runs_give_the_same_sums() {
+        // A dense scan: the first frame adds point by point, the next in runs.
+        let mut pts = Vec::new();
+        for k in 0..4000 {
+            let a = k as f64 * 0.0015;
+            pts.push([3.0 * a.cos(), 3.0 * a.sin(), 0.002 * (k % 7) as f64]);
+            pts.push([
+                1.5 + 0.2 * a.cos(),
+                0.5 + 0.2 * a.sin(),
+                0.3 + (k % 11) as f64 * 0.1,
+            ]);
+        }
+        let mut pipeline = Pipeline::new(PerceptionConfig::default());
+        assert!(!pipeline.voxel_runs);
+        let first = pipeline.process(&pts, [0.0, 0.0]);
+        assert!(pipeline.voxel_runs);
+        let second = pipeline.process(&pts, [0.0, 0.0]);
+        assert_eq!(first.counts, second.counts);
+        assert_eq!(first.floor_plane, second.floor_plane);
+        assert_eq!(first.clusters, second.clusters);
+        assert!(first.counts.clusters >= 1);
     }
 
     #[test]
