@@ -1124,11 +1124,7 @@ impl Pipeline {
         self.comp_start.clear();
         self.comp_start.resize(components as usize + 1, 0);
         count_runs(&self.label, &mut self.comp_start);
-        let mut total = 0;
-        for s in self.comp_start.iter_mut() {
-            total += *s;
-            *s = total;
-        }
+        running_totals(&mut self.comp_start);
         self.members.clear();
         self.members.resize(n, 0);
         // Reuse comp_of_root as the fill cursor.
@@ -1376,6 +1372,16 @@ fn count_runs(keys: &[u32], counts: &mut [u32]) {
         }
     }
     counts[key as usize + 1] += run;
+}
+
+/// Each entry becomes the sum of the entries up to it, the total kept in a register (summing
+/// in place chains every entry through a store and a load).
+fn running_totals(v: &mut [u32]) {
+    let mut total = 0;
+    for x in v.iter_mut() {
+        total += *x;
+        *x = total;
+    }
 }
 
 /// Counting sort's scatter: `out[cursor[keys[i]]++] = i` for every i, with the cursor of a

@@ -9,7 +9,7 @@
 // `!(x > y)` is deliberate throughout: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use super::Circle;
+use super::{running_totals, Circle};
 use serde::{Deserialize, Serialize};
 
 /// Which outline the planner uses for a cluster.
@@ -298,10 +298,10 @@ fn sort_by_x_then_y(points: &[[f64; 2]], scratch: &mut HullScratch) {
     for p in points {
         start[bucket(p) + 1] += 1;
     }
-    for b in 1..=n {
-        start[b] += start[b - 1];
-    }
+    running_totals(start);
     sorted.resize(n, [0.0; 2]);
+    // Plain counting and scattering: consecutive points seldom share a bucket, so the cluster
+    // stage's run-keeping helpers would only mispredict here (measured: 10 us slower at 30k).
     for p in points {
         let b = bucket(p);
         sorted[start[b] as usize] = *p;
