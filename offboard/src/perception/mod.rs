@@ -1417,8 +1417,6 @@ struct DenseCells {
 }
 
 impl DenseCells {
-    const ROUND: f64 = 6_755_399_441_055_744.0;
-
     fn new(leaf: f64, kmin: [i64; 3], dims: [usize; 3]) -> Self {
         let dims = dims.map(|d| d as u64);
         Self {
@@ -1436,7 +1434,7 @@ impl DenseCells {
     /// The index of `p`'s cell, if inside the grid.
     #[inline(always)]
     fn index(&self, p: &[f64; 3]) -> Option<usize> {
-        const ROUND: f64 = DenseCells::ROUND;
+        const ROUND: f64 = 6_755_399_441_055_744.0;
         let inv = self.inv_leaf;
         let q = [p[0] * inv, p[1] * inv, p[2] * inv];
         let y = [
