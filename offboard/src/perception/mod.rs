@@ -638,7 +638,14 @@ impl Pipeline {
     /// Fills `cropped`; returns (non-finite points, voxels formed).
     fn voxel_and_crop(&mut self, points: &[[f64; 3]]) -> (usize, usize) {
         let (min, max) = (self.config.crop_min, self.config.crop_max);
-        let inside = |p: &[f64; 3]| (0..3).all(|i| p[i] >= min[i] && p[i] <= max[i]);
+        let inside = |p: &[f64; 3]| {
+            (p[0] >= min[0])
+                & (p[0] <= max[0])
+                & (p[1] >= min[1])
+                & (p[1] <= max[1])
+                & (p[2] >= min[2])
+                & (p[2] <= max[2])
+        };
         let leaf = self.config.voxel_leaf;
         self.cropped.clear();
         let mut invalid = 0;
@@ -730,17 +737,16 @@ impl Pipeline {
                 }
             }
         }
-        for s in &self.sums {
+        let centroids = self.sums.iter().map(|s| {
             // Most voxels hold one point: x / 1 is x, without the divisions.
             let c = if s[3] == 1.0 {
                 [s[0], s[1], s[2]]
             } else {
                 [s[0] / s[3], s[1] / s[3], s[2] / s[3]]
             };
-            if inside(&c) {
-                self.cropped.push(c);
-            }
-        }
+            (c, inside(&c))
+        });
+        extend_where(&mut self.cropped, centroids);
         (invalid, self.sums.len())
     }
 
@@ -749,8 +755,12 @@ impl Pipeline {
     fn fit_floor(&mut self) -> Option<FloorPlane> {
         let cfg = &self.config;
         self.candidates.clear();
-        self.candidates
-            .extend(self.cropped.iter().filter(|p| p[2] < cfg.floor_band));
+        let cropped = &self.cropped;
+        let band = cfg.floor_band;
+        extend_where(
+            &mut self.candidates,
+            cropped.iter().map(|p| (*p, p[2] < band)),
+        );
         let cand = &self.candidates;
         if cand.len() < 3 {
             return None;
@@ -889,11 +899,9 @@ impl Pipeline {
         let (n, d) = plane.map_or(([0.0, 0.0, 1.0], 0.0), |p| (p.normal, p.d));
         let thresh = self.config.floor_thresh;
         self.nonfloor.clear();
-        self.nonfloor.extend(
-            self.cropped
-                .iter()
-                .filter(|p| n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d >= thresh),
-        );
+        let cropped = &self.cropped;
+        let above = |p: &[f64; 3]| n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d >= thresh;
+        extend_where(&mut self.nonfloor, cropped.iter().map(|p| (*p, above(p))));
     }
 
     /// Connected components of "x-y distance <= tolerance" over `nonfloor`, where the
@@ -1340,11 +1348,7 @@ fn box_prefilter_body(
         if u128::from_le_bytes(inside) == 0 {
             continue;
         }
-        for (p, &o) in block.iter().zip(&inside) {
-            if o != 0 {
-                near.push(*p);
-            }
-        }
+        extend_where(near, block.iter().zip(inside).map(|(p, o)| (*p, o != 0)));
     }
     for p in tail {
         poison[0] += (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]);
@@ -1353,6 +1357,29 @@ fn box_prefilter_body(
         }
     }
     poison.iter().any(|&v| v != 0.0)
+}
+
+/// Appends to `dst` the items paired with `true`, without a branch per item: each is written
+/// past the end and the length advances only if it is kept (in scan order points go in and
+/// out of a box or a band often, and a branch mispredicts there).
+#[inline(always)]
+fn extend_where<T: Copy>(dst: &mut Vec<T>, items: impl ExactSizeIterator<Item = (T, bool)>) {
+    let n = items.len();
+    dst.reserve(n);
+    let start = dst.len();
+    let spare = &mut dst.spare_capacity_mut()[..n];
+    let mut kept = 0;
+    for (i, (item, keep)) in items.enumerate() {
+        // kept <= i < n: in bounds (the iterator's exact length is only trusted through
+        // the bounds check).
+        if let Some(slot) = spare.get_mut(kept) {
+            slot.write(item);
+        }
+        kept += usize::from(keep & (i < n));
+    }
+    // SAFETY: slots start..start + kept were written above (a slot is written before the
+    // count passes it) and lie within the capacity reserved.
+    unsafe { dst.set_len(start + kept.min(n)) };
 }
 
 /// Adds each key's occurrences to `counts[key + 1]`. Consecutive points usually share a cell
