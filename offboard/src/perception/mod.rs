@@ -1293,25 +1293,73 @@ fn box_prefilter(
 ) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { box_prefilter_avx2(points, lo, hi, near) };
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX (checked just above).
+            return unsafe { box_prefilter_avx(points, lo, hi, near) };
         }
     }
     box_prefilter_body(points, lo, hi, near)
 }
 
-/// [`box_prefilter_body`] compiled for AVX2 (four lanes instead of SSE2's two); the same
-/// comparisons, so the same result.
+/// [`box_prefilter_body`] in AVX intrinsics: a block's coordinates are compared as they lie
+/// in memory (x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3) against bounds laid out the same way,
+/// so no lane shuffling, and the per-coordinate results become one bit mask in a register.
+/// The same comparisons, so the same points; the non-finite flag ORs x - x (+0 when finite).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn box_prefilter_avx2(
+#[target_feature(enable = "avx")]
+unsafe fn box_prefilter_avx(
     points: &[[f64; 3]],
     lo: [f64; 3],
     hi: [f64; 3],
     near: &mut Vec<[f64; 3]>,
 ) -> bool {
-    box_prefilter_body(points, lo, hi, near)
+    use std::arch::x86_64::*;
+    near.clear();
+    near.reserve(points.len());
+    // Lane j of the vector starting at flat index 4 g holds coordinate (4 g + j) mod 3.
+    let laid_out =
+        |b: [f64; 3], s: usize| _mm256_setr_pd(b[s % 3], b[(s + 1) % 3], b[(s + 2) % 3], b[s % 3]);
+    let lo_v = [laid_out(lo, 0), laid_out(lo, 1), laid_out(lo, 2)];
+    let hi_v = [laid_out(hi, 0), laid_out(hi, 1), laid_out(hi, 2)];
+    let mut bad = _mm256_setzero_pd();
+    let blocks = points.chunks_exact(16);
+    let tail = blocks.remainder();
+    for block in blocks {
+        // Bit 3 i + c: coordinate c of point i is within its bounds.
+        let mut mask = 0u64;
+        for (t, four_points) in block.as_flattened().chunks_exact(12).enumerate() {
+            let mut bits = 0u64;
+            for (s, four) in four_points.chunks_exact(4).enumerate() {
+                let v = _mm256_loadu_pd(four.as_ptr());
+                let ok = _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(v, lo_v[s]),
+                    _mm256_cmp_pd::<_CMP_LE_OQ>(v, hi_v[s]),
+                );
+                bits |= (_mm256_movemask_pd(ok) as u64) << (4 * s);
+                bad = _mm256_or_pd(bad, _mm256_sub_pd(v, v));
+            }
+            mask |= bits << (12 * t);
+        }
+        const EVERY_POINT: u64 = 0x2492_4924_9249;
+        let mut inside = mask & (mask >> 1) & (mask >> 2) & EVERY_POINT;
+        if inside == EVERY_POINT {
+            near.extend_from_slice(block);
+            continue;
+        }
+        while inside != 0 {
+            near.push(block[inside.trailing_zeros() as usize / 3]);
+            inside &= inside - 1;
+        }
+    }
+    let flagged = _mm256_cmp_pd::<_CMP_NEQ_UQ>(bad, _mm256_setzero_pd());
+    let mut any_bad = _mm256_movemask_pd(flagged) != 0;
+    for p in tail {
+        any_bad |= !p.iter().all(|c| c.is_finite());
+        if (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i]) {
+            near.push(*p);
+        }
+    }
+    any_bad
 }
 
 // `x - x` is the point: it is NaN exactly when x is not finite.
@@ -1735,7 +1783,20 @@ mod tests {
         // Whichever build the CPU runs, the portable one gives the same points and flag.
         let mut pts = cluttered(4, 1.0);
         pts.insert(37, [f64::NAN, 0.0, 0.0]);
-        let (lo, hi) = ([-2.0, -2.5, -0.2], [4.0, 2.5, 1.8]);
+        let (lo, hi): ([f64; 3], [f64; 3]) = ([-2.0, -2.5, -0.2], [4.0, 2.5, 1.8]);
+        // On the bounds (inside: inclusive) and one ulp beyond, on every axis.
+        for axis in 0..3 {
+            for (v, beyond) in [
+                (lo[axis], lo[axis].next_down()),
+                (hi[axis], hi[axis].next_up()),
+            ] {
+                let mut p = [0.5, 0.5, 0.5];
+                p[axis] = v;
+                pts.insert(40 + axis, p);
+                p[axis] = beyond;
+                pts.push(p);
+            }
+        }
         let (mut a, mut b) = (Vec::new(), Vec::new());
         assert!(box_prefilter(&pts, lo, hi, &mut a));
         assert!(box_prefilter_body(&pts, lo, hi, &mut b));
