@@ -474,8 +474,8 @@ enum ClusterGrid {
         /// Occupied cells in index order.
         occupied: Vec<u32>,
         /// Per occupied cell: how many cells away its points can link, their largest
-        /// tolerance and their x-y bounding box (min x, min y, max x, max y).
-        cell_reach: Vec<(i64, f64, [f64; 4])>,
+        /// tolerance, their x-y bounding box (min x, min y, max x, max y) and the cell's row.
+        cell_reach: Vec<(i64, f64, [f64; 4], i64)>,
     },
     Sparse(HashMap<(i64, i64), Vec<u32>>),
 }
@@ -950,7 +950,7 @@ impl Pipeline {
         // Cells to search around a cell whose points have tolerance up to `t`.
         // Points of cells k apart (Chebyshev) are at least (k - 1) cell edges apart, so a
         // tolerance t can link cells up to floor(t / edge) + 1 apart.
-        let reach = |t: f64| ((t / cell_edge).floor() as i64 + 1).clamp(2, 64);
+        let reach = |t: f64| (floor_i64(t / cell_edge) + 1).clamp(2, 64);
         // Half the cells within r of a cell (the other half sees this one): one reach for
         // the whole frame, from its largest tolerance.
         let neighbours = |r: i64, out: &mut Vec<(i64, i64)>| {
@@ -982,9 +982,13 @@ impl Pipeline {
                 let (x0, y0) = (self.config.crop_min[0], self.config.crop_min[1]);
                 let [nx, ny] = *dims;
                 cell_of.clear();
+                // Any partition into cells no wider than the edge works, so multiplying by the
+                // inverse (cells a few ulps narrower or wider than the edge, well within the
+                // 1e-9 margin of CELL_PER_TOL) gives correct components.
+                let per_edge = 1.0 / cell_edge;
                 cell_of.extend(pts.iter().map(|p| {
-                    let cx = (floor_i64((p[0] - x0) / cell_edge).max(0) as usize).min(nx - 1);
-                    let cy = (floor_i64((p[1] - y0) / cell_edge).max(0) as usize).min(ny - 1);
+                    let cx = (floor_i64((p[0] - x0) * per_edge).max(0) as usize).min(nx - 1);
+                    let cy = (floor_i64((p[1] - y0) * per_edge).max(0) as usize).min(ny - 1);
                     (cx * ny + cy) as u32
                 }));
                 start.iter_mut().for_each(|s| *s = 0);
@@ -1038,7 +1042,7 @@ impl Pipeline {
                             bounds[3].max(p[1]),
                         ];
                     }
-                    cell_reach.push((reach(t), t, bounds));
+                    cell_reach.push((reach(t), t, bounds, (c as usize % ny) as i64));
                 }
                 // Forward half of the cells within the frame's reach: the rest of this
                 // column, then the next columns; two cells k apart are tested only if k is
@@ -1047,7 +1051,7 @@ impl Pipeline {
                     let c = c as usize;
                     let (cx, cy) = (c / ny, (c % ny) as i64);
                     let here = members(c);
-                    let (r_here, t_here, b_here) = cell_reach[rank];
+                    let (r_here, t_here, b_here, _) = cell_reach[rank];
                     for dx in 0..=frame_reach as usize {
                         let x = cx + dx;
                         if x >= nx {
@@ -1067,8 +1071,8 @@ impl Pipeline {
                             ..occupied_before[hi_cell + 1] as usize;
                         for other in ranks {
                             let c2 = occupied[other] as usize;
-                            let k = (dx as i64).max((cy - (c2 % ny) as i64).abs());
-                            let (r_there, t_there, b_there) = cell_reach[other];
+                            let (r_there, t_there, b_there, y_there) = cell_reach[other];
+                            let k = (dx as i64).max((cy - y_there).abs());
                             if k > r_here.max(r_there) {
                                 continue;
                             }
