@@ -194,13 +194,14 @@ pub fn hidden_side_estimate(
     }
     // The true silhouette can reach up to one azimuth step beyond the outermost returns:
     // widen the two extremes by that angle about the sensor.
-    let turn = |p: [f64; 2], angle: f64| {
-        let (s, c) = angle.sin_cos();
-        let (dx, dy) = (p[0] - sensor[0], p[1] - sensor[1]);
-        [sensor[0] + c * dx - s * dy, sensor[1] + s * dx + c * dy]
-    };
     let step = params.angular_step_rad;
-    let (a, c) = (turn(visible[lo.1], -step), turn(visible[hi.1], step));
+    // One sine and cosine for both turns: sin(-x) = -sin x.
+    let (sin, cos) = step.sin_cos();
+    let turn = |p: [f64; 2], s: f64| {
+        let (dx, dy) = (p[0] - sensor[0], p[1] - sensor[1]);
+        [sensor[0] + cos * dx - s * dy, sensor[1] + s * dx + cos * dy]
+    };
+    let (a, c) = (turn(visible[lo.1], -sin), turn(visible[hi.1], sin));
     let mid = [(a[0] + c[0]) / 2.0, (a[1] + c[1]) / 2.0];
     let width = (px * (c[0] - a[0]) + py * (c[1] - a[1])).abs();
     let start = out.len();
@@ -222,10 +223,7 @@ pub fn hidden_side_estimate(
     let wanted = (params.hidden_depth_ratio * width).min(params.hidden_depth_max_m);
     let missing = wanted - (back - front);
     if missing > 0.0 {
-        let pushed: Vec<[f64; 2]> = all()
-            .map(|p| [p[0] + missing * bx, p[1] + missing * by])
-            .collect();
-        out.extend(pushed);
+        out.extend(all().map(|p| [p[0] + missing * bx, p[1] + missing * by]));
     }
     out.len() > start
 }
