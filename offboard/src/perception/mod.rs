@@ -1163,16 +1163,18 @@ impl Pipeline {
                     .iter()
                     .map(|&i| [self.nonfloor[i as usize][0], self.nonfloor[i as usize][1]]),
             );
+            // The points by x then y: the median x, and the order the hull's chain walks.
+            let sorted = wrapping::sorted_by_x_then_y(&self.xy, &mut self.hull_scratch);
             // Outlier filter: distance to the coordinate-wise median point.
             let mut keep_all = true;
             let mut limit = f64::INFINITY;
             let mut median = [0.0; 2];
             if cfg.outlier_k > 0.0 && members.len() >= 3 {
-                for (axis, m) in median.iter_mut().enumerate() {
-                    self.scratch_f.clear();
-                    self.scratch_f.extend(self.xy.iter().map(|p| p[axis]));
-                    *m = median_of(&mut self.scratch_f);
-                }
+                // The element of rank n / 2, as `median_of` picks it.
+                median[0] = sorted[sorted.len() / 2][0];
+                self.scratch_f.clear();
+                self.scratch_f.extend(self.xy.iter().map(|p| p[1]));
+                median[1] = median_of(&mut self.scratch_f);
                 self.scratch_f.clear();
                 self.scratch_f
                     .extend(self.xy.iter().map(|p| dist2(p, &median)));
@@ -1184,14 +1186,17 @@ impl Pipeline {
                 limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
                 keep_all = false;
             }
-            let mut centroid = [0.0; 3];
+            let dropped = |p: &[f64; 2]| !keep_all && dist2(p, &median) > limit;
+            // The kept points, still by x then y.
             self.kept_xy.clear();
-            for (k, &i) in members.iter().enumerate() {
+            self.kept_xy
+                .extend(sorted.iter().filter(|p| !dropped(p)).copied());
+            let mut centroid = [0.0; 3];
+            for &i in members {
                 let p = self.nonfloor[i as usize];
-                if !keep_all && dist2(&[p[0], p[1]], &median) > limit {
+                if dropped(&[p[0], p[1]]) {
                     continue;
                 }
-                self.kept_xy.push(self.xy[k]);
                 for a in 0..3 {
                     centroid[a] += p[a];
                 }
@@ -1205,7 +1210,7 @@ impl Pipeline {
             // Every outline depends only on the convex hull's vertices (reflections and
             // translations of interior points stay interior), so the circles are fitted to
             // those: a few instead of all the cluster's points.
-            wrapping::hull_vertices_into(&self.kept_xy, &mut self.hull_scratch, &mut self.wrap_xy);
+            wrapping::hull_vertices_of_sorted(&self.kept_xy, &mut self.wrap_xy);
             let support = self.wrap_xy.len();
             // Welzl is expected-linear on a shuffled order; the circle itself is unique.
             shuffle(&mut self.wrap_xy, cfg.ransac_seed ^ n as u64);

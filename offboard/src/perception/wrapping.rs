@@ -228,7 +228,7 @@ pub fn hidden_side_estimate(
     out.len() > start
 }
 
-/// Scratch buffers for [`hull_vertices_into`].
+/// Scratch buffers for [`hull_vertices_into`] and [`sorted_by_x_then_y`].
 #[derive(Debug, Default)]
 pub struct HullScratch {
     sorted: Vec<[f64; 2]>,
@@ -239,9 +239,13 @@ pub struct HullScratch {
 /// allocation once `scratch` and `out` have grown): a cheap reduction before the enclosing
 /// circle, which depends only on these. Collinear or coincident inputs give their extremes.
 pub fn hull_vertices_into(points: &[[f64; 2]], scratch: &mut HullScratch, out: &mut Vec<[f64; 2]>) {
+    hull_vertices_of_sorted(sorted_by_x_then_y(points, scratch), out);
+}
+
+/// [`hull_vertices_into`] for points already ordered by x then y (as
+/// [`sorted_by_x_then_y`] orders them).
+pub fn hull_vertices_of_sorted(sorted: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
     out.clear();
-    sort_by_x_then_y(points, scratch);
-    let sorted = &scratch.sorted;
     if sorted.len() < 3 {
         out.extend_from_slice(sorted);
         return;
@@ -273,7 +277,7 @@ pub fn hull_vertices_into(points: &[[f64; 2]], scratch: &mut HullScratch, out: &
 /// points, a bucket pass on x first (one bucket per point over the x range, monotone in x),
 /// then a sort within each bucket: expected linear, where a comparison sort of a cluster's
 /// hundreds of points was the costliest step of the wrapping.
-fn sort_by_x_then_y(points: &[[f64; 2]], scratch: &mut HullScratch) {
+pub fn sorted_by_x_then_y<'a>(points: &[[f64; 2]], scratch: &'a mut HullScratch) -> &'a [[f64; 2]] {
     let by_xy = |a: &[f64; 2], b: &[f64; 2]| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1]));
     let sorted = &mut scratch.sorted;
     sorted.clear();
@@ -287,7 +291,7 @@ fn sort_by_x_then_y(points: &[[f64; 2]], scratch: &mut HullScratch) {
     if n < 48 || !(scale.is_finite() && scale > 0.0) {
         sorted.extend_from_slice(points);
         sorted.sort_unstable_by(by_xy);
-        return;
+        return sorted;
     }
     let bucket = |p: &[f64; 2]| (((p[0] - lo) * scale) as usize).min(n - 1);
     let start = &mut scratch.bucket_start;
@@ -314,6 +318,7 @@ fn sort_by_x_then_y(points: &[[f64; 2]], scratch: &mut HullScratch) {
         }
         begin = end;
     }
+    sorted
 }
 
 /// The indices of the convex hull's vertices of x-y points, counter-clockwise (parry2d's
