@@ -473,9 +473,8 @@ enum ClusterGrid {
         occupied_before: Vec<u32>,
         /// Occupied cells in index order.
         occupied: Vec<u32>,
-        /// Per occupied cell: how many cells away its points can link, their largest
-        /// tolerance, their x-y bounding box (min x, min y, max x, max y) and the cell's row.
-        cell_reach: Vec<(i64, f64, [f64; 4], i64)>,
+        /// Per occupied cell, in the order of `occupied`.
+        cell_reach: Vec<OccupiedCell>,
     },
     Sparse(HashMap<(i64, i64), Vec<u32>>),
 }
@@ -1042,52 +1041,42 @@ impl Pipeline {
                             bounds[3].max(p[1]),
                         ];
                     }
-                    cell_reach.push((reach(t), t, bounds, (c as usize % ny) as i64));
+                    cell_reach.push(OccupiedCell {
+                        reach: reach(t),
+                        tol: t,
+                        bounds,
+                        column: (c as usize / ny) as i64,
+                        row: (c as usize % ny) as i64,
+                    });
                 }
-                // Forward half of the cells within the frame's reach: the rest of this
-                // column, then the next columns; two cells k apart are tested only if k is
-                // within the reach of one of them.
+                // Forward half of the cells within the frame's reach: the occupied cells after
+                // this one up to `frame_reach` columns and rows on, one run of ranks (fewer
+                // loop exits than a run per column); two cells k apart (Chebyshev) are tested
+                // only if k is within the reach of one of them.
+                let cells = nx * ny;
+                let span = frame_reach as usize * (ny + 1);
                 for (rank, &c) in occupied.iter().enumerate() {
                     let c = c as usize;
-                    let (cx, cy) = (c / ny, (c % ny) as i64);
                     let here = members(c);
-                    let (r_here, t_here, b_here, _) = cell_reach[rank];
-                    for dx in 0..=frame_reach as usize {
-                        let x = cx + dx;
-                        if x >= nx {
-                            break;
-                        }
-                        let y_lo = if dx == 0 {
-                            cy + 1
-                        } else {
-                            (cy - frame_reach).max(0)
-                        };
-                        let y_hi = (cy + frame_reach).min(ny as i64 - 1);
-                        if y_lo > y_hi {
+                    let this = cell_reach[rank];
+                    let last = occupied_before[(c + span + 1).min(cells)] as usize;
+                    for (other, there) in cell_reach.iter().enumerate().take(last).skip(rank + 1) {
+                        let k = (there.column - this.column).max((there.row - this.row).abs());
+                        if k > this.reach.max(there.reach) {
                             continue;
                         }
-                        let (lo_cell, hi_cell) = (x * ny + y_lo as usize, x * ny + y_hi as usize);
-                        let ranks = occupied_before[lo_cell] as usize
-                            ..occupied_before[hi_cell + 1] as usize;
-                        for other in ranks {
-                            let c2 = occupied[other] as usize;
-                            let (r_there, t_there, b_there, y_there) = cell_reach[other];
-                            let k = (dx as i64).max((cy - y_there).abs());
-                            if k > r_here.max(r_there) {
-                                continue;
-                            }
-                            // No pair can link when the two bounding boxes lie farther apart
-                            // than either cell's largest tolerance.
-                            let gap_x = (b_there[0] - b_here[2])
-                                .max(b_here[0] - b_there[2])
-                                .max(0.0);
-                            let gap_y = (b_there[1] - b_here[3])
-                                .max(b_here[1] - b_there[3])
-                                .max(0.0);
-                            let t = t_here.max(t_there);
-                            if gap_x * gap_x + gap_y * gap_y <= t * t {
-                                link(parent, here, members(c2));
-                            }
+                        // No pair can link when the two bounding boxes lie farther apart
+                        // than either cell's largest tolerance.
+                        let (b_here, b_there) = (this.bounds, there.bounds);
+                        let gap_x = (b_there[0] - b_here[2])
+                            .max(b_here[0] - b_there[2])
+                            .max(0.0);
+                        let gap_y = (b_there[1] - b_here[3])
+                            .max(b_here[1] - b_there[3])
+                            .max(0.0);
+                        let t = this.tol.max(there.tol);
+                        if gap_x * gap_x + gap_y * gap_y <= t * t {
+                            link(parent, here, members(occupied[other] as usize));
                         }
                     }
                 }
@@ -1259,6 +1248,17 @@ impl Pipeline {
         }
         out
     }
+}
+
+/// An occupied clustering cell: how many cells away its points can link, their largest
+/// tolerance, their x-y bounding box (min x, min y, max x, max y), and where the cell is.
+#[derive(Clone, Copy, Debug)]
+struct OccupiedCell {
+    reach: i64,
+    tol: f64,
+    bounds: [f64; 4],
+    column: i64,
+    row: i64,
 }
 
 /// Clustering cell edge over tolerance: below 1/sqrt 2, so a cell's diagonal is within tol.
