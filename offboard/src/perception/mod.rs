@@ -767,13 +767,9 @@ impl Pipeline {
         // Hypotheses are scored on an evenly spread subset, in f32 (vectorises).
         let stride = cand.len().div_ceil(cfg.ransac_max_points.max(3));
         let [vx, vy, vz] = &mut self.score_xyz;
-        vx.clear();
-        vy.clear();
-        vz.clear();
-        for p in cand.iter().step_by(stride) {
-            vx.push(p[0] as f32);
-            vy.push(p[1] as f32);
-            vz.push(p[2] as f32);
+        for (axis, v) in [vx, vy, vz].into_iter().enumerate() {
+            v.clear();
+            v.extend(cand.iter().step_by(stride).map(|p| p[axis] as f32));
         }
         let [sx, sy, sz] = &self.score_xyz;
         let cos_max = cfg.floor_max_tilt_deg.to_radians().cos();
