@@ -1197,8 +1197,6 @@ impl Pipeline {
             // those: a few instead of all the cluster's points.
             wrapping::hull_vertices_of_sorted(&self.kept_xy, &mut self.wrap_xy);
             let support = self.wrap_xy.len();
-            // Welzl is expected-linear on a shuffled order; the circle itself is unique.
-            shuffle(&mut self.wrap_xy, cfg.ransac_seed ^ n as u64);
             let fallback = Circle {
                 cx: centroid[0],
                 cy: centroid[1],
@@ -1223,8 +1221,6 @@ impl Pipeline {
                         &cfg.visibility(),
                         &mut self.hidden_xy,
                     );
-                    let seed = cfg.ransac_seed ^ self.hidden_xy.len() as u64;
-                    shuffle(&mut self.hidden_xy, seed);
                     if cfg.wrapping == Wrapping::Hull {
                         hull = wrapping::convex_hull_indices(&self.hidden_xy)
                             .map(|idx| idx.into_iter().map(|i| self.hidden_xy[i]).collect());
@@ -1653,13 +1649,6 @@ fn median_of(v: &mut [f64]) -> f64 {
     }
     let mid = v.len() / 2;
     *v.select_nth_unstable_by(mid, f64::total_cmp).1
-}
-
-fn shuffle<T>(v: &mut [T], seed: u64) {
-    let mut rng = SplitMix64(seed);
-    for i in (1..v.len()).rev() {
-        v.swap(i, rng.below(i + 1));
-    }
 }
 
 /// The whole pipeline once, with the sensor at the base origin (a convenience for one-off
