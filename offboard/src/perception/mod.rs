@@ -980,11 +980,18 @@ impl Pipeline {
                 // Any partition into cells no wider than the edge works, so multiplying by the
                 // inverse (cells a few ulps narrower or wider than the edge, well within the
                 // 1e-9 margin of CELL_PER_TOL) gives correct components.
+                // In floating point throughout (vectorises): rounding q - 1/2 to nearest puts
+                // q = k exactly in cell k - 1 or k, either of which is a cell of one edge.
                 let per_edge = 1.0 / cell_edge;
+                let (x_last, y_last) = ((nx - 1) as f64, (ny - 1) as f64);
+                let cell_1d = |q: f64, last: f64| {
+                    let k = ((q - 0.5) + DenseCells::ROUND) - DenseCells::ROUND;
+                    k.max(0.0).min(last)
+                };
                 cell_of.extend(pts.iter().map(|p| {
-                    let cx = (floor_i64((p[0] - x0) * per_edge).max(0) as usize).min(nx - 1);
-                    let cy = (floor_i64((p[1] - y0) * per_edge).max(0) as usize).min(ny - 1);
-                    (cx * ny + cy) as u32
+                    let cx = cell_1d((p[0] - x0) * per_edge, x_last);
+                    let cy = cell_1d((p[1] - y0) * per_edge, y_last);
+                    (cx * ny as f64 + cy) as u32
                 }));
                 start.iter_mut().for_each(|s| *s = 0);
                 count_runs(cell_of, start);
@@ -1493,6 +1500,10 @@ struct DenseCells {
 }
 
 impl DenseCells {
+    /// 1.5 x 2^52: (q - 1/2) + ROUND rounds q - 1/2 to an integer held in the low mantissa
+    /// bits (for |q| < 2^51).
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+
     fn new(leaf: f64, kmin: [i64; 3], dims: [usize; 3]) -> Self {
         let dims = dims.map(|d| d as u64);
         Self {
@@ -1510,7 +1521,7 @@ impl DenseCells {
     /// The index of `p`'s cell, if inside the grid.
     #[inline(always)]
     fn index(&self, p: &[f64; 3]) -> Option<usize> {
-        const ROUND: f64 = 6_755_399_441_055_744.0;
+        const ROUND: f64 = DenseCells::ROUND;
         let inv = self.inv_leaf;
         let q = [p[0] * inv, p[1] * inv, p[2] * inv];
         let y = [
