@@ -1034,14 +1034,19 @@ impl Pipeline {
                         f64::NEG_INFINITY,
                         f64::NEG_INFINITY,
                     ];
+                    // Plain comparisons: the points are finite.
+                    let (lower, higher) = (
+                        |a: f64, b: f64| if a < b { a } else { b },
+                        |a: f64, b: f64| if a > b { a } else { b },
+                    );
                     for &i in m {
                         let p = &pts[i as usize];
-                        t = t.max(ptol[i as usize]);
+                        t = higher(t, ptol[i as usize]);
                         bounds = [
-                            bounds[0].min(p[0]),
-                            bounds[1].min(p[1]),
-                            bounds[2].max(p[0]),
-                            bounds[3].max(p[1]),
+                            lower(bounds[0], p[0]),
+                            lower(bounds[1], p[1]),
+                            higher(bounds[2], p[0]),
+                            higher(bounds[3], p[1]),
                         ];
                     }
                     cell_reach.push(OccupiedCell {

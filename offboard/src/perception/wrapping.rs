@@ -45,10 +45,11 @@ pub struct VisibilityParams {
 /// The box-method circle of x-y points: bounding-box centre, radius to a corner.
 pub fn box_circle(points: &[[f64; 2]]) -> Circle {
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    // Plain comparisons (NaN never wins, as with `f64::min`): they vectorise.
     for p in points {
         for k in 0..2 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
+            lo[k] = if p[k] < lo[k] { p[k] } else { lo[k] };
+            hi[k] = if p[k] > hi[k] { p[k] } else { hi[k] };
         }
     }
     let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
