@@ -431,7 +431,7 @@ pub fn point_to_base(p: [f64; 2], odom_from_base: &Pose2) -> [f64; 2] {
     [c * dx + s * dy, -s * dx + c * dy]
 }
 
-/// SplitMix64: a tiny deterministic generator for RANSAC sampling and shuffles.
+/// SplitMix64: a tiny deterministic generator for RANSAC sampling.
 struct SplitMix64(u64);
 
 impl SplitMix64 {

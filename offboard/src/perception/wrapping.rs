@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 pub enum Wrapping {
     /// The talk's box method: centre of the x-y bounding box, radius to a corner.
     Box,
-    /// Minimum enclosing circle of the visible points (exact, Welzl).
+    /// Minimum enclosing circle of the visible points (exact; see [`min_enclosing_circle`]).
     Mec,
     /// Convex hull (parry2d) of the visible points and the hidden-side estimate; the circle
     /// is its enclosing circle.
