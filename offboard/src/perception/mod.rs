@@ -637,14 +637,7 @@ impl Pipeline {
     /// Fills `cropped`; returns (non-finite points, voxels formed).
     fn voxel_and_crop(&mut self, points: &[[f64; 3]]) -> (usize, usize) {
         let (min, max) = (self.config.crop_min, self.config.crop_max);
-        let inside = |p: &[f64; 3]| {
-            (p[0] >= min[0])
-                & (p[0] <= max[0])
-                & (p[1] >= min[1])
-                & (p[1] <= max[1])
-                & (p[2] >= min[2])
-                & (p[2] <= max[2])
-        };
+        let inside = |p: &[f64; 3]| in_box(p, &min, &max);
         let leaf = self.config.voxel_leaf;
         self.cropped.clear();
         let mut invalid = 0;
@@ -1292,6 +1285,18 @@ fn floor_i64(x: f64) -> i64 {
     t - i64::from((t as f64) > x)
 }
 
+/// Whether `p` lies in the box [lo, hi] (inclusive), without short-circuit branches; false
+/// for NaN.
+#[inline(always)]
+fn in_box(p: &[f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> bool {
+    (p[0] >= lo[0])
+        & (p[0] <= hi[0])
+        & (p[1] >= lo[1])
+        & (p[1] <= hi[1])
+        & (p[2] >= lo[2])
+        & (p[2] <= hi[2])
+}
+
 /// Appends to `near` the points inside the box [lo, hi]; returns whether any point has a
 /// non-finite coordinate (those are never inside).
 ///
@@ -1368,7 +1373,7 @@ unsafe fn box_prefilter_avx(
     let mut any_bad = _mm256_movemask_pd(flagged) != 0;
     for p in tail {
         any_bad |= !p.iter().all(|c| c.is_finite());
-        if (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i]) {
+        if in_box(p, &lo, &hi) {
             near.push(*p);
         }
     }
@@ -1384,14 +1389,7 @@ fn box_prefilter_body(
     hi: [f64; 3],
     near: &mut Vec<[f64; 3]>,
 ) -> bool {
-    let in_box = |p: &[f64; 3]| {
-        (p[0] >= lo[0])
-            & (p[0] <= hi[0])
-            & (p[1] >= lo[1])
-            & (p[1] <= hi[1])
-            & (p[2] >= lo[2])
-            & (p[2] <= hi[2])
-    };
+    let in_box = |p: &[f64; 3]| in_box(p, &lo, &hi);
     near.clear();
     let mut poison = [0.0f64; 8];
     let blocks = points.chunks_exact(16);
