@@ -1787,6 +1787,50 @@ mod tests {
     }
 
     #[test]
+    fn voxels_on_the_grids_edges_keep_all_their_points() {
+        // A point at the crop's bound shares its voxel with one just inside the dense grid's
+        // far edge; if the prefilter dropped the second, the centroid would move into the box.
+        let cfg = PerceptionConfig {
+            min_cluster: 1,
+            floor_band: -10.0,
+            outlier_k: 0.0,
+            ..PerceptionConfig::default()
+        };
+        let leaf = cfg.voxel_leaf;
+        let mut pts = Vec::new();
+        for axis in 0..3 {
+            let (lo, hi) = (cfg.crop_min[axis], cfg.crop_max[axis]);
+            let (k_lo, k_hi) = ((lo / leaf).floor(), (hi / leaf).floor());
+            for (bound, edge) in [(lo, k_lo * leaf), (hi, (k_hi + 1.0) * leaf)] {
+                let mut near_edge = edge;
+                for _ in 0..4 {
+                    // Just inside the grid: floor(p / leaf) still names an edge cell.
+                    near_edge = if bound == lo {
+                        near_edge.next_up()
+                    } else {
+                        near_edge.next_down()
+                    };
+                    let mut p = [1.0, 0.3, 0.9];
+                    p[axis] = bound;
+                    pts.push(p);
+                    p[axis] = near_edge;
+                    pts.push(p);
+                }
+            }
+        }
+        let fast = perceive(&pts, &cfg);
+        let reference = perceive(
+            &pts,
+            &PerceptionConfig {
+                crop_first: false,
+                ..cfg.clone()
+            },
+        );
+        assert_eq!(fast.counts.crop, reference.counts.crop);
+        assert_eq!(fast.clusters, reference.clusters);
+    }
+
+    #[test]
     fn the_prefilter_builds_agree() {
         // Whichever build the CPU runs, the portable one gives the same points and flag.
         let mut pts = cluttered(4, 1.0);
