@@ -762,7 +762,12 @@ impl Pipeline {
         let [vx, vy, vz] = &mut self.score_xyz;
         for (axis, v) in [vx, vy, vz].into_iter().enumerate() {
             v.clear();
-            v.extend(cand.iter().step_by(stride).map(|p| p[axis] as f32));
+            // `step_by` would keep even a stride of one from vectorising.
+            if stride == 1 {
+                v.extend(cand.iter().map(|p| p[axis] as f32));
+            } else {
+                v.extend(cand.iter().step_by(stride).map(|p| p[axis] as f32));
+            }
         }
         let [sx, sy, sz] = &self.score_xyz;
         let cos_max = cfg.floor_max_tilt_deg.to_radians().cos();
@@ -832,29 +837,48 @@ impl Pipeline {
             .iter()
             .map(|p| Vector3::from(*p))
             .find(|v| (n.dot(v) + d).abs() < cfg.floor_thresh)?;
-        let mut count = 0.0f64;
-        let mut sum = [0.0f64; 3];
-        let mut sum2 = [0.0f64; 6];
-        for p in cand {
+        // Four lanes of partial sums, point 4 k + j into lane j: four times the independent
+        // additions (the compiler may not reorder a floating-point sum itself). The lanes are
+        // added pairwise at the end, so every build gives the same bits.
+        let thresh = cfg.floor_thresh;
+        let (o, m) = ([origin.x, origin.y, origin.z], [n.x, n.y, n.z]);
+        // Per lane: count, the sums of e, then of e e^T (xx, xy, xz, yy, yz, zz).
+        let mut lanes = [[0.0f64; 4]; 10];
+        let mut add = |lane: usize, p: &[f64; 3]| {
             let w = f64::from(u8::from(
-                (n.x * p[0] + n.y * p[1] + n.z * p[2] + d).abs() < cfg.floor_thresh,
+                (m[0] * p[0] + m[1] * p[1] + m[2] * p[2] + d).abs() < thresh,
             ));
-            let e = [
-                w * (p[0] - origin.x),
-                w * (p[1] - origin.y),
-                w * (p[2] - origin.z),
+            let e = [w * (p[0] - o[0]), w * (p[1] - o[1]), w * (p[2] - o[2])];
+            let terms = [
+                w,
+                e[0],
+                e[1],
+                e[2],
+                e[0] * e[0],
+                e[0] * e[1],
+                e[0] * e[2],
+                e[1] * e[1],
+                e[1] * e[2],
+                e[2] * e[2],
             ];
-            count += w;
-            sum[0] += e[0];
-            sum[1] += e[1];
-            sum[2] += e[2];
-            sum2[0] += e[0] * e[0];
-            sum2[1] += e[0] * e[1];
-            sum2[2] += e[0] * e[2];
-            sum2[3] += e[1] * e[1];
-            sum2[4] += e[1] * e[2];
-            sum2[5] += e[2] * e[2];
+            for (acc, t) in lanes.iter_mut().zip(terms) {
+                acc[lane] += t;
+            }
+        };
+        let fours = cand.chunks_exact(4);
+        let rest = fours.remainder();
+        for four in fours {
+            for (lane, p) in four.iter().enumerate() {
+                add(lane, p);
+            }
         }
+        for (lane, p) in rest.iter().enumerate() {
+            add(lane, p);
+        }
+        let total = lanes.map(|l| (l[0] + l[1]) + (l[2] + l[3]));
+        let count = total[0];
+        let sum = [total[1], total[2], total[3]];
+        let sum2 = [total[4], total[5], total[6], total[7], total[8], total[9]];
         if count < 3.0 {
             return None;
         }
