@@ -994,11 +994,11 @@ impl Pipeline {
                 let (x0, y0) = (self.config.crop_min[0], self.config.crop_min[1]);
                 let [nx, ny] = *dims;
                 cell_of.clear();
-                // Any partition into cells no wider than the edge works, so multiplying by the
-                // inverse (cells a few ulps narrower or wider than the edge, well within the
-                // 1e-9 margin of CELL_PER_TOL) gives correct components.
-                // In floating point throughout (vectorises): rounding q - 1/2 to nearest puts
-                // q = k exactly in cell k - 1 or k, either of which is a cell of one edge.
+                // Any partition into cells no wider than the edge gives correct components, so
+                // the cells are found by multiplying by the inverse edge (a few ulps off, well
+                // within the 1e-9 margin of CELL_PER_TOL) and rounding q - 1/2 to nearest, in
+                // floating point throughout (it vectorises): a q on a boundary k goes to cell
+                // k - 1 or k, either of which holds it within one edge.
                 let per_edge = 1.0 / cell_edge;
                 let (x_last, y_last) = ((nx - 1) as f64, (ny - 1) as f64);
                 let cell_1d = |q: f64, last: f64| {

@@ -131,16 +131,17 @@ fn circle_with_boundary_point(held: &[[f64; 2]], q: [f64; 2]) -> (Circle, [[f64;
         }
     }
     // Some candidate always encloses (in exact arithmetic the true circle is among them);
-    // rounding could reject them all, and then the circle on all of them is kept.
+    // rounding could reject them all, and then the circle on all of them is kept, resting
+    // on `q` and the first held points (still the circle of a subset, so a final circle
+    // that encloses everything is still the minimum).
     best.unwrap_or_else(|| {
         let mut all = held.to_vec();
         all.push(q);
-        let c = welzl(&all);
         let mut on = [q; 3];
-        for (slot, p) in on.iter_mut().zip(held) {
+        for (slot, p) in on[1..].iter_mut().zip(held) {
             *slot = *p;
         }
-        (c, on, all.len().min(3))
+        (welzl(&all), on, all.len().min(3))
     })
 }
 
