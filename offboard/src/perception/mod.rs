@@ -1755,18 +1755,28 @@ mod tests {
         assert!(plane.normal[2] > 0.999 && plane.d.abs() < 1e-6);
     }
 
+    /// The pipeline on `pts` with `cfg` cropping first (the dense voxel index and its
+    /// prefilter), and voxelising the whole frame first (the reference path).
+    fn crop_first_and_voxel_first(
+        pts: &[[f64; 3]],
+        cfg: &PerceptionConfig,
+    ) -> (PerceptionOutput, PerceptionOutput) {
+        let crop_first = PerceptionConfig {
+            crop_first: true,
+            ..cfg.clone()
+        };
+        let voxel_first = PerceptionConfig {
+            crop_first: false,
+            ..cfg.clone()
+        };
+        (perceive(pts, &crop_first), perceive(pts, &voxel_first))
+    }
+
     #[test]
     fn crop_first_gives_the_same_result_as_voxel_first() {
         for seed in 0..20 {
             let pts = cluttered(seed, 1.5);
-            let fast = perceive(&pts, &PerceptionConfig::default());
-            let reference = perceive(
-                &pts,
-                &PerceptionConfig {
-                    crop_first: false,
-                    ..PerceptionConfig::default()
-                },
-            );
+            let (fast, reference) = crop_first_and_voxel_first(&pts, &PerceptionConfig::default());
             assert_eq!(fast.counts.crop, reference.counts.crop);
             assert!(fast.counts.voxel < reference.counts.voxel, "seed {seed}");
             assert_eq!(fast.floor_plane, reference.floor_plane);
@@ -1798,14 +1808,7 @@ mod tests {
             min_cluster: 1,
             ..PerceptionConfig::default()
         };
-        let fast = perceive(&pts, &cfg);
-        let reference = perceive(
-            &pts,
-            &PerceptionConfig {
-                crop_first: false,
-                ..cfg.clone()
-            },
-        );
+        let (fast, reference) = crop_first_and_voxel_first(&pts, &cfg);
         assert_eq!(fast.counts.crop, reference.counts.crop);
         assert_eq!(fast.clusters, reference.clusters);
     }
@@ -1842,14 +1845,7 @@ mod tests {
                 }
             }
         }
-        let fast = perceive(&pts, &cfg);
-        let reference = perceive(
-            &pts,
-            &PerceptionConfig {
-                crop_first: false,
-                ..cfg.clone()
-            },
-        );
+        let (fast, reference) = crop_first_and_voxel_first(&pts, &cfg);
         assert_eq!(fast.counts.crop, reference.counts.crop);
         assert_eq!(fast.clusters, reference.clusters);
     }
