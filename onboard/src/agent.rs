@@ -380,6 +380,11 @@ impl Agent {
     pub fn handle_tick(&mut self, tick: &RobotTick) -> Result<Actuation, AgentError> {
         let now_ns = tick.stamp_robot_ns;
         let pose = tick.odometry.odom_from_base;
+        if tick.lockstep && !self.planner_seen {
+            // Before the first odometry leaves: a planner that misses it skips the first
+            // frame (it cannot place it), which costs a timeout and changes the run.
+            self.planner_listening()?;
+        }
         // Deliver held commands and collect held sensor data due now.
         let due_up = {
             let mut shared = lock(&self.shared);
@@ -433,24 +438,36 @@ impl Agent {
     }
 
     /// Whether the robot's planner is alive. The first time, in lock-step, wait (bounded) for
-    /// one: a frame sent before it started would only cost a timeout.
+    /// one and for its odometry and lidar subscriptions: a frame sent before it started would
+    /// only cost a timeout. The token alone is not enough: when a planner connects, Zenoh
+    /// hands over its declarations in no set order, so the token can come first.
     fn planner_listening(&mut self) -> Result<bool, AgentError> {
         let first = !self.planner_seen;
         self.planner_seen = true;
         let deadline = Instant::now() + self.config.lockstep_wait;
-        let mut shared = lock(&self.shared);
-        // Whatever the wait gives, do not wait again: a missing planner costs one wait.
-        while first && !shared.planner_alive {
-            let now = Instant::now();
-            if now >= deadline {
-                break;
+        if first {
+            // Whatever the wait gives, do not wait again: a missing planner costs one wait.
+            let mut shared = lock(&self.shared);
+            while !shared.planner_alive {
+                let now = Instant::now();
+                if now >= deadline {
+                    break;
+                }
+                shared = match self.shared.1.wait_timeout(shared, deadline - now) {
+                    Ok((guard, _)) => guard,
+                    Err(poisoned) => poisoned.into_inner().0,
+                };
             }
-            shared = match self.shared.1.wait_timeout(shared, deadline - now) {
-                Ok((guard, _)) => guard,
-                Err(poisoned) => poisoned.into_inner().0,
-            };
+            if shared.planner_alive {
+                drop(shared);
+                for publisher in [&self.odom_pub, &self.lidar_pub] {
+                    if !zconfig::wait_for_subscriber(publisher, deadline).map_err(zerr)? {
+                        tracing::warn!(key = %publisher.key_expr(), "the planner is alive but does not subscribe");
+                    }
+                }
+            }
         }
-        Ok(shared.planner_alive)
+        Ok(lock(&self.shared).planner_alive)
     }
 
     fn transition_to(

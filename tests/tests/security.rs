@@ -207,12 +207,38 @@ fn only_the_authenticated_planner_drives_the_robot() {
     assert!(rogue_heard > 50, "the rogue heard {rogue_heard} frames");
     // ...the anonymous session is refused at the door...
     assert_eq!(anonymous_heard, 0);
-    // ...and nothing it sent reached the agent: the run is the run without intruders, bit
-    // for bit (runs are deterministic), where "full speed ahead" would have hit the pole.
+    // ...and nothing it sent reached the agent: none was rejected there (access control
+    // dropped them before the agent's decoder), the agent applied at most one command per
+    // frame (one planner answered; the rogue answers every frame too), and the run is the
+    // run without intruders, where "full speed ahead" would have hit the pole. The runs are
+    // compared within tolerances far below what the rogue's commands change, not bit for bit:
+    // this test is about who may drive, and a start-up race of the multi-process layout (a
+    // planner reaching the robot late lost the first frame; now fixed and tested bit for
+    // bit in three_process.rs) must not pass for an intrusion.
     let (a, b) = (&alone.robots[0], &intruded.robots[0]);
-    assert!(intruded.passed, "{}", intruded.human());
-    assert_eq!(a.min_clearance_m, b.min_clearance_m);
-    assert_eq!(a.time_to_goal_s, b.time_to_goal_s);
-    assert_eq!(a.commands_applied, b.commands_applied);
-    assert_eq!(b.rejected_messages, 0, "{}", intruded.human());
+    let both = format!("alone:\n{}\nintruded:\n{}", alone.human(), intruded.human());
+    assert!(intruded.passed, "{both}");
+    assert_eq!(b.rejected_messages, 0, "{both}");
+    assert!(b.commands_applied <= b.lidar_frames_published, "{both}");
+    assert!(b.ticks_driven_by_planner * 10 >= b.ticks * 9, "{both}");
+    assert!(
+        (a.min_clearance_m - b.min_clearance_m).abs() < 0.05,
+        "clearance {} m alone, {} m intruded\n{both}",
+        a.min_clearance_m,
+        b.min_clearance_m
+    );
+    let (ta, tb) = (
+        a.time_to_goal_s.unwrap_or(f64::NAN),
+        b.time_to_goal_s.unwrap_or(f64::NAN),
+    );
+    assert!(
+        (ta - tb).abs() < 0.5,
+        "time to goal {ta} s alone, {tb} s intruded\n{both}"
+    );
+    assert!(
+        b.commands_applied.abs_diff(a.commands_applied) * 10 <= a.commands_applied,
+        "{} commands applied alone, {} intruded\n{both}",
+        a.commands_applied,
+        b.commands_applied
+    );
 }
