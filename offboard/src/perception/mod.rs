@@ -887,13 +887,18 @@ impl Pipeline {
         let c = |k: usize, i: usize, j: usize| sum2[k] - sum[i] * sum[j] / count;
         let (xy, xz, yz) = (c(1, 0, 1), c(2, 0, 2), c(4, 1, 2));
         let cov = Matrix3::new(c(0, 0, 0), xy, xz, xy, c(3, 1, 1), yz, xz, yz, c(5, 2, 2));
-        let eig = SymmetricEigen::new(cov);
-        let (min_idx, _) = eig
-            .eigenvalues
-            .iter()
-            .enumerate()
-            .min_by(|a, b| a.1.total_cmp(b.1))?;
-        let mut normal: Vector3<f64> = eig.eigenvectors.column(min_idx).into_owned();
+        let mut normal = match smallest_eigenvector(&cov, &n) {
+            Some(v) => v,
+            None => {
+                let eig = SymmetricEigen::new(cov);
+                let (min_idx, _) = eig
+                    .eigenvalues
+                    .iter()
+                    .enumerate()
+                    .min_by(|a, b| a.1.total_cmp(b.1))?;
+                eig.eigenvectors.column(min_idx).into_owned()
+            }
+        };
         if normal.z < 0.0 {
             normal = -normal;
         }
@@ -1665,6 +1670,48 @@ impl VoxelRun {
 }
 
 /// x-y distance (plain sqrt: `hypot` is a slow libm call and these values never overflow).
+/// The unit eigenvector of the smallest eigenvalue of the symmetric positive semi-definite
+/// `cov`, by power iteration on its adjugate from `guess`; None when that has not settled
+/// (the two smallest eigenvalues close) or settled on another eigenvector, for the general
+/// solver.
+///
+/// adj(C) has C's eigenvectors with eigenvalues l2 l3, l1 l3, l1 l2 (l1 the smallest), so each
+/// step shrinks the other directions by l1 / l2: about 1e-3 on a floor (noise depth over
+/// extent, squared). A fraction of a full symmetric eigendecomposition's time, as exact.
+fn smallest_eigenvector(cov: &Matrix3<f64>, guess: &Vector3<f64>) -> Option<Vector3<f64>> {
+    let c = |i: usize, j: usize| cov[(i, j)];
+    let (xx, xy, xz, yy, yz, zz) = (c(0, 0), c(0, 1), c(0, 2), c(1, 1), c(1, 2), c(2, 2));
+    let (axx, ayy, azz) = (yy * zz - yz * yz, xx * zz - xz * xz, xx * yy - xy * xy);
+    let (axy, axz, ayz) = (xz * yz - xy * zz, xy * yz - xz * yy, xy * xz - xx * yz);
+    let adj = Matrix3::new(axx, axy, axz, axy, ayy, ayz, axz, ayz, azz);
+    // Squaring squares the ratio: adj^8 leaves (l1 / l2)^8 of the other directions, 1e-24
+    // on a floor. Each square is scaled by its trace (the matrices are positive
+    // semi-definite) so no entry overflows.
+    let mut power = adj;
+    for _ in 0..3 {
+        let trace = power.trace();
+        if !(trace > 0.0 && trace.is_finite()) {
+            return None;
+        }
+        power *= 1.0 / trace;
+        power *= power;
+    }
+    let v = (power * guess).try_normalize(0.0)?;
+    // One more step must not move it (the two smallest eigenvalues close: it would).
+    let w = (adj * v).try_normalize(0.0)?;
+    if !((w - v).norm() <= 1e-14) {
+        return None;
+    }
+    // The other two eigenvalues are the roots of x^2 - p x + q; a guess orthogonal to the
+    // smallest's eigenvector would have led to another one, so check.
+    let lambda = w.dot(&(cov * w));
+    let p = (xx + yy + zz) - lambda;
+    let q = (axx + ayy + azz) - lambda * p;
+    let smaller_root = 0.5 * (p - (p * p - 4.0 * q).max(0.0).sqrt());
+    let slack = 1e-12 * (xx + yy + zz).abs();
+    (smaller_root >= lambda - slack).then_some(w)
+}
+
 #[inline]
 fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
@@ -1698,6 +1745,65 @@ pub fn perceive(points_base: &[[f64; 3]], cfg: &PerceptionConfig) -> PerceptionO
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The general solver's eigenvector of the smallest eigenvalue.
+    fn eigen_smallest(cov: &Matrix3<f64>) -> (f64, f64, Vector3<f64>) {
+        let eig = SymmetricEigen::new(*cov);
+        let mut order = [0, 1, 2];
+        order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+        let v = eig.eigenvectors.column(order[0]).into_owned();
+        (eig.eigenvalues[order[0]], eig.eigenvalues[order[1]], v)
+    }
+
+    /// C = R diag(l) R^T for the rotation of angle `a` about `axis`.
+    fn covariance(l: [f64; 3], axis: [f64; 3], a: f64) -> Matrix3<f64> {
+        let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::from(axis)), a);
+        r.matrix() * Matrix3::from_diagonal(&Vector3::from(l)) * r.matrix().transpose()
+    }
+
+    proptest::proptest! {
+        /// Power iteration on the adjugate finds what the symmetric eigensolver finds, or
+        /// declines (and the solver is used).
+        #[test]
+        fn smallest_eigenvector_matches_the_eigensolver(
+            l in (1e-7f64..1e-2, 1e-3f64..1.0, 1e-3f64..1.0),
+            axis in (-1.0f64..1.0, -1.0f64..1.0, 0.1f64..1.0),
+            angle in -0.3f64..0.3,
+            guess in (-0.3f64..0.3, -0.3f64..0.3),
+        ) {
+            let cov = covariance([l.0, l.1, l.2], [axis.0, axis.1, axis.2], angle);
+            let (l1, l2, expected) = eigen_smallest(&cov);
+            let got = smallest_eigenvector(&cov, &Vector3::new(guess.0, guess.1, 1.0));
+            if l1 < 0.01 * l2 {
+                let v = got.expect("well separated: it settles");
+                proptest::prop_assert!((v.dot(&expected).abs() - 1.0).abs() < 1e-12, "{v} vs {expected}");
+            } else if let Some(v) = got {
+                // Close eigenvalues: any answer must still be the smallest's direction, to
+                // what the data allows.
+                let lambda = v.dot(&(cov * v));
+                proptest::prop_assert!(lambda <= l1 + 1e-9 * (l1 + l2), "{lambda} vs {l1}");
+            }
+        }
+    }
+
+    #[test]
+    fn smallest_eigenvector_refuses_or_is_right_on_hard_cases() {
+        // Exactly planar points (a noise-free floor): one step.
+        let flat = covariance([0.0, 0.3, 0.5], [0.2, -0.1, 1.0], 0.1);
+        let v = smallest_eigenvector(&flat, &Vector3::z()).unwrap();
+        assert!((v.dot(&eigen_smallest(&flat).2).abs() - 1.0).abs() < 1e-12);
+        // A guess orthogonal to the answer converges to another eigenvector: refused.
+        let diag = Matrix3::from_diagonal(&Vector3::new(1e-4, 0.01, 0.5));
+        assert!(smallest_eigenvector(&diag, &Vector3::new(0.0, 1.0, 1.0)).is_none());
+        // The two smallest eigenvalues nearly equal: no fast contraction, refused.
+        let close = Matrix3::from_diagonal(&Vector3::new(0.1, 0.1 + 1e-9, 0.5));
+        assert!(smallest_eigenvector(&close, &Vector3::new(0.3, 0.3, 1.0)).is_none());
+        // Degenerate and non-finite input.
+        assert!(smallest_eigenvector(&Matrix3::zeros(), &Vector3::z()).is_none());
+        let mut nan = diag;
+        nan[(0, 0)] = f64::NAN;
+        assert!(smallest_eigenvector(&nan, &Vector3::z()).is_none());
+    }
 
     fn floor_and_pole() -> Vec<[f64; 3]> {
         let mut pts = Vec::new();
