@@ -1669,7 +1669,6 @@ impl VoxelRun {
     }
 }
 
-/// x-y distance (plain sqrt: `hypot` is a slow libm call and these values never overflow).
 /// The unit eigenvector of the smallest eigenvalue of the symmetric positive semi-definite
 /// `cov`, by power iteration on its adjugate from `guess`; None when that has not settled
 /// (the two smallest eigenvalues close) or settled on another eigenvector, for the general
@@ -1712,6 +1711,7 @@ fn smallest_eigenvector(cov: &Matrix3<f64>, guess: &Vector3<f64>) -> Option<Vect
     (smaller_root >= lambda - slack).then_some(w)
 }
 
+/// x-y distance (plain sqrt: `hypot` is a slow libm call and these values never overflow).
 #[inline]
 fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
