@@ -1696,9 +1696,11 @@ fn smallest_eigenvector(cov: &Matrix3<f64>, guess: &Vector3<f64>) -> Option<Vect
         power *= power;
     }
     let v = (power * guess).try_normalize(0.0)?;
-    // One more step must not move it (the two smallest eigenvalues close: it would).
+    // One more step must not move it (the two smallest eigenvalues close: it would). What it
+    // moves bounds the error: 1e-14 on a floor, up to 1e-11 on badly conditioned sets; 1e-9
+    // rad is a nanometre at a metre.
     let w = (adj * v).try_normalize(0.0)?;
-    if !((w - v).norm() <= 1e-14) {
+    if !((w - v).norm() <= 1e-9) {
         return None;
     }
     // The other two eigenvalues are the roots of x^2 - p x + q; a guess orthogonal to the
@@ -1776,7 +1778,7 @@ mod tests {
             let got = smallest_eigenvector(&cov, &Vector3::new(guess.0, guess.1, 1.0));
             if l1 < 0.01 * l2 {
                 let v = got.expect("well separated: it settles");
-                proptest::prop_assert!((v.dot(&expected).abs() - 1.0).abs() < 1e-12, "{v} vs {expected}");
+                proptest::prop_assert!(v.cross(&expected).norm() < 1e-9, "{v} vs {expected}");
             } else if let Some(v) = got {
                 // Close eigenvalues: any answer must still be the smallest's direction, to
                 // what the data allows.
@@ -1791,7 +1793,7 @@ mod tests {
         // Exactly planar points (a noise-free floor): one step.
         let flat = covariance([0.0, 0.3, 0.5], [0.2, -0.1, 1.0], 0.1);
         let v = smallest_eigenvector(&flat, &Vector3::z()).unwrap();
-        assert!((v.dot(&eigen_smallest(&flat).2).abs() - 1.0).abs() < 1e-12);
+        assert!(v.cross(&eigen_smallest(&flat).2).norm() < 1e-12);
         // A guess orthogonal to the answer converges to another eigenvector: refused.
         let diag = Matrix3::from_diagonal(&Vector3::new(1e-4, 0.01, 0.5));
         assert!(smallest_eigenvector(&diag, &Vector3::new(0.0, 1.0, 1.0)).is_none());
