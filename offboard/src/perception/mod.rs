@@ -504,7 +504,7 @@ pub struct Pipeline {
     hidden_xy: Vec<[f64; 2]>,
     point_tol: Vec<f64>,
     offsets: Vec<(i64, i64)>,
-    scratch_f: Vec<f64>,
+    scratch_keys: Vec<u64>,
     hull_scratch: wrapping::HullScratch,
 }
 
@@ -584,7 +584,7 @@ impl Pipeline {
             hidden_xy: Vec::new(),
             point_tol: Vec::new(),
             offsets: Vec::new(),
-            scratch_f: Vec::new(),
+            scratch_keys: Vec::new(),
             hull_scratch: wrapping::HullScratch::default(),
         }
     }
@@ -1189,19 +1189,19 @@ impl Pipeline {
             let mut limit = f64::INFINITY;
             let mut median = [0.0; 2];
             if cfg.outlier_k > 0.0 && members.len() >= 3 {
-                // The element of rank n / 2, as `median_of` picks it.
+                // The element of rank n / 2, as `median_by_key` picks it.
                 median[0] = sorted[sorted.len() / 2][0];
-                self.scratch_f.clear();
-                self.scratch_f.extend(self.xy.iter().map(|p| p[1]));
-                median[1] = median_of(&mut self.scratch_f);
-                self.scratch_f.clear();
-                self.scratch_f
-                    .extend(self.xy.iter().map(|p| dist2(p, &median)));
-                let med_d = median_of(&mut self.scratch_f);
-                for d in self.scratch_f.iter_mut() {
-                    *d = (*d - med_d).abs();
+                let keys = &mut self.scratch_keys;
+                keys.clear();
+                keys.extend(self.xy.iter().map(|p| order_key(p[1])));
+                median[1] = median_by_key(keys);
+                keys.clear();
+                keys.extend(self.xy.iter().map(|p| order_key(dist2(p, &median))));
+                let med_d = median_by_key(keys);
+                for k in keys.iter_mut() {
+                    *k = order_key((from_order_key(*k) - med_d).abs());
                 }
-                let mad = median_of(&mut self.scratch_f);
+                let mad = median_by_key(keys);
                 limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
                 keep_all = false;
             }
@@ -1730,12 +1730,31 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 }
 
 /// The median (upper median for even counts) of finite values; reorders `v`.
-fn median_of(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
+/// A u64 whose unsigned order is `f64::total_cmp`'s: integer comparisons select faster.
+#[inline]
+fn order_key(x: f64) -> u64 {
+    let b = x.to_bits();
+    if b >> 63 == 1 {
+        !b
+    } else {
+        b | 1 << 63
+    }
+}
+
+/// The inverse of [`order_key`].
+#[inline]
+fn from_order_key(k: u64) -> f64 {
+    f64::from_bits(if k >> 63 == 1 { k & !(1 << 63) } else { !k })
+}
+
+/// The element of rank n / 2 in `f64::total_cmp`'s order, of the values `keys` hold as
+/// [`order_key`]s (0 for none).
+fn median_by_key(keys: &mut [u64]) -> f64 {
+    if keys.is_empty() {
         return 0.0;
     }
-    let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+    let mid = keys.len() / 2;
+    from_order_key(*keys.select_nth_unstable(mid).1)
 }
 
 /// The whole pipeline once, with the sensor at the base origin (a convenience for one-off
@@ -1786,6 +1805,32 @@ mod tests {
                 proptest::prop_assert!(lambda <= l1 + 1e-9 * (l1 + l2), "{lambda} vs {l1}");
             }
         }
+    }
+
+    #[test]
+    fn order_keys_sort_as_total_cmp_and_round_trip() {
+        let values = [
+            f64::NEG_INFINITY,
+            -3.5,
+            -1e-300,
+            -f64::MIN_POSITIVE / 2.0,
+            -0.0,
+            0.0,
+            f64::MIN_POSITIVE / 2.0,
+            1e-300,
+            0.25,
+            7.0,
+            f64::INFINITY,
+        ];
+        for a in values {
+            assert_eq!(from_order_key(order_key(a)).to_bits(), a.to_bits());
+            for b in values {
+                assert_eq!(order_key(a).cmp(&order_key(b)), a.total_cmp(&b), "{a} {b}");
+            }
+        }
+        let mut keys: Vec<u64> = [0.3, -2.0, 5.0, -0.1, 0.3].map(order_key).to_vec();
+        assert_eq!(median_by_key(&mut keys), 0.3);
+        assert_eq!(median_by_key(&mut []), 0.0);
     }
 
     #[test]
