@@ -505,6 +505,8 @@ pub struct Pipeline {
     point_tol: Vec<f64>,
     offsets: Vec<(i64, i64)>,
     scratch_keys: Vec<u64>,
+    /// Voxels of more than one point, by id.
+    shared_voxels: Vec<u32>,
     hull_scratch: wrapping::HullScratch,
 }
 
@@ -585,6 +587,7 @@ impl Pipeline {
             point_tol: Vec::new(),
             offsets: Vec::new(),
             scratch_keys: Vec::new(),
+            shared_voxels: Vec::new(),
             hull_scratch: wrapping::HullScratch::default(),
         }
     }
@@ -653,6 +656,8 @@ impl Pipeline {
         }
         self.sums.clear();
         let sums = &mut self.sums;
+        // Whether `shared_voxels` lists the voxels of more than one point.
+        let mut multi_known = false;
         match &mut self.voxel_index {
             VoxelIndex::Dense {
                 kmin,
@@ -682,11 +687,14 @@ impl Pipeline {
                     }
                     run.flush(sums);
                 } else {
+                    let shared = &mut self.shared_voxels;
+                    shared.clear();
                     for p in near.iter() {
                         if let Some(cell) = cells.index(p) {
-                            add_to_voxel(p, cell, slot, sums, touched);
+                            add_to_voxel(p, cell, slot, sums, touched, shared);
                         }
                     }
+                    multi_known = true;
                 }
                 // Runs pay off on dense scans (a car's lidar near the robot: several returns
                 // per voxel), and cost a little on sparse ones (a humanoid's: about one);
@@ -729,13 +737,19 @@ impl Pipeline {
                 }
             }
         }
+        if !multi_known {
+            self.shared_voxels.clear();
+            self.shared_voxels
+                .extend((0..self.sums.len() as u32).filter(|&i| self.sums[i as usize][3] != 1.0));
+        }
+        // Most voxels hold one point, whose sums are its centroid: only the others divide
+        // (a branch per voxel on the count mispredicted on about one in eight).
+        for &i in &self.shared_voxels {
+            let s = &mut self.sums[i as usize];
+            *s = [s[0] / s[3], s[1] / s[3], s[2] / s[3], s[3]];
+        }
         let centroids = self.sums.iter().map(|s| {
-            // Most voxels hold one point: x / 1 is x, without the divisions.
-            let c = if s[3] == 1.0 {
-                [s[0], s[1], s[2]]
-            } else {
-                [s[0] / s[3], s[1] / s[3], s[2] / s[3]]
-            };
+            let c = [s[0], s[1], s[2]];
             (c, inside(&c))
         });
         extend_where(&mut self.cropped, centroids);
@@ -1597,6 +1611,7 @@ fn add_to_voxel(
     slot: &mut [u32],
     sums: &mut Vec<[f64; 4]>,
     touched: &mut Vec<u32>,
+    shared: &mut Vec<u32>,
 ) {
     let s = &mut slot[cell];
     if *s == 0 {
@@ -1607,6 +1622,9 @@ fn add_to_voxel(
         return;
     }
     let acc = &mut sums[*s as usize - 1];
+    if acc[3] == 1.0 {
+        shared.push(*s - 1);
+    }
     acc[0] += p[0];
     acc[1] += p[1];
     acc[2] += p[2];
