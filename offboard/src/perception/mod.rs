@@ -1747,7 +1747,6 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
     i
 }
 
-/// The median (upper median for even counts) of finite values; reorders `v`.
 /// A u64 whose unsigned order is `f64::total_cmp`'s: integer comparisons select faster.
 #[inline]
 fn order_key(x: f64) -> u64 {
@@ -1765,8 +1764,8 @@ fn from_order_key(k: u64) -> f64 {
     f64::from_bits(if k >> 63 == 1 { k & !(1 << 63) } else { !k })
 }
 
-/// The element of rank n / 2 in `f64::total_cmp`'s order, of the values `keys` hold as
-/// [`order_key`]s (0 for none).
+/// The median (upper median for even counts, the element of rank n / 2 in `f64::total_cmp`'s
+/// order) of the values `keys` hold as [`order_key`]s, 0 for none; reorders `keys`.
 fn median_by_key(keys: &mut [u64]) -> f64 {
     if keys.is_empty() {
         return 0.0;
