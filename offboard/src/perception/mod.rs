@@ -1035,20 +1035,26 @@ impl Pipeline {
                 // it, so the occupied cells of a column's run of cells are one slice.
                 // With the prefix sums of the counts in the same pass, the running total in
                 // a register (summing in place chains every cell through a store and a load).
+                // Every cell is written at the list's end, which advances only past an
+                // occupied one: no branch, and no `push` bookkeeping, per cell.
                 occupied.clear();
                 let mut before = 0u32;
                 let mut total = 0u32;
-                for c in 0..start.len() - 1 {
-                    occupied_before[c] = before;
-                    let count = start[c + 1];
-                    if count > 0 {
-                        occupied.push(c as u32);
-                        before += 1;
-                    }
-                    total += count;
-                    start[c + 1] = total;
+                let cells = start.len() - 1;
+                occupied.resize(cells, 0);
+                for (c, (count, before_c)) in start[1..]
+                    .iter_mut()
+                    .zip(&mut occupied_before[..cells])
+                    .enumerate()
+                {
+                    *before_c = before;
+                    occupied[before as usize] = c as u32;
+                    before += u32::from(*count > 0);
+                    total += *count;
+                    *count = total;
                 }
-                occupied_before[start.len() - 1] = before;
+                occupied.truncate(before as usize);
+                occupied_before[cells] = before;
                 order.clear();
                 order.resize(n, 0);
                 // Counting sort: points grouped by cell, in index order within a cell.
