@@ -941,14 +941,14 @@ impl Pipeline {
     /// `comp_start`; returns the number of components.
     ///
     /// Grid cells have edge cluster_tol / sqrt 2, so the points of one cell are all within
-    /// tolerance of each other and are joined at once; two nearby cells need one linking
-    /// pair, and none is searched when they are joined already.
+    /// tolerance of each other and are joined at once (the dense grid's union-find is over
+    /// its occupied cells); two nearby cells need one linking pair, and none is searched when
+    /// they are joined already.
     fn cluster(&mut self, sensor_xy: [f64; 2]) -> usize {
         let n = self.nonfloor.len();
         let tol = self.config.cluster_tol;
         let per_m = self.config.cluster_tol_per_m;
         self.parent.clear();
-        self.parent.extend(0..n as u32);
         self.point_tol.clear();
         self.point_tol.extend(self.nonfloor.iter().map(|p| {
             let (dx, dy) = (p[0] - sensor_xy[0], p[1] - sensor_xy[1]);
@@ -957,9 +957,10 @@ impl Pipeline {
         let pts = &self.nonfloor;
         let ptol = &self.point_tol;
         let parent = &mut self.parent;
-        // Joins two groups (each already connected) if any pair links them.
-        let link = |parent: &mut Vec<u32>, a: &[u32], b: &[u32]| {
-            let (ra, rb) = (find(parent, a[0]), find(parent, b[0]));
+        // Joins two groups (each already connected: nodes `na` and `nb` of `parent`, points
+        // `a` and `b`) if any pair links them.
+        let link = |parent: &mut [u32], na: u32, nb: u32, a: &[u32], b: &[u32]| {
+            let (ra, rb) = (find(parent, na), find(parent, nb));
             if ra == rb {
                 return;
             }
@@ -1064,11 +1065,11 @@ impl Pipeline {
                 scatter_runs(cell_of, fill, order);
                 let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
                 cell_reach.clear();
+                // Union-find over the occupied cells (by rank), not the points: a cell's
+                // points are joined already.
+                parent.extend(0..occupied.len() as u32);
                 for &c in occupied.iter() {
                     let m = members(c as usize);
-                    for &j in &m[1..] {
-                        parent[j as usize] = m[0];
-                    }
                     let mut t = tol;
                     let mut bounds = [
                         f64::INFINITY,
@@ -1126,12 +1127,51 @@ impl Pipeline {
                             .max(0.0);
                         let t = this.tol.max(there.tol);
                         if gap_x * gap_x + gap_y * gap_y <= t * t {
-                            link(parent, here, members(occupied[other] as usize));
+                            let there = members(occupied[other] as usize);
+                            link(parent, rank as u32, other as u32, here, there);
                         }
                     }
                 }
+                // Components in order of their first cell; members grouped by component,
+                // cell after cell.
+                let ranks = occupied.len();
+                let label = &mut self.label;
+                label.clear();
+                let first_of_root = &mut self.comp_of_root;
+                first_of_root.clear();
+                first_of_root.resize(ranks, u32::MAX);
+                let mut components = 0u32;
+                for rank in 0..ranks {
+                    let r = find(parent, rank as u32) as usize;
+                    if first_of_root[r] == u32::MAX {
+                        first_of_root[r] = components;
+                        components += 1;
+                    }
+                    label.push(first_of_root[r]);
+                }
+                let comp_start = &mut self.comp_start;
+                comp_start.clear();
+                comp_start.resize(components as usize + 1, 0);
+                for (&c, &l) in occupied.iter().zip(label.iter()) {
+                    comp_start[l as usize + 1] += start[c as usize + 1] - start[c as usize];
+                }
+                running_totals(comp_start);
+                // Reuse first_of_root as the fill cursor.
+                first_of_root.clear();
+                first_of_root.extend_from_slice(&comp_start[..components as usize]);
+                self.members.clear();
+                self.members.resize(n, 0);
+                for (&c, &l) in occupied.iter().zip(label.iter()) {
+                    let m = members(c as usize);
+                    let at = first_of_root[l as usize] as usize;
+                    self.members[at..at + m.len()].copy_from_slice(m);
+                    first_of_root[l as usize] += m.len() as u32;
+                }
+                self.offsets = offsets;
+                return components as usize;
             }
             ClusterGrid::Sparse(map) => {
+                parent.extend(0..n as u32);
                 map.values_mut().for_each(Vec::clear);
                 let cell =
                     |p: &[f64; 3]| (floor_i64(p[0] / cell_edge), floor_i64(p[1] / cell_edge));
@@ -1151,7 +1191,7 @@ impl Pipeline {
                     for &(dx, dy) in &offsets {
                         if let Some(there) = map.get(&(cx + dx, cy + dy)) {
                             if !there.is_empty() {
-                                link(parent, here, there);
+                                link(parent, here[0], there[0], here, there);
                             }
                         }
                     }
@@ -1159,7 +1199,8 @@ impl Pipeline {
             }
         }
         self.offsets = offsets;
-        // Label components in order of their first point, then group members by label.
+        // The hash-map grid's union-find is over points: label components in order of their
+        // first point, then group members by label.
         self.comp_of_root.clear();
         self.comp_of_root.resize(n, u32::MAX);
         self.label.clear();
@@ -2308,6 +2349,17 @@ mod tests {
             let mut brute: Vec<usize> = sizes.into_values().collect();
             brute.sort_unstable();
             assert_eq!(clusters_of(&pts, &cfg), brute);
+            // A crop box too big for the dense grid clusters through the hash map.
+            let sparse = PerceptionConfig {
+                crop_min: [-1e4, -1e4, -0.2],
+                crop_max: [1e4, 1e4, 1.8],
+                ..cfg.clone()
+            };
+            assert!(matches!(
+                Pipeline::new(sparse.clone()).grid,
+                ClusterGrid::Sparse(_)
+            ));
+            assert_eq!(clusters_of(&pts, &sparse), brute);
         }
     }
 
