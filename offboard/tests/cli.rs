@@ -4,8 +4,8 @@ use std::process::Command;
 
 #[test]
 fn bad_config_is_refused_with_its_location() {
-    let dir = std::env::temp_dir().join(format!("offboard-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let path = dir.join("planner.toml");
     std::fs::write(&path, "[controller]\nalpha = 1.2\nalhpa = 3\n").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_offboard"))

@@ -14,8 +14,8 @@ fn repo_file(path: &str) -> std::path::PathBuf {
 
 #[test]
 fn malformed_scenario_names_file_line_and_field() {
-    let dir = std::env::temp_dir().join(format!("sim-bridge-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let text =
         std::fs::read_to_string(repo_file("scenarios/humanoid/single_obstacle.toml")).unwrap();
     let bad = dir.join("bad.toml");
@@ -39,8 +39,8 @@ fn malformed_scenario_names_file_line_and_field() {
 
 #[test]
 fn unreachable_goal_exits_non_zero_with_the_failure_named() {
-    let dir = std::env::temp_dir().join(format!("sim-bridge-cli-goal-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let text =
         std::fs::read_to_string(repo_file("scenarios/humanoid/single_obstacle.toml")).unwrap();
     let path = dir.join("goal_in_obstacle.toml");

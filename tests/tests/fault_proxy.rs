@@ -35,8 +35,8 @@ min_clearance_m = 0.0
 
 #[test]
 fn proxy_blackhole_reset_and_delay_engage_the_guard() {
-    let dir = std::env::temp_dir().join(format!("fault-proxy-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let scenario = dir.join("long_walk.toml");
     std::fs::write(&scenario, SCENARIO).unwrap();
 

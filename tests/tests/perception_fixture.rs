@@ -81,9 +81,8 @@ fn reference_frame_is_reproduced() {
 
 #[test]
 fn a_bad_frame_file_names_the_line() {
-    let dir = std::env::temp_dir().join(format!("perceive-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("bad.csv");
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("bad.csv");
     std::fs::write(&path, "0.1,0.2,0.3\n0.4,0.5\n").unwrap();
     let out = Command::new(binary("offboard"))
         .args(["perceive", "--frame"])
@@ -104,8 +103,8 @@ fn pcd_frames_match_the_csv() {
     let fixtures = repo_root().join("../shared/fixtures/perception");
     let csv = std::fs::read_to_string(fixtures.join("frame_0000.csv")).unwrap();
     let points = offboard::perception::read_csv_frame(&csv).unwrap();
-    let dir = std::env::temp_dir().join(format!("perceive-pcd-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let header = |data: &str| {
         format!(
             "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\n\

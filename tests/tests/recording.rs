@@ -9,14 +9,18 @@ use std::path::PathBuf;
 use std::process::Command;
 use tests::{binary, scenario_path};
 
-fn temp_file(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("recording-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A fresh directory, removed when the guard drops.
+fn temp_dir() -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix("recording-")
+        .tempdir()
+        .unwrap()
 }
 
-fn record(scenario: &str, file: &str) -> (sim_bridge::Summary, PathBuf) {
-    let path = temp_file(file);
+/// Runs `scenario` recording to `file` in a fresh directory (kept while the guard lives).
+fn record(scenario: &str, file: &str) -> (sim_bridge::Summary, PathBuf, tempfile::TempDir) {
+    let dir = temp_dir();
+    let path = dir.path().join(file);
     let scenario = Scenario::from_file(&scenario_path(scenario)).unwrap();
     let options = RunOptions {
         record: Some(path.clone()),
@@ -24,12 +28,12 @@ fn record(scenario: &str, file: &str) -> (sim_bridge::Summary, PathBuf) {
     };
     let summary = run(&scenario, &options).unwrap();
     assert!(summary.passed, "{:?}", summary.failures);
-    (summary, path)
+    (summary, path, dir)
 }
 
 #[test]
 fn a_recording_has_every_topic_with_foxglove_schemas_and_replays_exactly() {
-    let (summary, path) = record("humanoid/single_obstacle.toml", "single.mcap");
+    let (summary, path, _dir) = record("humanoid/single_obstacle.toml", "single.mcap");
     let bytes = std::fs::read(&path).unwrap();
     let channels = record::read_channels(&bytes).unwrap();
     let robot = &summary.robots[0];
@@ -102,7 +106,7 @@ fn a_recording_has_every_topic_with_foxglove_schemas_and_replays_exactly() {
 
 #[test]
 fn a_planner_restart_replays_exactly_with_a_fresh_planner() {
-    let (summary, path) = record("link/planner_crash.toml", "crash.mcap");
+    let (summary, path, _dir) = record("link/planner_crash.toml", "crash.mcap");
     assert!(summary.robots[0].fallback_engagements >= 1);
     let report = sim_bridge::replay::replay_file(&path, None).unwrap();
     let r = &report.robots[0];
@@ -115,7 +119,8 @@ fn a_planner_restart_replays_exactly_with_a_fresh_planner() {
 
 #[test]
 fn replay_of_a_bad_file_is_a_clear_error() {
-    let path = temp_file("garbage.mcap");
+    let tmp = temp_dir();
+    let path = tmp.path().join("garbage.mcap");
     std::fs::write(&path, b"not an mcap file at all").unwrap();
     let out = Command::new(binary("sim-bridge"))
         .arg("replay")
@@ -135,8 +140,8 @@ fn replay_of_a_bad_file_is_a_clear_error() {
 
 #[test]
 fn a_report_draws_the_run_from_its_recording() {
-    let dir = temp_file("report");
-    let _ = std::fs::remove_dir_all(&dir);
+    let tmp = temp_dir();
+    let dir = tmp.path().join("report");
     let out = Command::new(binary("sim-bridge"))
         .arg("run")
         .arg(scenario_path("link/outage_during_approach.toml"))

@@ -14,15 +14,18 @@ use tests::{binary, repo_root, scenario_path, ChildGuard};
 use zenoh::Wait;
 
 struct Secrets {
-    dir: PathBuf,
+    /// Removed when the secrets drop.
+    dir: tempfile::TempDir,
 }
 
 impl Secrets {
     fn new(name: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("security-{name}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("security-{name}-"))
+            .tempdir()
+            .unwrap();
         std::fs::write(
-            dir.join("usrpwd.txt"),
+            dir.path().join("usrpwd.txt"),
             "planner:planner-secret\nsim:sim-secret\nrogue:rogue-secret\n",
         )
         .unwrap();
@@ -35,9 +38,9 @@ impl Secrets {
             std::fs::read_to_string(repo_root().join("config/zenoh/secure-robot.json5")).unwrap();
         let text = template.replace("tcp/0.0.0.0:7447", listen).replace(
             "config/secrets/usrpwd.txt",
-            &self.dir.join("usrpwd.txt").display().to_string(),
+            &self.dir.path().join("usrpwd.txt").display().to_string(),
         );
-        let path = self.dir.join("robot.json5");
+        let path = self.dir.path().join("robot.json5");
         std::fs::write(&path, text).unwrap();
         path
     }
@@ -48,7 +51,10 @@ impl Secrets {
         let dictionary = if listen.is_empty() {
             String::new()
         } else {
-            format!(", dictionary_file: {:?}", self.dir.join("usrpwd.txt"))
+            format!(
+                ", dictionary_file: {:?}",
+                self.dir.path().join("usrpwd.txt")
+            )
         };
         let auth = user.map_or(String::new(), |(u, p)| {
             format!(
@@ -69,7 +75,7 @@ impl Secrets {
             list(connect),
             list(listen)
         );
-        let path = self.dir.join(format!(
+        let path = self.dir.path().join(format!(
             "{}-{}.json5",
             user.map_or("anon", |u| u.0),
             connect.len()

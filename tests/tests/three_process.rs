@@ -11,7 +11,8 @@ fn three_processes_close_the_loop() {
     let agent_ep = zconfig::free_local_endpoint().unwrap();
     let planner_ep = zconfig::free_local_endpoint().unwrap();
 
-    let recording = std::env::temp_dir().join(format!("onboard-{}.mcap", std::process::id()));
+    let tmp = tempfile::tempdir().unwrap();
+    let recording = tmp.path().join("onboard.mcap");
     let mut onboard = Command::new(binary("onboard"));
     onboard
         .args(["run", "--robot", "g1", "--listen", &agent_ep, "--record"])
@@ -82,7 +83,6 @@ fn three_processes_close_the_loop() {
         commands >= robot["commands_applied"].as_u64().unwrap(),
         "{commands}"
     );
-    let _ = std::fs::remove_file(&recording);
 }
 
 /// Contract: in lock-step a planner that reaches the robot after the simulator started
@@ -94,8 +94,8 @@ fn three_processes_close_the_loop() {
 fn a_planner_that_reaches_the_robot_late_changes_nothing() {
     let agent_ep = zconfig::free_local_endpoint().unwrap();
     let planner_ep = zconfig::free_local_endpoint().unwrap();
-    let dir = std::env::temp_dir().join(format!("late-planner-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let planner_config = dir.join("planner.json5");
     std::fs::write(
         &planner_config,
@@ -165,5 +165,4 @@ fn a_planner_that_reaches_the_robot_late_changes_nothing() {
         Some(r.commands_applied),
         "{stdout}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
