@@ -917,7 +917,7 @@ impl Pipeline {
         self.point_tol.clear();
         self.point_tol.extend(self.nonfloor.iter().map(|p| {
             let (dx, dy) = (p[0] - sensor_xy[0], p[1] - sensor_xy[1]);
-            tol.max(per_m * (dx * dx + dy * dy).sqrt())
+            larger(tol, per_m * (dx * dx + dy * dy).sqrt())
         }));
         let pts = &self.nonfloor;
         let ptol = &self.point_tol;
@@ -935,7 +935,7 @@ impl Pipeline {
                 for &j in b {
                     let q = &pts[j as usize];
                     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
-                    let t = ti.max(ptol[j as usize]);
+                    let t = larger(ti, ptol[j as usize]);
                     if dx * dx + dy * dy <= t * t {
                         parent[ra.max(rb) as usize] = ra.min(rb);
                         return;
@@ -964,7 +964,7 @@ impl Pipeline {
                 }
             }
         };
-        let frame_reach = reach(ptol.iter().copied().fold(tol, f64::max));
+        let frame_reach = reach(ptol.iter().copied().fold(tol, larger));
         let mut offsets = std::mem::take(&mut self.offsets);
         match &mut self.grid {
             ClusterGrid::Dense {
@@ -988,7 +988,7 @@ impl Pipeline {
                 let (x_last, y_last) = ((nx - 1) as f64, (ny - 1) as f64);
                 let cell_1d = |q: f64, last: f64| {
                     let k = ((q - 0.5) + DenseCells::ROUND) - DenseCells::ROUND;
-                    k.max(0.0).min(last)
+                    smaller(larger(k, 0.0), last)
                 };
                 cell_of.extend(pts.iter().map(|p| {
                     let cx = cell_1d((p[0] - x0) * per_edge, x_last);
@@ -1042,19 +1042,14 @@ impl Pipeline {
                         f64::NEG_INFINITY,
                         f64::NEG_INFINITY,
                     ];
-                    // Plain comparisons: the points are finite.
-                    let (lower, higher) = (
-                        |a: f64, b: f64| if a < b { a } else { b },
-                        |a: f64, b: f64| if a > b { a } else { b },
-                    );
                     for &i in m {
                         let p = &pts[i as usize];
-                        t = higher(t, ptol[i as usize]);
+                        t = larger(t, ptol[i as usize]);
                         bounds = [
-                            lower(bounds[0], p[0]),
-                            lower(bounds[1], p[1]),
-                            higher(bounds[2], p[0]),
-                            higher(bounds[3], p[1]),
+                            smaller(bounds[0], p[0]),
+                            smaller(bounds[1], p[1]),
+                            larger(bounds[2], p[0]),
+                            larger(bounds[3], p[1]),
                         ];
                     }
                     cell_reach.push(OccupiedCell {
@@ -1084,13 +1079,11 @@ impl Pipeline {
                         // No pair can link when the two bounding boxes lie farther apart
                         // than either cell's largest tolerance.
                         let (b_here, b_there) = (this.bounds, there.bounds);
-                        let gap_x = (b_there[0] - b_here[2])
-                            .max(b_here[0] - b_there[2])
-                            .max(0.0);
-                        let gap_y = (b_there[1] - b_here[3])
-                            .max(b_here[1] - b_there[3])
-                            .max(0.0);
-                        let t = this.tol.max(there.tol);
+                        let gap_x =
+                            larger(larger(b_there[0] - b_here[2], b_here[0] - b_there[2]), 0.0);
+                        let gap_y =
+                            larger(larger(b_there[1] - b_here[3], b_here[1] - b_there[3]), 0.0);
+                        let t = larger(this.tol, there.tol);
                         if gap_x * gap_x + gap_y * gap_y <= t * t {
                             let there = members(occupied[other] as usize);
                             link(parent, rank as u32, other as u32, here, there);
@@ -1332,6 +1325,27 @@ const FORWARD_NEIGHBOURS: [(i64, i64); 12] = [
     (0, 1),
     (0, 2),
 ];
+
+/// The larger of two finite values by a plain comparison: `f64::max`'s NaN handling costs
+/// instructions and keeps loops from vectorising (clustering sees cropped, finite points).
+#[inline(always)]
+fn larger(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The smaller of two finite values (see [`larger`]).
+#[inline(always)]
+fn smaller(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
 
 /// floor(x) as an integer, without the libm call `f64::floor` becomes on baseline x86-64
 /// (no SSE4.1); identical results for |x| < 2^63.
