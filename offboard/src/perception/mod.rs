@@ -853,8 +853,45 @@ impl Pipeline {
             .iter()
             .map(|p| Vector3::from(*p))
             .find(|v| (n.dot(v) + d).abs() < cfg.floor_thresh)?;
+        // Four lanes of partial sums, point 4 k + j into lane j: four times the independent
+        // additions (the compiler may not reorder a floating-point sum itself). The lanes are
+        // added pairwise at the end, so every build gives the same bits.
+        let thresh = cfg.floor_thresh;
         let (o, m) = ([origin.x, origin.y, origin.z], [n.x, n.y, n.z]);
-        let total = plane_moments(cand, m, d, o, cfg.floor_thresh);
+        // Per lane: count, the sums of e, then of e e^T (xx, xy, xz, yy, yz, zz).
+        let mut lanes = [[0.0f64; 4]; 10];
+        let mut add = |lane: usize, p: &[f64; 3]| {
+            let w = f64::from(u8::from(
+                (m[0] * p[0] + m[1] * p[1] + m[2] * p[2] + d).abs() < thresh,
+            ));
+            let e = [w * (p[0] - o[0]), w * (p[1] - o[1]), w * (p[2] - o[2])];
+            let terms = [
+                w,
+                e[0],
+                e[1],
+                e[2],
+                e[0] * e[0],
+                e[0] * e[1],
+                e[0] * e[2],
+                e[1] * e[1],
+                e[1] * e[2],
+                e[2] * e[2],
+            ];
+            for (acc, t) in lanes.iter_mut().zip(terms) {
+                acc[lane] += t;
+            }
+        };
+        let fours = cand.chunks_exact(4);
+        let rest = fours.remainder();
+        for four in fours {
+            for (lane, p) in four.iter().enumerate() {
+                add(lane, p);
+            }
+        }
+        for (lane, p) in rest.iter().enumerate() {
+            add(lane, p);
+        }
+        let total = lanes.map(|l| (l[0] + l[1]) + (l[2] + l[3]));
         let count = total[0];
         let sum = [total[1], total[2], total[3]];
         let sum2 = [total[4], total[5], total[6], total[7], total[8], total[9]];
@@ -1714,137 +1751,6 @@ impl VoxelRun {
     }
 }
 
-/// Over the points within `thresh` of the plane m . p + d = 0: their count, the sums of
-/// e = p - o, then of e e^T (xx, xy, xz, yy, yz, zz), in one branch-free pass.
-///
-/// Two lanes of partial sums, point 2 k + j into lane j, added at the end: on x86-64 the two
-/// lanes are one SSE2 register per sum (ten registers: four lanes of scalars spilled to
-/// memory), and the portable code adds the same numbers in the same order, so every build
-/// gives the same bits.
-fn plane_moments(points: &[[f64; 3]], m: [f64; 3], d: f64, o: [f64; 3], thresh: f64) -> [f64; 10] {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: every x86-64 CPU has SSE2.
-        unsafe { plane_moments_sse2(points, m, d, o, thresh) }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        plane_moments_portable(points, m, d, o, thresh)
-    }
-}
-
-/// [`plane_moments`] in plain Rust; the lanes' contents are those of the SSE2 code.
-#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
-fn plane_moments_portable(
-    points: &[[f64; 3]],
-    m: [f64; 3],
-    d: f64,
-    o: [f64; 3],
-    thresh: f64,
-) -> [f64; 10] {
-    let mut lanes = [[0.0f64; 2]; 10];
-    for (i, p) in points.iter().enumerate() {
-        let w = f64::from(u8::from(
-            (m[0] * p[0] + m[1] * p[1] + m[2] * p[2] + d).abs() < thresh,
-        ));
-        let e = [w * (p[0] - o[0]), w * (p[1] - o[1]), w * (p[2] - o[2])];
-        let terms = [
-            w,
-            e[0],
-            e[1],
-            e[2],
-            e[0] * e[0],
-            e[0] * e[1],
-            e[0] * e[2],
-            e[1] * e[1],
-            e[1] * e[2],
-            e[2] * e[2],
-        ];
-        for (acc, t) in lanes.iter_mut().zip(terms) {
-            acc[i % 2] += t;
-        }
-    }
-    lanes.map(|l| l[0] + l[1])
-}
-
-/// [`plane_moments`] with SSE2 (part of every x86-64 CPU): two points per step.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "sse2")]
-fn plane_moments_sse2(
-    points: &[[f64; 3]],
-    m: [f64; 3],
-    d: f64,
-    o: [f64; 3],
-    thresh: f64,
-) -> [f64; 10] {
-    use std::arch::x86_64::*;
-    let [m0, m1, m2] = m.map(|v| _mm_set1_pd(v));
-    let [o0, o1, o2] = o.map(|v| _mm_set1_pd(v));
-    let (dd, th, one, sign) = (
-        _mm_set1_pd(d),
-        _mm_set1_pd(thresh),
-        _mm_set1_pd(1.0),
-        _mm_set1_pd(-0.0),
-    );
-    let mut acc = [_mm_setzero_pd(); 10];
-    let mut add = |x: __m128d, y: __m128d, z: __m128d| {
-        let dist = _mm_add_pd(
-            _mm_add_pd(
-                _mm_add_pd(_mm_mul_pd(m0, x), _mm_mul_pd(m1, y)),
-                _mm_mul_pd(m2, z),
-            ),
-            dd,
-        );
-        // |dist| < thresh, false for NaN as in the portable code.
-        let w = _mm_and_pd(_mm_cmplt_pd(_mm_andnot_pd(sign, dist), th), one);
-        let e = [
-            _mm_mul_pd(w, _mm_sub_pd(x, o0)),
-            _mm_mul_pd(w, _mm_sub_pd(y, o1)),
-            _mm_mul_pd(w, _mm_sub_pd(z, o2)),
-        ];
-        let terms = [
-            w,
-            e[0],
-            e[1],
-            e[2],
-            _mm_mul_pd(e[0], e[0]),
-            _mm_mul_pd(e[0], e[1]),
-            _mm_mul_pd(e[0], e[2]),
-            _mm_mul_pd(e[1], e[1]),
-            _mm_mul_pd(e[1], e[2]),
-            _mm_mul_pd(e[2], e[2]),
-        ];
-        for (a, t) in acc.iter_mut().zip(terms) {
-            *a = _mm_add_pd(*a, t);
-        }
-    };
-    let pairs = points.chunks_exact(2);
-    let rest = pairs.remainder();
-    for pair in pairs {
-        let (p, q) = (&pair[0], &pair[1]);
-        add(
-            _mm_set_pd(q[0], p[0]),
-            _mm_set_pd(q[1], p[1]),
-            _mm_set_pd(q[2], p[2]),
-        );
-    }
-    let mut lanes = [[0.0f64; 2]; 10];
-    for (lane, a) in lanes.iter_mut().zip(acc) {
-        let mut pair = [0.0; 2];
-        // SAFETY: `pair` holds two f64.
-        unsafe { _mm_storeu_pd(pair.as_mut_ptr(), a) };
-        *lane = pair;
-    }
-    // An odd last point goes to lane 0, as in the portable code.
-    if let Some(p) = rest.first() {
-        let tail = plane_moments_portable(std::slice::from_ref(p), m, d, o, thresh);
-        for (lane, t) in lanes.iter_mut().zip(tail) {
-            lane[0] += t;
-        }
-    }
-    lanes.map(|l| l[0] + l[1])
-}
-
 /// The unit eigenvector of the smallest eigenvalue of the symmetric positive semi-definite
 /// `cov`, by power iteration on its adjugate from `guess`; None when that has not settled
 /// (the two smallest eigenvalues close) or settled on another eigenvector, for the general
@@ -2072,27 +1978,6 @@ mod tests {
                 let lambda = v.dot(&(cov * v));
                 proptest::prop_assert!(lambda <= l1 + 1e-9 * (l1 + l2), "{lambda} vs {l1}");
             }
-        }
-    }
-
-    #[test]
-    fn plane_moments_are_the_same_bits_in_every_build() {
-        let mut rng = SplitMix64(5);
-        let mut u = move || (rng.next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
-        let (m, d, o) = ([0.02, -0.01, 0.9997], 0.004, [0.3, -0.2, 0.01]);
-        for n in [0, 1, 2, 7, 200, 211] {
-            let points: Vec<[f64; 3]> = (0..n).map(|_| [4.0 * u(), 4.0 * u(), 0.1 * u()]).collect();
-            let portable = plane_moments_portable(&points, m, d, o, 0.04);
-            assert_eq!(
-                plane_moments(&points, m, d, o, 0.04).map(f64::to_bits),
-                portable.map(f64::to_bits)
-            );
-            // Only the points within the threshold count.
-            let inside = points
-                .iter()
-                .filter(|p| (m[0] * p[0] + m[1] * p[1] + m[2] * p[2] + d).abs() < 0.04)
-                .count();
-            assert_eq!(portable[0], inside as f64);
         }
     }
 
