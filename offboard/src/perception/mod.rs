@@ -505,7 +505,6 @@ pub struct Pipeline {
     point_tol: Vec<f64>,
     offsets: Vec<(i64, i64)>,
     scratch_keys: Vec<u64>,
-    select_scratch: [Vec<u64>; 2],
     /// Voxels of more than one point, by id.
     shared_voxels: Vec<u32>,
     hull_scratch: wrapping::HullScratch,
@@ -588,7 +587,6 @@ impl Pipeline {
             point_tol: Vec::new(),
             offsets: Vec::new(),
             scratch_keys: Vec::new(),
-            select_scratch: [Vec::new(), Vec::new()],
             shared_voxels: Vec::new(),
             hull_scratch: wrapping::HullScratch::default(),
         }
@@ -1248,17 +1246,16 @@ impl Pipeline {
                 // The element of rank n / 2, as `median_by_key` picks it.
                 median[0] = sorted[sorted.len() / 2][0];
                 let keys = &mut self.scratch_keys;
-                let select = &mut self.select_scratch;
                 keys.clear();
                 keys.extend(self.xy.iter().map(|p| order_key(p[1])));
-                median[1] = median_by_key(keys, select);
+                median[1] = median_by_key(keys);
                 keys.clear();
                 keys.extend(self.xy.iter().map(|p| order_key(dist2(p, &median))));
-                let med_d = median_by_key(keys, select);
+                let med_d = median_by_key(keys);
                 for k in keys.iter_mut() {
                     *k = order_key((from_order_key(*k) - med_d).abs());
                 }
-                let mad = median_by_key(keys, select);
+                let mad = median_by_key(keys);
                 limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
                 keep_all = false;
             }
@@ -1829,89 +1826,13 @@ fn from_order_key(k: u64) -> f64 {
 }
 
 /// The median (upper median for even counts, the element of rank n / 2 in `f64::total_cmp`'s
-/// order) of the values `keys` hold as [`order_key`]s, 0 for none; `keys` stay as they are.
-fn median_by_key(keys: &[u64], scratch: &mut [Vec<u64>; 2]) -> f64 {
+/// order) of the values `keys` hold as [`order_key`]s, 0 for none; reorders `keys`.
+fn median_by_key(keys: &mut [u64]) -> f64 {
     if keys.is_empty() {
         return 0.0;
     }
-    from_order_key(select_rank(keys, keys.len() / 2, scratch))
-}
-
-/// Inputs up to this long are selected by [`select_rank`]'s own partitions; longer ones by
-/// the standard library's (this bounds the quadratic worst case of a three-point pivot).
-const SMALL_SELECT_MAX: usize = 64;
-/// At most this many left, the rank is found by counting.
-const RANK_COUNT_MAX: usize = 8;
-
-/// The element of rank `k` (from 0, in u64 order) of `keys`, the one `select_nth_unstable`
-/// gives. For a cluster's few dozen keys, quickselect with partitions that write every key
-/// to both ends of a scratch buffer and advance the side it belongs to, without a branch
-/// (one branch per level, on the side to keep), then a branch-free count once a few are
-/// left: the standard selection's small-slice sorting mispredicted about 14 times per call
-/// there.
-fn select_rank(keys: &[u64], k: usize, scratch: &mut [Vec<u64>; 2]) -> u64 {
-    let n = keys.len();
-    assert!(k < n, "rank {k} of {n} keys");
-    let [held, spare] = scratch;
-    if n > SMALL_SELECT_MAX {
-        held.clear();
-        held.extend_from_slice(keys);
-        return *held.select_nth_unstable(k).1;
-    }
-    for buffer in [&mut *held, &mut *spare] {
-        if buffer.len() < n {
-            buffer.resize(n, 0);
-        }
-    }
-    let (mut k, mut start, mut m) = (k, 0, n);
-    let mut in_keys = true;
-    loop {
-        let src: &[u64] = if in_keys {
-            keys
-        } else {
-            &held[start..start + m]
-        };
-        if m <= RANK_COUNT_MAX {
-            return rank_by_count(src, k);
-        }
-        let (a, b, c) = (src[0], src[m / 2], src[m - 1]);
-        let pivot = a.min(b).max(a.max(b).min(c));
-        // Below the pivot from the front, above it from the back; every key is written at
-        // both cursors (lt + gt <= i < m: each lands in the gap) and one cursor advances.
-        let dst = &mut spare[..m];
-        let (mut lt, mut gt) = (0, 0);
-        for (i, &x) in src.iter().enumerate() {
-            debug_assert!(lt + gt <= i && i < m);
-            // SAFETY: lt + gt <= i < m (each key advances at most one cursor), so both
-            // lt and m - 1 - gt lie in 0..m, the length of `dst`.
-            unsafe {
-                *dst.get_unchecked_mut(lt) = x;
-                *dst.get_unchecked_mut(m - 1 - gt) = x;
-            }
-            lt += usize::from(x < pivot);
-            gt += usize::from(x > pivot);
-        }
-        if k < lt {
-            (start, m) = (0, lt);
-        } else if k < m - gt {
-            return pivot;
-        } else {
-            (k, start, m) = (k - (m - gt), m - gt, gt);
-        }
-        std::mem::swap(held, spare);
-        in_keys = false;
-    }
-}
-
-/// The element of rank `k` of a few keys: the largest with at most k keys below it (the
-/// first copy of the rank-k value has exactly as many below as its rank), without a branch.
-fn rank_by_count(keys: &[u64], k: usize) -> u64 {
-    let mut best = 0;
-    for &x in keys {
-        let below: usize = keys.iter().map(|&y| usize::from(y < x)).sum();
-        best = best.max(if below <= k { x } else { 0 });
-    }
-    best
+    let mid = keys.len() / 2;
+    from_order_key(*keys.select_nth_unstable(mid).1)
 }
 
 /// The whole pipeline once, with the sensor at the base origin (a convenience for one-off
@@ -1940,23 +1861,6 @@ mod tests {
     }
 
     proptest::proptest! {
-        /// The small selection gives every rank's element as sorting does, with duplicates
-        /// (keys from a few values) and without, below and above its length limits.
-        #[test]
-        fn the_small_selection_matches_sorting(
-            keys in proptest::collection::vec(0u64..u64::MAX, 1..140),
-            few in proptest::collection::vec(0u64..6, 1..80),
-        ) {
-            let mut scratch = Default::default();
-            for keys in [keys, few] {
-                let mut sorted = keys.clone();
-                sorted.sort_unstable();
-                for (k, &want) in sorted.iter().enumerate() {
-                    proptest::prop_assert_eq!(select_rank(&keys, k, &mut scratch), want);
-                }
-            }
-        }
-
         /// Power iteration on the adjugate finds what the symmetric eigensolver finds, or
         /// declines (and the solver is used).
         #[test]
@@ -2002,10 +1906,9 @@ mod tests {
                 assert_eq!(order_key(a).cmp(&order_key(b)), a.total_cmp(&b), "{a} {b}");
             }
         }
-        let keys: Vec<u64> = [0.3, -2.0, 5.0, -0.1, 0.3].map(order_key).to_vec();
-        let mut scratch = Default::default();
-        assert_eq!(median_by_key(&keys, &mut scratch), 0.3);
-        assert_eq!(median_by_key(&[], &mut scratch), 0.0);
+        let mut keys: Vec<u64> = [0.3, -2.0, 5.0, -0.1, 0.3].map(order_key).to_vec();
+        assert_eq!(median_by_key(&mut keys), 0.3);
+        assert_eq!(median_by_key(&mut []), 0.0);
     }
 
     #[test]
