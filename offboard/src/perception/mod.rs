@@ -952,7 +952,8 @@ impl Pipeline {
         self.point_tol.clear();
         self.point_tol.extend(self.nonfloor.iter().map(|p| {
             let (dx, dy) = (p[0] - sensor_xy[0], p[1] - sensor_xy[1]);
-            larger(tol, per_m * (dx * dx + dy * dy).sqrt())
+            // A NaN (from a NaN sensor position) loses, as with `f64::max`.
+            larger(per_m * (dx * dx + dy * dy).sqrt(), tol)
         }));
         let pts = &self.nonfloor;
         let ptol = &self.point_tol;
@@ -1360,8 +1361,9 @@ const FORWARD_NEIGHBOURS: [(i64, i64); 12] = [
     (0, 2),
 ];
 
-/// The larger of two finite values by a plain comparison: `f64::max`'s NaN handling costs
-/// instructions and keeps loops from vectorising (clustering sees cropped, finite points).
+/// The larger of two values by a plain comparison: `f64::max`'s NaN handling costs
+/// instructions and keeps loops from vectorising. A NaN `a` loses (clustering sees cropped,
+/// finite points, and puts anything else first).
 #[inline(always)]
 fn larger(a: f64, b: f64) -> f64 {
     if a > b {
@@ -1371,7 +1373,7 @@ fn larger(a: f64, b: f64) -> f64 {
     }
 }
 
-/// The smaller of two finite values (see [`larger`]).
+/// The smaller of two values (see [`larger`]); a NaN `a` loses.
 #[inline(always)]
 fn smaller(a: f64, b: f64) -> f64 {
     if a < b {
@@ -2319,6 +2321,36 @@ mod tests {
         // Diagonal neighbours two cells away are found too.
         let diag = [[1.0, 0.0, 0.5], [1.1, 0.11, 0.5]];
         assert_eq!(clusters_of(&diag, &fixed), vec![2]);
+    }
+
+    #[test]
+    fn a_nan_sensor_position_falls_back_to_the_fixed_tolerance() {
+        let pts: Vec<[f64; 3]> = (0..40)
+            .map(|i| [1.0 + 0.07 * f64::from(i % 8), 0.2 * f64::from(i / 8), 0.5])
+            .collect();
+        let sizes = |cfg: &PerceptionConfig, sensor: [f64; 2]| {
+            let mut s: Vec<usize> = Pipeline::new(cfg.clone())
+                .process(&pts, sensor)
+                .clusters
+                .iter()
+                .map(|c| c.n)
+                .collect();
+            s.sort_unstable();
+            s
+        };
+        let cfg = PerceptionConfig {
+            voxel_leaf: 0.0,
+            min_cluster: 1,
+            outlier_k: 0.0,
+            ..PerceptionConfig::default()
+        };
+        let fixed = PerceptionConfig {
+            cluster_tol_per_m: 0.0,
+            ..cfg.clone()
+        };
+        let nan = sizes(&cfg, [f64::NAN, f64::NAN]);
+        assert_eq!(nan, sizes(&fixed, [0.0, 0.0]));
+        assert_eq!(nan.iter().sum::<usize>(), 40);
     }
 
     #[test]
