@@ -1128,21 +1128,9 @@ impl Pipeline {
                 }
                 // Components in order of their first cell; members grouped by component,
                 // cell after cell.
-                let ranks = occupied.len();
                 let label = &mut self.label;
-                label.clear();
                 let first_of_root = &mut self.comp_of_root;
-                first_of_root.clear();
-                first_of_root.resize(ranks, u32::MAX);
-                let mut components = 0u32;
-                for rank in 0..ranks {
-                    let r = find(parent, rank as u32) as usize;
-                    if first_of_root[r] == u32::MAX {
-                        first_of_root[r] = components;
-                        components += 1;
-                    }
-                    label.push(first_of_root[r]);
-                }
+                let components = label_components(parent, label, first_of_root);
                 let comp_start = &mut self.comp_start;
                 comp_start.clear();
                 comp_start.resize(components as usize + 1, 0);
@@ -1195,18 +1183,8 @@ impl Pipeline {
         self.offsets = offsets;
         // The hash-map grid's union-find is over points: label components in order of their
         // first point, then group members by label.
-        self.comp_of_root.clear();
-        self.comp_of_root.resize(n, u32::MAX);
-        self.label.clear();
-        let mut components = 0u32;
-        for i in 0..n {
-            let r = find(&mut self.parent, i as u32) as usize;
-            if self.comp_of_root[r] == u32::MAX {
-                self.comp_of_root[r] = components;
-                components += 1;
-            }
-            self.label.push(self.comp_of_root[r]);
-        }
+        let components =
+            label_components(&mut self.parent, &mut self.label, &mut self.comp_of_root);
         self.comp_start.clear();
         self.comp_start.resize(components as usize + 1, 0);
         count_runs(&self.label, &mut self.comp_start);
@@ -1365,7 +1343,7 @@ const FORWARD_NEIGHBOURS: [(i64, i64); 12] = [
 /// instructions and keeps loops from vectorising. A NaN `a` loses (clustering sees cropped,
 /// finite points, and puts anything else first).
 #[inline(always)]
-fn larger(a: f64, b: f64) -> f64 {
+pub(crate) fn larger(a: f64, b: f64) -> f64 {
     if a > b {
         a
     } else {
@@ -1375,7 +1353,7 @@ fn larger(a: f64, b: f64) -> f64 {
 
 /// The smaller of two values (see [`larger`]); a NaN `a` loses.
 #[inline(always)]
-fn smaller(a: f64, b: f64) -> f64 {
+pub(crate) fn smaller(a: f64, b: f64) -> f64 {
     if a < b {
         a
     } else {
@@ -1799,6 +1777,26 @@ fn smallest_eigenvector(cov: &Matrix3<f64>, guess: &Vector3<f64>) -> Option<Vect
 fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
     (dx * dx + dy * dy).sqrt()
+}
+
+/// Labels every node of the union-find `parent` with its component, components numbered in
+/// order of their first node; returns how many. `first_of_root` is scratch (ends holding
+/// each root's label).
+fn label_components(parent: &mut [u32], label: &mut Vec<u32>, first_of_root: &mut Vec<u32>) -> u32 {
+    let nodes = parent.len();
+    label.clear();
+    first_of_root.clear();
+    first_of_root.resize(nodes, u32::MAX);
+    let mut components = 0u32;
+    for node in 0..nodes {
+        let r = find(parent, node as u32) as usize;
+        if first_of_root[r] == u32::MAX {
+            first_of_root[r] = components;
+            components += 1;
+        }
+        label.push(first_of_root[r]);
+    }
+    components
 }
 
 fn find(parent: &mut [u32], mut i: u32) -> u32 {

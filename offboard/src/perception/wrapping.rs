@@ -9,7 +9,7 @@
 // `!(x > y)` is deliberate throughout: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use super::{running_totals, Circle};
+use super::{larger, running_totals, smaller, Circle};
 use serde::{Deserialize, Serialize};
 
 /// Which outline the planner uses for a cluster.
@@ -276,9 +276,9 @@ pub fn hidden_side_estimate(
         if slope > hi.0 {
             hi = (slope, i);
         }
-        // Plain comparisons: the new value only where it wins (as `f64::min` treats NaN).
-        front = if along < front { along } else { front };
-        back = if along > back { along } else { back };
+        // The new value first: a NaN loses, as with `f64::min`.
+        front = smaller(along, front);
+        back = larger(along, back);
     }
     // The true silhouette can reach up to one azimuth step beyond the outermost returns:
     // widen the two extremes by that angle about the sensor.
@@ -305,8 +305,7 @@ pub fn hidden_side_estimate(
     };
     for p in all() {
         let q = [2.0 * mid[0] - p[0], 2.0 * mid[1] - p[1]];
-        let along = bx * (q[0] - sensor[0]) + by * (q[1] - sensor[1]);
-        back = if along > back { along } else { back };
+        back = larger(bx * (q[0] - sensor[0]) + by * (q[1] - sensor[1]), back);
         out.push(q);
     }
     let wanted = (params.hidden_depth_ratio * width).min(params.hidden_depth_max_m);
@@ -373,11 +372,7 @@ pub fn sorted_by_x_then_y<'a>(points: &[[f64; 2]], scratch: &'a mut HullScratch)
     let (lo, hi) = points
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            // Plain comparisons, NaN never winning (as with `f64::min`).
-            (
-                if p[0] < lo { p[0] } else { lo },
-                if p[0] > hi { p[0] } else { hi },
-            )
+            (smaller(p[0], lo), larger(p[0], hi))
         });
     let n = points.len();
     let scale = n as f64 / (hi - lo);
