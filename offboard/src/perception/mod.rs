@@ -487,6 +487,8 @@ pub struct Pipeline {
     sums: Vec<[f64; 4]>,
     cropped: Vec<[f64; 3]>,
     near: Vec<[f64; 3]>,
+    /// Per point of `near`, its voxel cell (see [`DenseCells::codes`]).
+    cell_codes: Vec<u32>,
     /// Whether the voxel grid adds points in runs (see [`VoxelRun`]), from the last frame.
     voxel_runs: bool,
     candidates: Vec<[f64; 3]>,
@@ -570,6 +572,7 @@ impl Pipeline {
             sums: Vec::new(),
             cropped: Vec::new(),
             near: Vec::new(),
+            cell_codes: Vec::new(),
             voxel_runs: false,
             candidates: Vec::new(),
             score_xyz: [Vec::new(), Vec::new(), Vec::new()],
@@ -677,11 +680,20 @@ impl Pipeline {
                 }
                 let near = &self.near;
                 let cells = DenseCells::new(leaf, *kmin, *dims);
+                // Every point's cell first, four points at a time where the CPU allows: the
+                // adding loops below then only look their codes up.
+                let codes = &mut self.cell_codes;
+                cells.codes(near, codes);
+                let cell_of = |p: &[f64; 3], code: u32| match code {
+                    DenseCells::OUTSIDE => None,
+                    DenseCells::UNCLEAR => cells.index(p),
+                    cell => Some(cell as usize),
+                };
                 // Two loops rather than a branch per point: each inlines its own adding.
                 if self.voxel_runs {
                     let mut run = VoxelRun::new();
-                    for p in near.iter() {
-                        if let Some(cell) = cells.index(p) {
+                    for (p, &code) in near.iter().zip(codes.iter()) {
+                        if let Some(cell) = cell_of(p, code) {
                             run.add(p, cell, slot, sums, touched);
                         }
                     }
@@ -689,8 +701,8 @@ impl Pipeline {
                 } else {
                     let shared = &mut self.shared_voxels;
                     shared.clear();
-                    for p in near.iter() {
-                        if let Some(cell) = cells.index(p) {
+                    for (p, &code) in near.iter().zip(codes.iter()) {
+                        if let Some(cell) = cell_of(p, code) {
                             add_to_voxel(p, cell, slot, sums, touched, shared);
                         }
                     }
@@ -1605,6 +1617,108 @@ impl DenseCells {
         }
     }
 
+    /// [`Self::codes`] for a point outside the grid.
+    const OUTSIDE: u32 = u32::MAX;
+    /// [`Self::codes`] for a point within 1e-6 of a cell boundary: [`Self::index`] decides.
+    const UNCLEAR: u32 = u32::MAX - 1;
+
+    /// Per point, its cell index, [`Self::OUTSIDE`] or [`Self::UNCLEAR`], into `out`: the
+    /// arithmetic of [`Self::index`]'s fast path, four points at a time with AVX.
+    fn codes(&self, points: &[[f64; 3]], out: &mut Vec<u32>) {
+        out.clear();
+        #[cfg(target_arch = "x86_64")]
+        {
+            // Cell indices below 2^31 convert exactly to i32 lanes (and leave the two codes
+            // free).
+            let cells_fit = self.dims.iter().product::<u64>() < 1 << 31;
+            if self.small_cells && cells_fit && std::arch::is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU has AVX (checked just above).
+                unsafe { self.codes_avx(points, out) };
+                return;
+            }
+        }
+        out.extend(points.iter().map(|p| self.code(p)));
+    }
+
+    fn code(&self, p: &[f64; 3]) -> u32 {
+        self.index(p).map_or(Self::OUTSIDE, |c| c as u32)
+    }
+
+    /// [`Self::codes`] in AVX intrinsics: four points' coordinates transposed to one vector
+    /// per axis, then the fast path's rounding, boundary and range tests in f64 lanes (the
+    /// integers involved are exact there).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn codes_avx(&self, points: &[[f64; 3]], out: &mut Vec<u32>) {
+        use std::arch::x86_64::*;
+        out.reserve(points.len());
+        let round = _mm256_set1_pd(Self::ROUND);
+        let half = _mm256_set1_pd(0.5);
+        let inv = _mm256_set1_pd(self.inv_leaf);
+        let (near_lo, near_hi) = (_mm256_set1_pd(1e-6), _mm256_set1_pd(1.0 - 1e-6));
+        let zero = _mm256_setzero_pd();
+        let kmin = self.kmin.map(|k| _mm256_set1_pd(k as f64));
+        let dims = self.dims.map(|d| _mm256_set1_pd(d as f64));
+        // As i32 lanes: -1 is OUTSIDE, -2 UNCLEAR.
+        let (outside, unclear) = (_mm256_set1_pd(-1.0), _mm256_set1_pd(-2.0));
+        let blocks = points.chunks_exact(4);
+        let tail = blocks.remainder();
+        for four in blocks {
+            let at = four.as_flattened().as_ptr();
+            // x0 y0 z0 x1 | y1 z1 x2 y2 | z2 x3 y3 z3
+            let (v0, v1, v2) = (
+                _mm256_loadu_pd(at),
+                _mm256_loadu_pd(at.add(4)),
+                _mm256_loadu_pd(at.add(8)),
+            );
+            let lo = _mm256_permute2f128_pd::<0x30>(v0, v1); // x0 y0 | x2 y2
+            let mid = _mm256_permute2f128_pd::<0x21>(v0, v2); // z0 x1 | z2 x3
+            let hi = _mm256_permute2f128_pd::<0x30>(v1, v2); // y1 z1 | y3 z3
+            let axes = [
+                _mm256_blend_pd::<0b1010>(lo, mid),
+                _mm256_shuffle_pd::<0b0101>(lo, hi),
+                _mm256_blend_pd::<0b1010>(mid, hi),
+            ];
+            let mut clear = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+            let mut inside = clear;
+            let mut rel = [zero; 3];
+            for a in 0..3 {
+                let q = _mm256_mul_pd(axes[a], inv);
+                let k = _mm256_sub_pd(_mm256_add_pd(_mm256_sub_pd(q, half), round), round);
+                let f = _mm256_sub_pd(q, k);
+                clear = _mm256_and_pd(
+                    clear,
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(f, near_lo),
+                        _mm256_cmp_pd::<_CMP_LT_OQ>(f, near_hi),
+                    ),
+                );
+                rel[a] = _mm256_sub_pd(k, kmin[a]);
+                inside = _mm256_and_pd(
+                    inside,
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GE_OQ>(rel[a], zero),
+                        _mm256_cmp_pd::<_CMP_LT_OQ>(rel[a], dims[a]),
+                    ),
+                );
+            }
+            let index = _mm256_add_pd(
+                _mm256_mul_pd(
+                    _mm256_add_pd(_mm256_mul_pd(rel[0], dims[1]), rel[1]),
+                    dims[2],
+                ),
+                rel[2],
+            );
+            let code = _mm256_blendv_pd(unclear, _mm256_blendv_pd(outside, index, inside), clear);
+            let lanes = _mm256_cvttpd_epi32(code);
+            let spare = out.spare_capacity_mut();
+            // SAFETY: four slots were reserved per four points.
+            _mm_storeu_si128(spare.as_mut_ptr().cast(), lanes);
+            out.set_len(out.len() + 4);
+        }
+        out.extend(tail.iter().map(|p| self.code(p)));
+    }
+
     /// The index of `p`'s cell, if inside the grid.
     #[inline(always)]
     fn index(&self, p: &[f64; 3]) -> Option<usize> {
@@ -2014,6 +2128,48 @@ mod tests {
             assert_eq!(fast.clusters, reference.clusters, "seed {seed}");
             assert_eq!(fast.counts.clusters, 3, "seed {seed}");
         }
+    }
+
+    #[test]
+    fn cell_codes_match_the_scalar_index() {
+        // Four points at a time (AVX) against one at a time, on boundaries, near them,
+        // outside the grid on every side, and a tail that is not a multiple of four.
+        let leaf = 0.05;
+        let cells = DenseCells::new(leaf, [-4, -10, -4], [41, 21, 41]);
+        let mut rng = SplitMix64(11);
+        let mut pts = Vec::new();
+        for k in -60..80 {
+            for off in [0.0, 1e-15, -1e-15, 1e-9, -1e-7, 0.013, 0.049] {
+                let x = k as f64 * leaf + off;
+                pts.push([x, 0.5 * x - 0.3, 1.9 - x]);
+            }
+        }
+        for _ in 0..2001 {
+            let u = |r: &mut SplitMix64| (r.next() >> 11) as f64 / (1u64 << 53) as f64;
+            pts.push([
+                4.0 * u(&mut rng) - 1.5,
+                3.0 * u(&mut rng) - 1.5,
+                3.0 * u(&mut rng) - 0.7,
+            ]);
+        }
+        let mut codes = Vec::new();
+        cells.codes(&pts, &mut codes);
+        assert_eq!(codes.len(), pts.len());
+        let (mut unclear, mut outside) = (0, 0);
+        for (p, &code) in pts.iter().zip(&codes) {
+            match code {
+                DenseCells::UNCLEAR => unclear += 1,
+                DenseCells::OUTSIDE => {
+                    outside += 1;
+                    assert_eq!(cells.index(p), None, "{p:?}");
+                }
+                c => assert_eq!(Some(c as usize), cells.index(p), "{p:?}"),
+            }
+        }
+        assert!(
+            unclear > 100 && outside > 500,
+            "{unclear} unclear, {outside} outside"
+        );
     }
 
     #[test]
