@@ -502,6 +502,8 @@ pub struct Pipeline {
     members: Vec<u32>,
     xy: Vec<[f64; 2]>,
     kept_xy: Vec<[f64; 2]>,
+    /// Per sorted point of a cluster, its distance to the median point.
+    dists: Vec<f64>,
     wrap_xy: Vec<[f64; 2]>,
     hidden_xy: Vec<[f64; 2]>,
     point_tol: Vec<f64>,
@@ -585,6 +587,7 @@ impl Pipeline {
             members: Vec::new(),
             xy: Vec::new(),
             kept_xy: Vec::new(),
+            dists: Vec::new(),
             wrap_xy: Vec::new(),
             hidden_xy: Vec::new(),
             point_tol: Vec::new(),
@@ -1221,16 +1224,19 @@ impl Pipeline {
             if members.len() < cfg.min_cluster {
                 continue;
             }
+            // The x-y points, and the sum of all the members (the centroid when the outlier
+            // filter keeps them all: the same sum, in the same order).
             self.xy.clear();
-            self.xy.extend(
-                members
-                    .iter()
-                    .map(|&i| [self.nonfloor[i as usize][0], self.nonfloor[i as usize][1]]),
-            );
+            let mut sum = [0.0; 3];
+            self.xy.extend(members.iter().map(|&i| {
+                let p = self.nonfloor[i as usize];
+                sum = [sum[0] + p[0], sum[1] + p[1], sum[2] + p[2]];
+                [p[0], p[1]]
+            }));
             // The points by x then y: the median x, and the order the hull's chain walks.
             let sorted = wrapping::sorted_by_x_then_y(&self.xy, &mut self.hull_scratch);
             // Outlier filter: distance to the coordinate-wise median point.
-            let mut keep_all = true;
+            let mut dropped_any = false;
             let mut limit = f64::INFINITY;
             let mut median = [0.0; 2];
             if cfg.outlier_k > 0.0 && members.len() >= 3 {
@@ -1238,43 +1244,56 @@ impl Pipeline {
                 median[0] = sorted[sorted.len() / 2][0];
                 let keys = &mut self.scratch_keys;
                 keys.clear();
-                keys.extend(self.xy.iter().map(|p| order_key(p[1])));
+                keys.extend(sorted.iter().map(|p| order_key(p[1])));
                 median[1] = median_by_key(keys);
+                // Each sorted point's distance, kept for the test below (no second sqrt).
+                let dists = &mut self.dists;
+                dists.clear();
+                dists.extend(sorted.iter().map(|p| dist2(p, &median)));
+                let farthest = dists.iter().copied().fold(0.0, larger);
                 keys.clear();
-                keys.extend(self.xy.iter().map(|p| order_key(dist2(p, &median))));
+                keys.extend(dists.iter().map(|&d| order_key(d)));
                 let med_d = median_by_key(keys);
-                for k in keys.iter_mut() {
-                    *k = order_key((from_order_key(*k) - med_d).abs());
-                }
-                let mad = median_by_key(keys);
-                limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
-                keep_all = false;
-            }
-            let dropped = |p: &[f64; 2]| !keep_all && dist2(p, &median) > limit;
-            // The kept points, still by x then y.
-            self.kept_xy.clear();
-            self.kept_xy
-                .extend(sorted.iter().filter(|p| !dropped(p)).copied());
-            let mut centroid = [0.0; 3];
-            for &i in members {
-                let p = self.nonfloor[i as usize];
-                if dropped(&[p[0], p[1]]) {
-                    continue;
-                }
-                for a in 0..3 {
-                    centroid[a] += p[a];
+                // The limit is at least the median distance and the floor: when no point
+                // lies beyond those, the deviations cannot drop any.
+                if farthest > larger(med_d, cfg.outlier_min_m) {
+                    for k in keys.iter_mut() {
+                        *k = order_key((from_order_key(*k) - med_d).abs());
+                    }
+                    let mad = median_by_key(keys);
+                    limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
+                    dropped_any = farthest > limit;
                 }
             }
-            let n = self.kept_xy.len();
+            let (kept_xy, centroid) = if dropped_any {
+                // The kept points, still by x then y, and their sum in member order.
+                self.kept_xy.clear();
+                let kept = sorted.iter().zip(self.dists.iter());
+                extend_where(&mut self.kept_xy, kept.map(|(p, &d)| (*p, !(d > limit))));
+                let mut centroid = [0.0; 3];
+                for &i in members {
+                    let p = self.nonfloor[i as usize];
+                    if dist2(&[p[0], p[1]], &median) > limit {
+                        continue;
+                    }
+                    for a in 0..3 {
+                        centroid[a] += p[a];
+                    }
+                }
+                (&self.kept_xy[..], centroid)
+            } else {
+                (sorted, sum)
+            };
+            let n = kept_xy.len();
             if n < cfg.min_cluster {
                 continue;
             }
             let centroid = centroid.map(|c| c / n as f64);
-            let box_c = wrapping::box_circle(&self.kept_xy);
+            let box_c = wrapping::box_circle(kept_xy);
             // Every outline depends only on the convex hull's vertices (reflections and
             // translations of interior points stay interior), so the circles are fitted to
             // those: a few instead of all the cluster's points.
-            wrapping::hull_vertices_of_sorted(&self.kept_xy, &mut self.wrap_xy);
+            wrapping::hull_vertices_of_sorted(kept_xy, &mut self.wrap_xy);
             let support = self.wrap_xy.len();
             let fallback = Circle {
                 cx: centroid[0],
