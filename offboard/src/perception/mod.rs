@@ -502,6 +502,8 @@ pub struct Pipeline {
     members: Vec<u32>,
     xy: Vec<[f64; 2]>,
     kept_xy: Vec<[f64; 2]>,
+    /// A cluster's hull candidates (see [`wrapping::hull_candidates`]).
+    hull_xy: Vec<[f64; 2]>,
     /// Per sorted point of a cluster, its distance to the median point.
     dists: Vec<f64>,
     wrap_xy: Vec<[f64; 2]>,
@@ -509,6 +511,8 @@ pub struct Pipeline {
     point_tol: Vec<f64>,
     offsets: Vec<(i64, i64)>,
     scratch_keys: Vec<u64>,
+    /// Scratch for [`median_by_key`].
+    rank_scratch: Vec<i64>,
     /// Voxels of more than one point, by id.
     shared_voxels: Vec<u32>,
     hull_scratch: wrapping::HullScratch,
@@ -587,12 +591,14 @@ impl Pipeline {
             members: Vec::new(),
             xy: Vec::new(),
             kept_xy: Vec::new(),
+            hull_xy: Vec::new(),
             dists: Vec::new(),
             wrap_xy: Vec::new(),
             hidden_xy: Vec::new(),
             point_tol: Vec::new(),
             offsets: Vec::new(),
             scratch_keys: Vec::new(),
+            rank_scratch: Vec::new(),
             shared_voxels: Vec::new(),
             hull_scratch: wrapping::HullScratch::default(),
         }
@@ -998,7 +1004,10 @@ impl Pipeline {
         // Cells to search around a cell whose points have tolerance up to `t`.
         // Points of cells k apart (Chebyshev) are at least (k - 1) cell edges apart, so a
         // tolerance t can link cells up to floor(t / edge) + 1 apart.
-        let reach = |t: f64| (floor_i64(t / cell_edge) + 1).clamp(2, 64);
+        // By a product nudged up rather than a division per cell: a reach one too large
+        // only tests more cells, one too small could miss a link.
+        let per_edge_up = (1.0 + 1e-9) / cell_edge;
+        let reach = |t: f64| (floor_i64(t * per_edge_up) + 1).clamp(2, 64);
         // Half the cells within r of a cell (the other half sees this one): one reach for
         // the whole frame, from its largest tolerance.
         let neighbours = |r: i64, out: &mut Vec<(i64, i64)>| {
@@ -1081,6 +1090,7 @@ impl Pipeline {
                 scatter_runs(cell_of, fill, order);
                 let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
                 cell_reach.clear();
+                let per_row = 1.0 / ny as f64;
                 // Union-find over the occupied cells (by rank), not the points: a cell's
                 // points are joined already.
                 parent.extend(0..occupied.len() as u32);
@@ -1103,12 +1113,16 @@ impl Pipeline {
                             larger(bounds[3], p[1]),
                         ];
                     }
+                    // The column by multiplying: an integer division per cell was a fifth of
+                    // this pass. (c + 1/2) / ny lies at least 1/(2 ny) from an integer, far
+                    // beyond the product's rounding for grids below 2^20 cells.
+                    let column = ((f64::from(c) + 0.5) * per_row) as i64;
                     cell_reach.push(OccupiedCell {
                         reach: reach(t),
                         tol: t,
                         bounds,
-                        column: (c as usize / ny) as i64,
-                        row: (c as usize % ny) as i64,
+                        column,
+                        row: i64::from(c) - column * ny as i64,
                     });
                 }
                 // Forward half of the cells within the frame's reach: the occupied cells after
@@ -1233,56 +1247,54 @@ impl Pipeline {
                 sum = [sum[0] + p[0], sum[1] + p[1], sum[2] + p[2]];
                 [p[0], p[1]]
             }));
-            // The points by x then y: the median x, and the order the hull's chain walks.
-            let sorted = wrapping::sorted_by_x_then_y(&self.xy, &mut self.hull_scratch);
             // Outlier filter: distance to the coordinate-wise median point.
             let mut dropped_any = false;
             let mut limit = f64::INFINITY;
-            let mut median = [0.0; 2];
             if cfg.outlier_k > 0.0 && members.len() >= 3 {
-                // The element of rank n / 2, as `median_by_key` picks it.
-                median[0] = sorted[sorted.len() / 2][0];
                 let keys = &mut self.scratch_keys;
-                keys.clear();
-                keys.extend(sorted.iter().map(|p| order_key(p[1])));
-                median[1] = median_by_key(keys);
-                // Each sorted point's distance, kept for the test below (no second sqrt).
+                let mut median = [0.0; 2];
+                for (axis, m) in median.iter_mut().enumerate() {
+                    keys.clear();
+                    keys.extend(self.xy.iter().map(|p| order_key(p[axis])));
+                    *m = median_by_key(keys, &mut self.rank_scratch);
+                }
+                // Each point's distance, kept for the tests below (no second sqrt).
                 let dists = &mut self.dists;
                 dists.clear();
-                dists.extend(sorted.iter().map(|p| dist2(p, &median)));
+                dists.extend(self.xy.iter().map(|p| dist2(p, &median)));
                 let farthest = dists.iter().copied().fold(0.0, larger);
                 keys.clear();
                 keys.extend(dists.iter().map(|&d| order_key(d)));
-                let med_d = median_by_key(keys);
+                let med_d = median_by_key(keys, &mut self.rank_scratch);
                 // The limit is at least the median distance and the floor: when no point
                 // lies beyond those, the deviations cannot drop any.
                 if farthest > larger(med_d, cfg.outlier_min_m) {
                     for k in keys.iter_mut() {
                         *k = order_key((from_order_key(*k) - med_d).abs());
                     }
-                    let mad = median_by_key(keys);
+                    let mad = median_by_key(keys, &mut self.rank_scratch);
                     limit = (med_d + cfg.outlier_k * mad).max(cfg.outlier_min_m);
                     dropped_any = farthest > limit;
                 }
             }
             let (kept_xy, centroid) = if dropped_any {
-                // The kept points, still by x then y, and their sum in member order.
+                // The kept points, and their sum, in member order.
                 self.kept_xy.clear();
-                let kept = sorted.iter().zip(self.dists.iter());
+                let kept = self.xy.iter().zip(self.dists.iter());
                 extend_where(&mut self.kept_xy, kept.map(|(p, &d)| (*p, !(d > limit))));
                 let mut centroid = [0.0; 3];
-                for &i in members {
-                    let p = self.nonfloor[i as usize];
-                    if dist2(&[p[0], p[1]], &median) > limit {
+                for (&i, &d) in members.iter().zip(self.dists.iter()) {
+                    if d > limit {
                         continue;
                     }
+                    let p = self.nonfloor[i as usize];
                     for a in 0..3 {
                         centroid[a] += p[a];
                     }
                 }
                 (&self.kept_xy[..], centroid)
             } else {
-                (sorted, sum)
+                (&self.xy[..], sum)
             };
             let n = kept_xy.len();
             if n < cfg.min_cluster {
@@ -1293,7 +1305,11 @@ impl Pipeline {
             // Every outline depends only on the convex hull's vertices (reflections and
             // translations of interior points stay interior), so the circles are fitted to
             // those: a few instead of all the cluster's points.
-            wrapping::hull_vertices_of_sorted(kept_xy, &mut self.wrap_xy);
+            // Sorted for the hull's chain: only the points the octagon of the extremes leaves
+            // (the hull's vertices are among them; a fraction of a cluster's points).
+            wrapping::hull_candidates(kept_xy, &mut self.hull_xy);
+            let sorted = wrapping::sorted_by_x_then_y(&self.hull_xy, &mut self.hull_scratch);
+            wrapping::hull_vertices_of_sorted(sorted, &mut self.wrap_xy);
             let support = self.wrap_xy.len();
             let fallback = Circle {
                 cx: centroid[0],
@@ -1537,7 +1553,10 @@ fn box_prefilter_body(
 /// past the end and the length advances only if it is kept (in scan order points go in and
 /// out of a box or a band often, and a branch mispredicts there).
 #[inline(always)]
-fn extend_where<T: Copy>(dst: &mut Vec<T>, items: impl ExactSizeIterator<Item = (T, bool)>) {
+pub(crate) fn extend_where<T: Copy>(
+    dst: &mut Vec<T>,
+    items: impl ExactSizeIterator<Item = (T, bool)>,
+) {
     let n = items.len();
     dst.reserve(n);
     let start = dst.len();
@@ -1960,12 +1979,58 @@ fn from_order_key(k: u64) -> f64 {
 
 /// The median (upper median for even counts, the element of rank n / 2 in `f64::total_cmp`'s
 /// order) of the values `keys` hold as [`order_key`]s, 0 for none; reorders `keys`.
-fn median_by_key(keys: &mut [u64]) -> f64 {
+///
+/// Up to [`RANK_SELECT_MAX`] keys, with AVX2, the element with exactly n / 2 keys below it
+/// is looked for first, counting four keys per comparison: a cluster's few dozen values
+/// take a fraction of a selection's time, whose partitions branch on the data. Ties across
+/// the middle leave no such element, and the selection decides.
+fn median_by_key(keys: &mut [u64], scratch: &mut Vec<i64>) -> f64 {
     if keys.is_empty() {
         return 0.0;
     }
     let mid = keys.len() / 2;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if keys.len() <= RANK_SELECT_MAX && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            if let Some(k) = unsafe { key_of_rank_avx2(keys, mid, scratch) } {
+                return from_order_key(k);
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = scratch;
     from_order_key(*keys.select_nth_unstable(mid).1)
+}
+
+/// The most keys [`median_by_key`] counts ranks over (the counting grows as n^2).
+const RANK_SELECT_MAX: usize = 96;
+
+/// The key with exactly `rank` keys below it, if one has (none when equal keys straddle
+/// `rank`). `scratch` takes the keys as signed integers (the order kept: the sign bit
+/// flipped), padded to a multiple of four with the largest, which is below none.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn key_of_rank_avx2(keys: &[u64], rank: usize, scratch: &mut Vec<i64>) -> Option<u64> {
+    use std::arch::x86_64::*;
+    scratch.clear();
+    scratch.extend(keys.iter().map(|&k| (k ^ 1 << 63) as i64));
+    scratch.resize(keys.len().next_multiple_of(4), i64::MAX);
+    for (i, &key) in scratch[..keys.len()].iter().enumerate() {
+        let this = _mm256_set1_epi64x(key);
+        let mut below = _mm256_setzero_si256();
+        for four in scratch.chunks_exact(4) {
+            let v = _mm256_loadu_si256(four.as_ptr().cast());
+            // All ones (-1) where v < this: subtracting counts it.
+            below = _mm256_sub_epi64(below, _mm256_cmpgt_epi64(this, v));
+        }
+        let mut lanes = [0i64; 4];
+        _mm256_storeu_si256(lanes.as_mut_ptr().cast(), below);
+        if (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) == rank as i64 {
+            return Some(keys[i]);
+        }
+    }
+    None
 }
 
 /// The whole pipeline once, with the sensor at the base origin (a convenience for one-off
@@ -1994,6 +2059,24 @@ mod tests {
     }
 
     proptest::proptest! {
+        #[test]
+        fn median_by_key_is_the_element_of_rank_half(
+            values in proptest::collection::vec(
+                proptest::prop_oneof![
+                    proptest::sample::select(vec![0.0, -0.0, 1.5, -2.0, 1e-300, f64::INFINITY]),
+                    -10.0f64..10.0,
+                ],
+                0..130,
+            ),
+        ) {
+            let mut keys: Vec<u64> = values.iter().map(|&v| order_key(v)).collect();
+            let mut sorted = values.clone();
+            sorted.sort_by(f64::total_cmp);
+            let expected = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
+            let got = median_by_key(&mut keys, &mut Vec::new());
+            proptest::prop_assert_eq!(got.to_bits(), expected.to_bits(), "{:?}", values);
+        }
+
         /// Power iteration on the adjugate finds what the symmetric eigensolver finds, or
         /// declines (and the solver is used).
         #[test]
@@ -2040,8 +2123,8 @@ mod tests {
             }
         }
         let mut keys: Vec<u64> = [0.3, -2.0, 5.0, -0.1, 0.3].map(order_key).to_vec();
-        assert_eq!(median_by_key(&mut keys), 0.3);
-        assert_eq!(median_by_key(&mut []), 0.0);
+        assert_eq!(median_by_key(&mut keys, &mut Vec::new()), 0.3);
+        assert_eq!(median_by_key(&mut [], &mut Vec::new()), 0.0);
     }
 
     #[test]

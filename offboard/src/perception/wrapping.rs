@@ -316,6 +316,190 @@ pub fn hidden_side_estimate(
     out.len() > start
 }
 
+/// The points not strictly inside the octagon of the extremes in x, y, x + y and x - y
+/// (Akl and Toussaint's filter) into `out`, in their order: every convex hull vertex is
+/// among them, and on a cluster of lidar returns they are a fraction of its points (a
+/// quarter to a half on the talk's frame), so the hull's sort and chain see few. A point
+/// within a relative 1e-12 of an edge counts as outside: rounding never drops a vertex, and
+/// what is dropped lies too far inside for the chain's own rounding to keep it. With fewer
+/// than three distinct extremes every point is kept.
+pub fn hull_candidates(points: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
+    out.clear();
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX (checked just above).
+            unsafe { hull_candidates_avx(points, out) };
+            return;
+        }
+    }
+    hull_candidates_portable(points, out);
+}
+
+/// [`hull_candidates`] without intrinsics (where extremes tie it may pick another of the
+/// tied points: another octagon, with the same guarantee).
+fn hull_candidates_portable(points: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
+    out.clear();
+    let Some(&first) = points.first() else {
+        return;
+    };
+    // Minimised: x, x + y, y, y - x, then maximised: the same four. The extremes in that
+    // order (lowest x, x + y, y, y - x, then highest) go counter-clockwise from the leftmost.
+    let values = |p: &[f64; 2]| [p[0], p[0] + p[1], p[1], p[1] - p[0]];
+    let (mut low, mut high) = (values(&first), values(&first));
+    let mut extreme = [first; 8];
+    for p in points {
+        let v = values(p);
+        for k in 0..4 {
+            // Plain comparisons: they become selects, not branches.
+            extreme[k] = if v[k] < low[k] { *p } else { extreme[k] };
+            low[k] = if v[k] < low[k] { v[k] } else { low[k] };
+            extreme[k + 4] = if v[k] > high[k] { *p } else { extreme[k + 4] };
+            high[k] = if v[k] > high[k] { v[k] } else { high[k] };
+        }
+    }
+    let Some(edges) = OctagonEdges::new(&extreme, (high[0] - low[0]) + (high[2] - low[2])) else {
+        out.extend_from_slice(points);
+        return;
+    };
+    super::extend_where(out, points.iter().map(|p| (*p, !edges.inside(p))));
+}
+
+/// The octagon's edges, each as its start (x, y), direction (ex, ey) and tolerance: a point
+/// is strictly inside when ex (p_y - a_y) - ey (p_x - a_x) exceeds the tolerance for every
+/// edge. Differences first: rounding then scales with the cluster's extent, not with its
+/// distance from the origin. A repeated vertex gives an edge every point passes.
+struct OctagonEdges {
+    edges: [[f64; 5]; 8],
+}
+
+impl OctagonEdges {
+    /// None when fewer than three edges are proper or the extent is not positive.
+    fn new(extreme: &[[f64; 2]; 8], extent: f64) -> Option<Self> {
+        let mut edges = [[0.0, 0.0, 0.0, 0.0, -1.0]; 8];
+        let mut proper = 0;
+        for (k, edge) in edges.iter_mut().enumerate() {
+            let (a, b) = (extreme[k], extreme[(k + 1) % 8]);
+            if a == b {
+                continue;
+            }
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            *edge = [a[0], a[1], ex, ey, 1e-12 * (ex.abs() + ey.abs()) * extent];
+            proper += 1;
+        }
+        (proper >= 3 && extent > 0.0).then_some(Self { edges })
+    }
+
+    #[inline(always)]
+    fn inside(&self, p: &[f64; 2]) -> bool {
+        self.edges.iter().fold(true, |all, e| {
+            all & (e[2] * (p[1] - e[1]) - e[3] * (p[0] - e[0]) > e[4])
+        })
+    }
+}
+
+/// [`hull_candidates`] in AVX intrinsics: the four values of a point in one vector's lanes
+/// for the extremes (two points per step, in two sets of running extremes), then four points
+/// per step against each edge, the same arithmetic as [`OctagonEdges::inside`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn hull_candidates_avx(points: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
+    use std::arch::x86_64::*;
+    out.clear();
+    let Some(&first) = points.first() else {
+        return;
+    };
+    // x A + y B = (x, x + y, y, y - x): exact (a product by 0 or 1 is, and x + 0 = x).
+    let along_x = _mm256_setr_pd(1.0, 1.0, 0.0, -1.0);
+    let along_y = _mm256_setr_pd(0.0, 1.0, 1.0, 1.0);
+    let values = |p: &[f64; 2]| {
+        let (x, y) = (_mm256_set1_pd(p[0]), _mm256_set1_pd(p[1]));
+        (
+            _mm256_add_pd(_mm256_mul_pd(x, along_x), _mm256_mul_pd(y, along_y)),
+            x,
+            y,
+        )
+    };
+    // Per set: lowest and highest values, and the x and y of the points holding them.
+    let (v0, x0, y0) = values(&first);
+    let mut sets = [[v0, x0, y0, v0, x0, y0]; 2];
+    let pairs = points.chunks_exact(2);
+    let odd = pairs.remainder();
+    let visit = |set: &mut [__m256d; 6], p: &[f64; 2]| {
+        let (v, x, y) = values(p);
+        let lower = _mm256_cmp_pd::<_CMP_LT_OQ>(v, set[0]);
+        let higher = _mm256_cmp_pd::<_CMP_GT_OQ>(v, set[3]);
+        set[0] = _mm256_blendv_pd(set[0], v, lower);
+        set[1] = _mm256_blendv_pd(set[1], x, lower);
+        set[2] = _mm256_blendv_pd(set[2], y, lower);
+        set[3] = _mm256_blendv_pd(set[3], v, higher);
+        set[4] = _mm256_blendv_pd(set[4], x, higher);
+        set[5] = _mm256_blendv_pd(set[5], y, higher);
+    };
+    for pair in pairs {
+        let [a, b] = &mut sets;
+        visit(a, &pair[0]);
+        visit(b, &pair[1]);
+    }
+    for p in odd {
+        visit(&mut sets[0], p);
+    }
+    // The two sets merged, then spilled: lane k of the low vectors is extreme k.
+    let [a, b] = sets;
+    let lower = _mm256_cmp_pd::<_CMP_LT_OQ>(b[0], a[0]);
+    let higher = _mm256_cmp_pd::<_CMP_GT_OQ>(b[3], a[3]);
+    let merged = [
+        _mm256_blendv_pd(a[0], b[0], lower),
+        _mm256_blendv_pd(a[1], b[1], lower),
+        _mm256_blendv_pd(a[2], b[2], lower),
+        _mm256_blendv_pd(a[3], b[3], higher),
+        _mm256_blendv_pd(a[4], b[4], higher),
+        _mm256_blendv_pd(a[5], b[5], higher),
+    ];
+    let mut lanes = [[0.0f64; 4]; 6];
+    for (lane, v) in lanes.iter_mut().zip(merged) {
+        _mm256_storeu_pd(lane.as_mut_ptr(), v);
+    }
+    let [low, low_x, low_y, high, high_x, high_y] = lanes;
+    let mut extreme = [[0.0; 2]; 8];
+    for k in 0..4 {
+        extreme[k] = [low_x[k], low_y[k]];
+        extreme[k + 4] = [high_x[k], high_y[k]];
+    }
+    let Some(edges) = OctagonEdges::new(&extreme, (high[0] - low[0]) + (high[2] - low[2])) else {
+        out.extend_from_slice(points);
+        return;
+    };
+    let edge = edges.edges.map(|e| e.map(|c| _mm256_set1_pd(c)));
+    out.reserve(points.len());
+    let fours = points.chunks_exact(4);
+    let tail = fours.remainder();
+    for four in fours {
+        let at = four.as_flattened().as_ptr();
+        // x0 y0 x1 y1 | x2 y2 x3 y3 -> x0 y0 x2 y2 | x1 y1 x3 y3 -> x0 x1 x2 x3, y0 y1 y2 y3
+        let (v0, v1) = (_mm256_loadu_pd(at), _mm256_loadu_pd(at.add(4)));
+        let (t0, t1) = (
+            _mm256_permute2f128_pd::<0x20>(v0, v1),
+            _mm256_permute2f128_pd::<0x31>(v0, v1),
+        );
+        let (x, y) = (_mm256_unpacklo_pd(t0, t1), _mm256_unpackhi_pd(t0, t1));
+        let mut inside = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        for e in &edge {
+            let cross = _mm256_sub_pd(
+                _mm256_mul_pd(e[2], _mm256_sub_pd(y, e[1])),
+                _mm256_mul_pd(e[3], _mm256_sub_pd(x, e[0])),
+            );
+            inside = _mm256_and_pd(inside, _mm256_cmp_pd::<_CMP_GT_OQ>(cross, e[4]));
+        }
+        let mut outside = !_mm256_movemask_pd(inside) & 0b1111;
+        while outside != 0 {
+            out.push(four[outside.trailing_zeros() as usize]);
+            outside &= outside - 1;
+        }
+    }
+    out.extend(tail.iter().filter(|p| !edges.inside(p)));
+}
+
 /// Scratch buffers for [`hull_vertices_into`] and [`sorted_by_x_then_y`].
 #[derive(Debug, Default)]
 pub struct HullScratch {
@@ -663,6 +847,97 @@ mod tests {
             chain.pop();
         }
         assert_eq!(out, chain);
+    }
+
+    /// The chain over `points` sorted, as the wrapping ran it before the octagon filter.
+    fn hull_of_all(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+        let mut out = Vec::new();
+        hull_vertices_into(points, &mut HullScratch::default(), &mut out);
+        out
+    }
+
+    /// The octagon filter keeps every hull vertex: the chain over the candidates gives the
+    /// same vertices, in the same order, as the chain over all the points (both paths).
+    fn assert_candidates_keep_the_hull(points: &[[f64; 2]]) {
+        let expected = hull_of_all(points);
+        let mut candidates = Vec::new();
+        type Candidates = fn(&[[f64; 2]], &mut Vec<[f64; 2]>);
+        let mut paths: Vec<Candidates> = vec![hull_candidates, hull_candidates_portable];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            paths.push(|p, out| unsafe { hull_candidates_avx(p, out) });
+        }
+        for path in paths {
+            candidates.push([f64::NAN; 2]);
+            path(points, &mut candidates);
+            assert!(candidates.len() <= points.len());
+            assert!(candidates.iter().all(|c| points.contains(c)));
+            assert_eq!(hull_of_all(&candidates), expected, "{points:?}");
+        }
+    }
+
+    #[test]
+    fn hull_candidates_of_hard_sets() {
+        // Collinear, coincident, a grid (points on the octagon's edges), a tiny cluster far
+        // from the origin, a circle (every point a vertex), and an empty or single point.
+        let line: Vec<[f64; 2]> = (0..40).map(|i| [i as f64 * 0.1, 0.5 * i as f64]).collect();
+        let grid: Vec<[f64; 2]> = (0..100)
+            .map(|i| [(i % 10) as f64 * 0.05, (i / 10) as f64 * 0.05])
+            .collect();
+        let far: Vec<[f64; 2]> = (0..60)
+            .map(|i| {
+                let a = i as f64 * 0.71;
+                [1e4 + 1e-3 * a.cos() * (i % 5) as f64, -3e3 + 1e-3 * a.sin()]
+            })
+            .collect();
+        let circle: Vec<[f64; 2]> = (0..64)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / 64.0;
+                [a.cos(), a.sin()]
+            })
+            .collect();
+        for set in [
+            &line,
+            &grid,
+            &far,
+            &circle,
+            &vec![[1.0, 1.0]; 9],
+            &vec![],
+            &vec![[2.0, 3.0]],
+        ] {
+            assert_candidates_keep_the_hull(set);
+        }
+        // Most of a filled disc is inside the octagon.
+        let disc: Vec<[f64; 2]> = (0..400)
+            .map(|i| {
+                let (a, r) = (i as f64 * 2.39996, (i as f64 / 400.0).sqrt());
+                [r * a.cos(), r * a.sin()]
+            })
+            .collect();
+        let mut candidates = Vec::new();
+        hull_candidates(&disc, &mut candidates);
+        assert!(candidates.len() < disc.len() / 2, "{}", candidates.len());
+        assert_candidates_keep_the_hull(&disc);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn hull_candidates_keep_every_vertex(
+            pts in proptest::collection::vec((-4i32..4, -4i32..4, 0.0f64..1.0, 0.0f64..1.0), 0..150),
+            offset in proptest::prop_oneof![proptest::strategy::Just(0.0), -1e4f64..1e4],
+            scale in proptest::prop_oneof![proptest::strategy::Just(1.0), 1e-4f64..1e2],
+            snapped in proptest::bool::ANY,
+        ) {
+            // Snapped to a grid, points repeat and line up; otherwise jittered in their cell.
+            let points: Vec<[f64; 2]> = pts
+                .iter()
+                .map(|&(i, j, u, v)| {
+                    let (du, dv) = if snapped { (0.0, 0.0) } else { (u, v) };
+                    [offset + scale * (f64::from(i) + du), offset * 0.5 + scale * (f64::from(j) + dv)]
+                })
+                .collect();
+            assert_candidates_keep_the_hull(&points);
+        }
     }
 
     #[test]
