@@ -504,7 +504,7 @@ pub struct Pipeline {
     kept_xy: Vec<[f64; 2]>,
     /// A cluster's hull candidates (see [`wrapping::hull_candidates`]).
     hull_xy: Vec<[f64; 2]>,
-    /// Per sorted point of a cluster, its distance to the median point.
+    /// Per point of a cluster (member order), its distance to the median point.
     dists: Vec<f64>,
     wrap_xy: Vec<[f64; 2]>,
     hidden_xy: Vec<[f64; 2]>,

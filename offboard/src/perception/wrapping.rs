@@ -324,7 +324,6 @@ pub fn hidden_side_estimate(
 /// what is dropped lies too far inside for the chain's own rounding to keep it. With fewer
 /// than three distinct extremes every point is kept.
 pub fn hull_candidates(points: &[[f64; 2]], out: &mut Vec<[f64; 2]>) {
-    out.clear();
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx") {
