@@ -1,5 +1,5 @@
 //! The perception pipeline per frame, one thread: the reference 1501-point humanoid frame
-//! (`../shared/fixtures/perception/frame_0000.csv`) with the talk's crop box (2 m ahead,
+//! (`tests/fixtures/perception/frame_0000.csv`) with the talk's crop box (2 m ahead,
 //! +-0.5 m) and with the planner's default box, and synthetic 16-beam frames of about
 //! 30,000 and 120,000 points (a lidar 0.8 m up, 16 beams from -15 to +15 deg, among poles
 //! and boxes). Run: `cargo bench -p offboard --bench perception`.
@@ -13,9 +13,9 @@ fn main() {
 fn fixture_frame() -> Vec<[f64; 3]> {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/fixtures/perception/frame_0000.csv"
+        "/../tests/fixtures/perception/frame_0000.csv"
     );
-    let text = std::fs::read_to_string(path).expect("the reference frame (../shared/fixtures)");
+    let text = std::fs::read_to_string(path).expect("the reference frame (tests/fixtures/perception)");
     read_csv_frame(&text).expect("a valid CSV frame")
 }
 

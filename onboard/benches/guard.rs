@@ -11,9 +11,9 @@ fn main() {
 fn frame() -> LidarFrame {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/fixtures/perception/frame_0000.csv"
+        "/../tests/fixtures/perception/frame_0000.csv"
     );
-    let text = std::fs::read_to_string(path).expect("the reference frame (../shared/fixtures)");
+    let text = std::fs::read_to_string(path).expect("the reference frame (tests/fixtures/perception)");
     // The fixture is in the base frame: an identity mount keeps it there.
     let points_lidar_m = text
         .lines()

@@ -1,5 +1,5 @@
 //! Contract: `offboard perceive` with `config/perception/reference.toml` reproduces the
-//! reference frame of `../shared/fixtures/perception` exactly (stage counts) and its floor
+//! reference frame of `tests/fixtures/perception` exactly (stage counts) and its floor
 //! plane (1e-3) and circles (box method and minimum enclosing circle, 1e-4 m).
 
 use std::process::Command;
@@ -24,7 +24,7 @@ fn perceive_json(frame: &std::path::Path) -> serde_json::Value {
 
 #[test]
 fn reference_frame_is_reproduced() {
-    let fixtures = repo_root().join("../shared/fixtures/perception");
+    let fixtures = repo_root().join("tests/fixtures/perception");
     let expected: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(fixtures.join("expected_0000.json")).unwrap(),
     )
@@ -100,7 +100,7 @@ fn a_bad_frame_file_names_the_line() {
 /// The same frame as binary and ASCII PCD gives the same result as the CSV.
 #[test]
 fn pcd_frames_match_the_csv() {
-    let fixtures = repo_root().join("../shared/fixtures/perception");
+    let fixtures = repo_root().join("tests/fixtures/perception");
     let csv = std::fs::read_to_string(fixtures.join("frame_0000.csv")).unwrap();
     let points = offboard::perception::read_csv_frame(&csv).unwrap();
     let tmp = tempfile::tempdir().unwrap();
