@@ -15,7 +15,8 @@ fn fixture_frame() -> Vec<[f64; 3]> {
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/fixtures/perception/frame_0000.csv"
     );
-    let text = std::fs::read_to_string(path).expect("the reference frame (tests/fixtures/perception)");
+    let text =
+        std::fs::read_to_string(path).expect("the reference frame (tests/fixtures/perception)");
     read_csv_frame(&text).expect("a valid CSV frame")
 }
 

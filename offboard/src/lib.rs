@@ -6,6 +6,7 @@ pub mod config;
 pub mod fleet;
 pub mod node;
 pub mod odom_history;
+pub mod peers;
 pub mod perception;
 pub mod planner;
 pub mod stats;
@@ -14,8 +15,9 @@ pub mod tracking;
 pub use config::{
     ControllerConfig, Dynamics, FleetConfig, Nominal, PlannerConfig, RobotModel, UnicycleBarrier,
 };
-pub use fleet::{Fleet, FleetState, FleetWatch, Peers};
+pub use fleet::{Fleet, FleetState, FleetWatch};
 pub use node::{PlannerNode, PlannerNodeError};
 pub use odom_history::OdomHistory;
+pub use peers::Peers;
 pub use perception::{Circle, PerceptionConfig, PerceptionOutput};
 pub use planner::{PlanOutput, RobotPlanner};

@@ -2,8 +2,8 @@
 //! runs `RobotPlanner` on each frame in its own thread, publishes commands and answers stats.
 
 use crate::config::PlannerConfig;
-use crate::fleet::Peers;
 use crate::odom_history::OdomHistory;
+use crate::peers::Peers;
 use crate::planner::RobotPlanner;
 use crate::stats::TimingWindow;
 use protocol::{

@@ -13,7 +13,8 @@ fn frame() -> LidarFrame {
         env!("CARGO_MANIFEST_DIR"),
         "/../tests/fixtures/perception/frame_0000.csv"
     );
-    let text = std::fs::read_to_string(path).expect("the reference frame (tests/fixtures/perception)");
+    let text =
+        std::fs::read_to_string(path).expect("the reference frame (tests/fixtures/perception)");
     // The fixture is in the base frame: an identity mount keeps it there.
     let points_lidar_m = text
         .lines()

@@ -2,9 +2,8 @@
 //! newest valid command against the latency budget, and let the planner (NOMINAL) or the
 //! onboard guard (FALLBACK) drive; every transition is published with its reason.
 //!
-//! Modes: FALLBACK as soon as no command younger than the budget is in hand (checked every
-//! tick, so engagement comes at most one tick after the budget runs out); back to NOMINAL
-//! only after commands have stayed fresh for `recovery_ns` (hysteresis against flapping).
+//! The mode rule itself (budget, hysteresis, transitions) is [`crate::mode`]'s pure state
+//! machine; this object owns the Zenoh session's declarations and applies its transitions.
 //! In NOMINAL the guard also vets each planner command against the newest local scan
 //! (`vet_nominal`, on by default): the planner's view is up to a budget old, the robot's own
 //! scan is at most one lidar period old, and the vetting costs microseconds.
@@ -13,6 +12,7 @@ use crate::guard::{Guard, GuardConfig};
 use crate::io::{Actuation, RobotIo, RobotIoError, RobotTick};
 use crate::latency::LatencyWindow;
 use crate::link::{Impairment, LinkFault};
+use crate::mode::{FallbackRule, ModeMachine, Transition};
 pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
@@ -54,6 +54,9 @@ pub struct AgentConfig {
     pub lockstep_wait: Duration,
     /// Status publication period, robot clock, ns.
     pub status_period_ns: u64,
+    /// The monotonic wall clock latency is measured on (frame published -> its command
+    /// received); `Instant::now` outside tests.
+    pub wall_clock: fn() -> Instant,
     /// What the agent answers on `<prefix>/<robot>/description` (planners discover robots
     /// by their liveliness token and read this); no queryable if None.
     pub description: Option<RobotDescription>,
@@ -75,6 +78,7 @@ impl AgentConfig {
             fault_seed: 0,
             lockstep_wait: Duration::from_secs(2),
             status_period_ns: 1_000_000_000,
+            wall_clock: Instant::now,
             description: None,
         }
     }
@@ -112,6 +116,7 @@ struct Shared {
     goal: Option<[f64; 2]>,
     last_transition: Option<ModeTransition>,
     decode_limits: DecodeLimits,
+    wall_clock: fn() -> Instant,
     /// The robot's planner holds its liveliness token (a viewer or recorder subscribing to
     /// the sensors is not a planner and must not make lock-step wait).
     planner_alive: bool,
@@ -153,7 +158,7 @@ impl Shared {
     }
 
     fn on_command_bytes(&mut self, bytes: &[u8]) {
-        match self.validator.check(bytes, Instant::now()) {
+        match self.validator.check(bytes, (self.wall_clock)()) {
             Ok(accepted) => {
                 if let Some(ms) = accepted.latency_ms {
                     self.latency.push(ms);
@@ -206,8 +211,7 @@ pub struct Agent {
     status_seq: u64,
     next_status_ns: u64,
     applied: Option<(u64, u64)>,
-    ever_nominal: bool,
-    healthy_since_ns: Option<u64>,
+    mode: ModeMachine,
     planner_seen: bool,
     last_good: Option<(Twist2, u64)>,
 }
@@ -234,6 +238,7 @@ impl Agent {
                 goal: None,
                 last_transition: None,
                 decode_limits: config.decode_limits,
+                wall_clock: config.wall_clock,
                 planner_alive: false,
             }),
             Condvar::new(),
@@ -325,6 +330,10 @@ impl Agent {
             .declare_token(keys.key(id, Topic::AliveAgent))
             .wait()
             .map_err(zerr)?;
+        let rule = FallbackRule {
+            budget_ns: config.latency_budget_ns,
+            recovery_ns: config.recovery_ns,
+        };
         Ok(Self {
             guard: config.guard.map(Guard::new),
             config,
@@ -341,8 +350,7 @@ impl Agent {
             status_seq: 0,
             next_status_ns: 0,
             applied: None,
-            ever_nominal: false,
-            healthy_since_ns: None,
+            mode: ModeMachine::new(rule),
             planner_seen: false,
             last_good: None,
         })
@@ -371,7 +379,7 @@ impl Agent {
     fn publish_lidar(&mut self, bytes: Vec<u8>, frame: (u64, u64)) -> Result<(), AgentError> {
         lock(&self.shared)
             .validator
-            .note_published(frame.0, frame.1, Instant::now());
+            .note_published(frame.0, frame.1, (self.config.wall_clock)());
         self.lidar_pub.put(bytes).wait().map_err(zerr)
     }
 
@@ -495,30 +503,22 @@ impl Agent {
         let mut shared = lock(&cell);
         shared.counters.odom_published += 1;
         shared.counters.lidar_published += u64::from(tick.lidar.is_some());
-        let fresh = shared
-            .latest
-            .as_ref()
-            .filter(|c| now_ns.saturating_sub(c.answers_stamp_robot_ns) <= budget)
-            .cloned();
-        if fresh.is_some() {
-            self.healthy_since_ns.get_or_insert(now_ns);
+        let newest_stamp = shared.latest.as_ref().map(|c| c.answers_stamp_robot_ns);
+        let step = self.mode.step(now_ns, newest_stamp);
+        let fresh = if step.fresh {
+            shared.latest.clone()
         } else {
-            self.healthy_since_ns = None;
-        }
-        match (shared.mode, &fresh) {
-            (DriveMode::Nominal, None) => {
-                let last_stamp = shared
-                    .latest
-                    .as_ref()
-                    .map_or(0, |c| c.answers_stamp_robot_ns);
-                let delay = now_ns.saturating_sub(last_stamp);
+            None
+        };
+        match step.transition {
+            Some(Transition::Engaged { command_age_ns }) => {
                 shared.counters.fallback_engagements += 1;
                 shared.counters.max_engage_delay_ns =
-                    shared.counters.max_engage_delay_ns.max(delay);
+                    shared.counters.max_engage_delay_ns.max(command_age_ns);
                 let reason = format!(
                     "no command younger than the {} ms budget (newest is {:.0} ms old)",
                     budget / 1_000_000,
-                    delay as f64 / 1e6
+                    command_age_ns as f64 / 1e6
                 );
                 tracing::warn!(tick = tick.tick, %reason, "FALLBACK");
                 Self::transition_to(
@@ -529,24 +529,23 @@ impl Agent {
                     reason,
                 );
             }
-            (DriveMode::Fallback, Some(_)) => {
-                let healthy_ns = now_ns.saturating_sub(self.healthy_since_ns.unwrap_or(now_ns));
-                if !self.ever_nominal || healthy_ns >= self.config.recovery_ns {
-                    if self.ever_nominal {
-                        shared.counters.recoveries += 1;
-                    }
-                    self.ever_nominal = true;
-                    let reason = format!("commands fresh for {:.0} ms", healthy_ns as f64 / 1e6);
-                    Self::transition_to(
-                        &mut shared,
-                        &mut self.next_status_ns,
-                        now_ns,
-                        DriveMode::Nominal,
-                        reason,
-                    );
+            Some(Transition::Recovered {
+                fresh_for_ns,
+                first,
+            }) => {
+                if !first {
+                    shared.counters.recoveries += 1;
                 }
+                let reason = format!("commands fresh for {:.0} ms", fresh_for_ns as f64 / 1e6);
+                Self::transition_to(
+                    &mut shared,
+                    &mut self.next_status_ns,
+                    now_ns,
+                    DriveMode::Nominal,
+                    reason,
+                );
             }
-            _ => {}
+            None => {}
         }
         let goal = shared.goal;
         let actuation = match (shared.mode, fresh) {
@@ -577,7 +576,7 @@ impl Agent {
             }
             _ => {
                 shared.counters.ticks_without_command += 1;
-                if self.ever_nominal {
+                if self.mode.ever_nominal() {
                     shared.counters.fallback_ticks += 1;
                 }
                 let velocity = match self.guard.as_mut() {

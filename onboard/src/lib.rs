@@ -8,6 +8,7 @@ pub mod hw_link;
 pub mod io;
 pub mod latency;
 pub mod link;
+pub mod mode;
 pub mod validate;
 
 pub use agent::{Agent, AgentConfig, AgentError, VelocityLimits};

@@ -158,18 +158,7 @@ fn main() -> anyhow::Result<()> {
         },
         ..GuardConfig::default()
     });
-    let recording = match &a.record {
-        Some(path) => {
-            let options = record::RecorderOptions {
-                mcap: Some(path.clone()),
-                live_port: None,
-            };
-            let recorder = Arc::new(record::Recorder::start(&options)?);
-            let subscribers = recorder.subscribe_robot(&session, &config.keys, &a.robot)?;
-            Some((recorder, subscribers, path))
-        }
-        None => None,
-    };
+    let recording = start_recording(&session, &config.keys, &a)?;
     let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot)?;
     let mut agent = Agent::new(&session, config)?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -178,15 +167,79 @@ fn main() -> anyhow::Result<()> {
         .context("installing the signal handler")?;
     eprintln!("onboard: robot {} ready", a.robot);
     agent.run(&mut link, &stop)?;
-    if let Some((recorder, subscribers, path)) = recording {
-        drop(subscribers);
-        let stats = recorder.finish()?;
+    if let Some(recording) = recording {
+        recording.finish()?;
+    }
+    Ok(())
+}
+
+/// A recording of this robot's topics in progress.
+#[cfg(feature = "record")]
+struct Recording {
+    recorder: Arc<record::Recorder>,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    path: std::path::PathBuf,
+}
+
+#[cfg(feature = "record")]
+impl Recording {
+    fn finish(self) -> anyhow::Result<()> {
+        drop(self.subscribers);
+        let stats = self.recorder.finish()?;
         eprintln!(
             "onboard: recorded {} messages to {} ({} undecodable)",
             stats.messages.values().sum::<u64>(),
-            path.display(),
+            self.path.display(),
             stats.rejected
         );
+        Ok(())
     }
-    Ok(())
+}
+
+#[cfg(feature = "record")]
+fn start_recording(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+    a: &RunArgs,
+) -> anyhow::Result<Option<Recording>> {
+    let Some(path) = &a.record else {
+        return Ok(None);
+    };
+    let options = record::RecorderOptions {
+        mcap: Some(path.clone()),
+        live_port: None,
+    };
+    let recorder = Arc::new(record::Recorder::start(&options)?);
+    let subscribers = recorder.subscribe_robot(session, keys, &a.robot)?;
+    Ok(Some(Recording {
+        recorder,
+        subscribers,
+        path: path.clone(),
+    }))
+}
+
+/// Without the `record` feature there is nothing to record with: say so rather than run
+/// without the recording that was asked for.
+#[cfg(not(feature = "record"))]
+enum Recording {}
+
+#[cfg(not(feature = "record"))]
+impl Recording {
+    fn finish(self) -> anyhow::Result<()> {
+        match self {}
+    }
+}
+
+#[cfg(not(feature = "record"))]
+fn start_recording(
+    _session: &zenoh::Session,
+    _keys: &KeyScheme,
+    a: &RunArgs,
+) -> anyhow::Result<Option<Recording>> {
+    match &a.record {
+        Some(_) => anyhow::bail!(
+            "--record: this onboard was built without the `record` feature (rebuild with default features)"
+        ),
+        None => Ok(None),
+    }
 }
