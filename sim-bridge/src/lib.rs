@@ -4,6 +4,7 @@
 
 pub mod batch;
 pub mod clock;
+pub mod expect;
 pub mod lidar;
 pub mod replay;
 pub mod report;

@@ -1,9 +1,9 @@
 //! The run summary: stable JSON field names that other scripts read, and a human form.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// p50 / p99 in microseconds.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub struct Percentiles {
     /// Median.
     pub p50: f64,
@@ -12,7 +12,7 @@ pub struct Percentiles {
 }
 
 /// Latency in milliseconds, wall clock, sensor data published -> its command received.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub struct LatencyMs {
     /// Median.
     pub p50: f64,
@@ -23,7 +23,7 @@ pub struct LatencyMs {
 }
 
 /// Rejected messages by reason.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub struct Rejections {
     /// Failed to decode (garbage, truncated, oversize, unknown version, NaN).
     pub decode: u64,
@@ -36,7 +36,7 @@ pub struct Rejections {
 }
 
 /// One robot's figures.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RobotSummary {
     /// Robot id.
     pub id: String,

@@ -1,0 +1,269 @@
+//! The `[expect]` rules of a scenario, checked by [`Expect`] itself against one robot's
+//! summary, with the invariants every run is held to.
+
+use crate::scenario::Expect;
+use crate::summary::RobotSummary;
+
+impl Expect {
+    /// One sentence per rule `s` breaks, in a fixed order. Besides the `[expect]` rules, every
+    /// run is held to two invariants: FALLBACK engages within `engage_limit_ms` of the last
+    /// fresh command's stamp (the budget plus one control tick), and the planner stops a
+    /// robot's control loop once the robot has left.
+    pub fn failures(&self, s: &RobotSummary, engage_limit_ms: f64) -> Vec<String> {
+        let mut failures = Vec::new();
+        if s.loop_stopped_on_leave == Some(false) {
+            failures.push(format!(
+                "robot {}: its planner still ran a control loop 3 s after the robot left",
+                s.id
+            ));
+        }
+        if let Some(n) = self.min_planner_sessions {
+            if s.planner_sessions < n {
+                failures.push(format!(
+                    "robot {}: commanded by {} planner session(s), expected at least {n}",
+                    s.id, s.planner_sessions
+                ));
+            }
+        }
+        // A robot that left short of its goal is judged on what it did while there.
+        let left_early = s.left_s.is_some() && s.time_to_goal_s.is_none();
+        if let Some(limit) = self.reach_goal_within_s.filter(|_| !left_early) {
+            match s.time_to_goal_s {
+                Some(t) if t <= limit => {}
+                Some(t) => failures.push(format!(
+                    "robot {}: reached its goal at {t:.2} s, later than {limit} s",
+                    s.id
+                )),
+                None => failures.push(format!(
+                    "robot {}: did not reach its goal within {limit} s (ended {:.2} m from it)",
+                    s.id, s.final_distance_to_goal_m
+                )),
+            }
+        }
+        if s.min_clearance_m < self.min_clearance_m {
+            failures.push(format!(
+                "robot {}: min clearance {:.3} m is below the expected {:.3} m",
+                s.id, s.min_clearance_m, self.min_clearance_m
+            ));
+        }
+        if s.max_engage_delay_ms > engage_limit_ms {
+            failures.push(format!(
+                "robot {}: FALLBACK engaged {:.1} ms after the last fresh command's stamp, over budget + one tick ({engage_limit_ms:.1} ms)",
+                s.id, s.max_engage_delay_ms
+            ));
+        }
+        let e = self;
+        if e.min_fallback_engagements
+            .is_some_and(|n| s.fallback_engagements < n)
+        {
+            failures.push(format!(
+                "robot {}: {} FALLBACK engagements, expected at least {}",
+                s.id,
+                s.fallback_engagements,
+                e.min_fallback_engagements.unwrap_or(0)
+            ));
+        }
+        if e.max_fallback_engagements
+            .is_some_and(|n| s.fallback_engagements > n)
+        {
+            failures.push(format!(
+                "robot {}: {} FALLBACK engagements (flapping), expected at most {}",
+                s.id,
+                s.fallback_engagements,
+                e.max_fallback_engagements.unwrap_or(0)
+            ));
+        }
+        if e.min_fallback_time_s.is_some_and(|t| s.fallback_time_s < t) {
+            failures.push(format!(
+                "robot {}: {:.2} s in FALLBACK, expected at least {:.2} s",
+                s.id,
+                s.fallback_time_s,
+                e.min_fallback_time_s.unwrap_or(0.0)
+            ));
+        }
+        if let Some(mode) = e.end_mode.filter(|_| s.left_s.is_none()) {
+            if s.end_mode != mode {
+                failures.push(format!(
+                    "robot {}: ended in {:?}, expected {mode:?}",
+                    s.id, s.end_mode
+                ));
+            }
+        }
+        if let Some(expected) = self.stuck {
+            if s.stuck != expected {
+                failures.push(format!(
+                    "robot {}: stuck is {}, expected {expected}",
+                    s.id, s.stuck
+                ));
+            }
+        }
+        if s.collision_ticks > self.max_collision_ticks {
+            failures.push(format!(
+                "robot {}: {} collision ticks (at most {} expected)",
+                s.id, s.collision_ticks, self.max_collision_ticks
+            ));
+        }
+        failures
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::DriveMode;
+
+    /// A robot that reached its goal at 10 s, clear of everything, NOMINAL at the end.
+    fn good() -> RobotSummary {
+        serde_json::from_value(serde_json::json!({
+            "id": "g1", "reached_goal": true, "time_to_goal_s": 10.0, "min_clearance_m": 0.3,
+            "collision_ticks": 0, "collision_ticks_approaching": 0, "commands_applied": 100,
+            "fallback_engagements": 1, "fallback_time_s": 1.0,
+            "latency_ms": {"p50": 0.4, "p99": 1.0, "max": 2.0}, "rejected_messages": 0,
+            "rejected": {"decode": 0, "wrong_robot": 0, "out_of_order": 0, "out_of_limits": 0},
+            "final_distance_to_goal_m": 0.05, "odom_error_m": 0.0, "lidar_frames_published": 200,
+            "ticks_driven_by_planner": 400, "ticks": 500, "lockstep_timeouts": 0,
+            "missing_actuations": 0, "stuck": false, "max_engage_delay_ms": 260.0,
+            "min_clearance_in_fallback_m": 0.4, "recoveries": 1, "end_mode": "nominal",
+            "guard_vetoes": 0, "impairment_dropped": 0,
+            "command_age_ms": {"p50": 50.0, "p99": 60.0, "max": 70.0}, "joined_s": 0.0,
+            "left_s": null, "planner_sessions": 1, "loop_stopped_on_leave": null
+        }))
+        .expect("a complete robot summary")
+    }
+
+    const LIMIT_MS: f64 = 270.0;
+
+    #[test]
+    fn a_good_run_meets_the_defaults_and_every_rule_it_satisfies() {
+        assert!(Expect::default().failures(&good(), LIMIT_MS).is_empty());
+        let all = Expect {
+            reach_goal_within_s: Some(10.0),
+            min_clearance_m: 0.3,
+            max_collision_ticks: 0,
+            stuck: Some(false),
+            min_fallback_engagements: Some(1),
+            max_fallback_engagements: Some(1),
+            end_mode: Some(DriveMode::Nominal),
+            min_fallback_time_s: Some(1.0),
+            min_planner_sessions: Some(1),
+        };
+        assert_eq!(all.failures(&good(), LIMIT_MS), Vec::<String>::new());
+    }
+
+    /// Each rule, broken by one field, gives exactly one failure naming it.
+    #[test]
+    fn each_rule_fails_on_its_own() {
+        type Breaks = Box<dyn Fn(&mut RobotSummary)>;
+        let cases: Vec<(Expect, Breaks, &str)> = vec![
+            (
+                Expect {
+                    reach_goal_within_s: Some(9.0),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "later than 9 s",
+            ),
+            (
+                Expect {
+                    reach_goal_within_s: Some(20.0),
+                    ..Expect::default()
+                },
+                Box::new(|s| s.time_to_goal_s = None),
+                "did not reach its goal within 20 s",
+            ),
+            (
+                Expect::default(),
+                Box::new(|s| s.min_clearance_m = -0.01),
+                "min clearance",
+            ),
+            (
+                Expect::default(),
+                Box::new(|s| s.collision_ticks = 1),
+                "collision ticks",
+            ),
+            (
+                Expect {
+                    stuck: Some(true),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "stuck is false, expected true",
+            ),
+            (
+                Expect {
+                    min_fallback_engagements: Some(2),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "expected at least 2",
+            ),
+            (
+                Expect {
+                    max_fallback_engagements: Some(0),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "(flapping)",
+            ),
+            (
+                Expect {
+                    end_mode: Some(DriveMode::Fallback),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "expected Fallback",
+            ),
+            (
+                Expect {
+                    min_fallback_time_s: Some(2.0),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "s in FALLBACK",
+            ),
+            (
+                Expect {
+                    min_planner_sessions: Some(2),
+                    ..Expect::default()
+                },
+                Box::new(|_| {}),
+                "planner session(s)",
+            ),
+            (
+                Expect::default(),
+                Box::new(|s| s.max_engage_delay_ms = 280.0),
+                "over budget + one tick",
+            ),
+            (
+                Expect::default(),
+                Box::new(|s| {
+                    s.left_s = Some(5.0);
+                    s.loop_stopped_on_leave = Some(false);
+                }),
+                "still ran a control loop",
+            ),
+        ];
+        for (expect, breaks, says) in cases {
+            let mut s = good();
+            breaks(&mut s);
+            let failures = expect.failures(&s, LIMIT_MS);
+            assert_eq!(failures.len(), 1, "{says}: {failures:?}");
+            assert!(failures[0].contains(says), "{says}: {failures:?}");
+            assert!(failures[0].starts_with("robot g1: "), "{failures:?}");
+        }
+    }
+
+    #[test]
+    fn a_robot_that_left_is_judged_on_what_it_did_while_there() {
+        let expect = Expect {
+            reach_goal_within_s: Some(5.0),
+            end_mode: Some(DriveMode::Fallback),
+            ..Expect::default()
+        };
+        let mut s = good();
+        s.time_to_goal_s = None;
+        s.left_s = Some(4.0);
+        s.loop_stopped_on_leave = Some(true);
+        assert!(expect.failures(&s, LIMIT_MS).is_empty());
+    }
+}

@@ -1,0 +1,724 @@
+//! Runs a scenario: the simulator loop, and (in-process form) an onboard agent per robot and
+//! the planner, each with its own Zenoh session over TCP on 127.0.0.1, multicast off.
+
+use crate::clock::{ClockMode, RunClock};
+use crate::lidar::LidarModel;
+use crate::report::TruthRecord;
+use crate::scenario::{LidarPreset, RobotSpec, Scenario};
+use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
+use crate::world::{self, World};
+use nalgebra::{DVector, Vector2};
+use offboard::{Dynamics, PlannerConfig, PlannerNode, RobotModel};
+use onboard::guard::{GuardConfig, GuardDynamics};
+use onboard::link::{FaultKind, LinkFault};
+use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
+use protocol::{
+    decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry,
+    PlannerStats, Pose2, RobotStatus, Topic, Twist2,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use record::{Recorder, RecorderOptions};
+use safety::{ControlAffine, KinematicBicycle, Unicycle};
+use std::collections::VecDeque;
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use zconfig::ZenohArgs;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+use zenoh::Wait;
+
+mod configs;
+mod membership;
+mod roles;
+mod sim_robot;
+
+pub use configs::{agent_config_for, planner_config_for};
+use membership::*;
+use roles::*;
+use sim_robot::*;
+
+/// Which roles this process runs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Roles {
+    /// Simulator, one agent per robot and the planner, each with its own session.
+    InProcess,
+    /// Only the simulator; agents and planner run elsewhere (reached with `zenoh`).
+    SimOnly,
+}
+
+/// How to run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Clock.
+    pub clock: ClockMode,
+    /// Roles in this process.
+    pub roles: Roles,
+    /// The simulator session's endpoints (SimOnly), ignored in-process.
+    pub zenoh: ZenohArgs,
+    /// In-process: endpoints the agents listen on, one per robot (free ports if empty).
+    pub agent_listen: Vec<String>,
+    /// Key scheme.
+    pub keys: KeyScheme,
+    /// How long to wait for the agents and planner to appear.
+    pub peer_wait: Duration,
+    /// Replaces the scenario's seed.
+    pub seed: Option<u64>,
+    /// Writes one CSV line per robot and tick (time, pose, applied velocity, mode, clearance).
+    pub trace: Option<std::path::PathBuf>,
+    /// Link faults added to the scenario's `[[link.faults]]`.
+    pub faults: Vec<LinkFault>,
+    /// In-process: the endpoint the planner listens on (a free port if None).
+    pub planner_listen: Option<String>,
+    /// Record every topic and the simulator's ground truth to this MCAP file.
+    pub record: Option<std::path::PathBuf>,
+    /// Serve the same topics live to Foxglove on 127.0.0.1 at this port.
+    pub live_port: Option<u16>,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            clock: ClockMode::Simulated,
+            roles: Roles::InProcess,
+            zenoh: ZenohArgs::default(),
+            agent_listen: Vec::new(),
+            keys: KeyScheme::default(),
+            peer_wait: Duration::from_secs(20),
+            seed: None,
+            trace: None,
+            faults: Vec::new(),
+            planner_listen: None,
+            record: None,
+            live_port: None,
+        }
+    }
+}
+
+/// Why a run could not be carried out (as opposed to a run whose expectations failed).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// A peer never appeared.
+    #[error("{0}")]
+    MissingPeer(String),
+    /// Setting up a role failed.
+    #[error("{0}")]
+    Setup(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> RunError {
+    RunError::Zenoh(e.to_string())
+}
+
+/// Runs a scenario to its end and summarises it.
+pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunError> {
+    let wall_start = Instant::now();
+    if options.roles == Roles::SimOnly {
+        if let Some(r) = scenario.robots.iter().find(|r| r.joins_or_leaves()) {
+            return Err(RunError::Setup(format!(
+                "robot {} joins or leaves mid-run: that needs the in-process roles (not --sim-only)",
+                r.id
+            )));
+        }
+        if !scenario.planners.is_empty() {
+            tracing::warn!(
+                "[[planners]] run in-process only; with --sim-only the planners are elsewhere"
+            );
+        }
+    }
+    let (mut local, sim_args) = match options.roles {
+        Roles::InProcess => {
+            let (roles, args) = LocalRoles::start(scenario, options)?;
+            (Some(roles), args)
+        }
+        Roles::SimOnly => (None, options.zenoh.clone()),
+    };
+    let recorder = if options.record.is_some() || options.live_port.is_some() {
+        let sinks = RecorderOptions {
+            mcap: options.record.clone(),
+            live_port: options.live_port,
+        };
+        Some(Arc::new(
+            Recorder::start(&sinks).map_err(|e| RunError::Setup(e.to_string()))?,
+        ))
+    } else {
+        None
+    };
+    let session = open(&sim_args)?;
+    let subscribers = match &recorder {
+        Some(r) => r
+            .subscribe(&session, &options.keys)
+            .map_err(|e| RunError::Setup(e.to_string()))?,
+        None => Vec::new(),
+    };
+    let result = simulate(
+        &session,
+        scenario,
+        options,
+        wall_start,
+        local.as_mut(),
+        recorder.as_deref(),
+    );
+    drop(subscribers);
+    drop(local);
+    let _ = session.close().wait();
+    if let Some(r) = recorder {
+        let stats = r.finish().map_err(|e| RunError::Setup(e.to_string()))?;
+        tracing::info!(
+            messages = stats.messages.values().sum::<u64>(),
+            rejected = stats.rejected,
+            "recording closed"
+        );
+    }
+    result
+}
+
+fn true_obstacles(world: &World) -> Vec<record::TrueObstacle> {
+    world
+        .obstacles
+        .iter()
+        .map(|o| match o.box_size_m() {
+            Some(size_m) => record::TrueObstacle::Box {
+                centre_m: o.centre,
+                size_m,
+                yaw_rad: o.yaw_rad(),
+                height_m: o.height_m,
+            },
+            None => record::TrueObstacle::Circle {
+                centre_m: o.centre,
+                radius_m: o.bounding_radius_m,
+                height_m: o.height_m,
+            },
+        })
+        .collect()
+}
+fn simulate(
+    session: &zenoh::Session,
+    scenario: &Scenario,
+    options: &RunOptions,
+    wall_start: Instant,
+    mut local: Option<&mut LocalRoles>,
+    recorder: Option<&Recorder>,
+) -> Result<Summary, RunError> {
+    let crashes: Vec<LinkFault> = all_faults(scenario, options)
+        .into_iter()
+        .filter(|f| f.kind == FaultKind::PlannerCrash)
+        .collect();
+    if !crashes.is_empty() && local.is_none() {
+        tracing::warn!("planner_crash faults need the in-process roles; ignored with --sim-only");
+    }
+    let mut planner_down = false;
+    let keys = &options.keys;
+    let needed: Vec<(String, String)> = scenario
+        .robots
+        .iter()
+        .filter(|r| r.join_s == 0.0)
+        .flat_map(|r| tokens_of(keys, r))
+        .collect();
+    wait_for_tokens(session, keys, &needed, options.peer_wait)?;
+    if let Some(rec) = recorder {
+        for robot in scenario.robots.iter().filter(|r| r.join_s == 0.0) {
+            rec.log_planner_config(robot.id.as_str(), &planner_config_for(scenario, robot));
+        }
+    }
+    // Which planner sessions command each robot (a takeover or restart adds one).
+    let planner_sessions: Arc<std::sync::Mutex<HashMap<String, HashSet<u64>>>> = Default::default();
+    let sessions_c = planner_sessions.clone();
+    let _commands = session
+        .declare_subscriber(keys.key_all_robots(Topic::Cmd))
+        .callback(move |sample| {
+            if let Ok(c) = decode::<protocol::VelocityCommand>(
+                &sample.payload().to_bytes(),
+                &DecodeLimits::default(),
+            ) {
+                sessions_c
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .entry(c.robot_id)
+                    .or_default()
+                    .insert(c.planner_session);
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    let mut world = World::from_specs(&scenario.world.obstacles);
+    let seed = options.seed.unwrap_or(scenario.seed);
+    let actuations = session
+        .declare_subscriber(keys.key_all_robots(Topic::HwActuation))
+        .wait()
+        .map_err(zerr)?;
+    let mut robots = Vec::new();
+    for (i, spec) in scenario.robots.iter().enumerate() {
+        let link = if spec.join_s == 0.0 {
+            Some(attach(session, keys, spec, options.peer_wait)?)
+        } else {
+            None
+        };
+        let mut lidar = match spec.lidar {
+            LidarPreset::Humanoid => LidarModel::humanoid(),
+            LidarPreset::Car => LidarModel::car(),
+        };
+        if let Some(noise) = spec.lidar_range_noise_m {
+            lidar.range_noise_m = noise;
+        }
+        robots.push(SimRobot {
+            spec: spec.clone(),
+            lidar,
+            rng: ChaCha8Rng::seed_from_u64(robot_seed(seed, i)),
+            position: spec.start,
+            yaw_rad: spec.start_yaw_deg.to_radians(),
+            odom: [
+                spec.start[0],
+                spec.start[1],
+                spec.start_yaw_deg.to_radians(),
+            ],
+            velocity_base: Twist2::default(),
+            last_actuation_ns: 0,
+            lidar_seq: 0,
+            min_clearance_m: f64::INFINITY,
+            clearance_m: f64::INFINITY,
+            collision_ticks: 0,
+            collision_ticks_approaching: 0,
+            time_to_goal_s: None,
+            missing_actuations: 0,
+            recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
+            mode: DriveMode::Fallback,
+            ever_nominal: false,
+            min_clearance_fallback_m: f64::INFINITY,
+            lidar_stamps: VecDeque::new(),
+            command_age_ms: None,
+            joined_s: link.is_some().then_some(0.0),
+            link,
+            left_s: None,
+            stats_at_leave: None,
+            loop_stopped_on_leave: None,
+            join_started: spec.join_s == 0.0,
+        });
+    }
+
+    let dt_ns = (1e9 / scenario.control_rate_hz).round() as u64;
+    let dt_s = dt_ns as f64 * 1e-9;
+    // A frame is due at the first tick at or after each lidar period (20 Hz on 50 Hz ticks:
+    // ticks 0, 3, 5, 8, 10...), so the average rate is exact.
+    let frames_by = |tick: u64| {
+        (tick as f64 * scenario.lidar_rate_hz / scenario.control_rate_hz + 1e-9).floor() as u64
+    };
+    let goal_every = (scenario.control_rate_hz).round().max(1.0) as u64;
+    let last_tick = (scenario.duration_s / dt_s).ceil() as u64;
+    let lockstep = options.clock == ClockMode::Simulated;
+    let mut clock = RunClock::new(options.clock);
+    let index: HashMap<String, usize> = robots
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r.spec.id.to_string(), i))
+        .collect();
+    let mut goal_seq = 0;
+    let mut tick = 0;
+    let mut pending: Vec<Pending> = Vec::new();
+    let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
+    let watchdog_ns = 100_000_000;
+    let mut trace = match &options.trace {
+        Some(path) => {
+            let mut file = std::io::BufWriter::new(
+                std::fs::File::create(path)
+                    .map_err(|e| RunError::Setup(format!("{}: {e}", path.display())))?,
+            );
+            std::io::Write::write_all(
+                &mut file,
+                b"t_s,robot,x_m,y_m,yaw_rad,vx_mps,vy_mps,omega_radps,mode,clearance_m\n",
+            )
+            .map_err(|e| RunError::Setup(format!("{}: {e}", path.display())))?;
+            Some(file)
+        }
+        None => None,
+    };
+    loop {
+        let now_ns = clock.now_ns();
+        let t_s = now_ns as f64 * 1e-9;
+        world.set_time(t_s);
+        if let Some(roles) = local.as_deref_mut() {
+            let crashed = crashes.iter().any(|f| f.active(t_s));
+            if crashed && !planner_down {
+                tracing::info!(t_s, "planner crash");
+                roles.crash_planners();
+            } else if !crashed && planner_down {
+                tracing::info!(t_s, "planner restart");
+                roles.restart_planners()?;
+            }
+            planner_down = crashed;
+            for (i, r) in robots.iter_mut().enumerate() {
+                if r.joined_s.is_none() && !r.join_started && t_s + 1e-9 >= r.spec.join_s {
+                    tracing::info!(t_s, robot = %r.spec.id, "robot joins");
+                    r.join_started = true;
+                    let work = spawn_join(scenario, options, session, i, roles.join_endpoints());
+                    pending.push(Pending::Join { index: i, work });
+                } else if r.link.is_some() && r.spec.leave_s.is_some_and(|l| t_s + 1e-9 >= l) {
+                    tracing::info!(t_s, robot = %r.spec.id, "robot leaves");
+                    r.link = None;
+                    r.left_s = Some(t_s);
+                    r.velocity_base = Twist2::default();
+                    let agent = roles.detach_agent(r.spec.id.as_str());
+                    let work = spawn_leave(session, keys, &r.spec.id, agent, roles.fleet_watches());
+                    pending.push(Pending::Leave { index: i, work });
+                }
+            }
+            let (dying, orphans) = roles.crash_due(t_s);
+            if !dying.is_empty() {
+                // The dead process's own teardown must not stall the robots' clock.
+                pending.push(Pending::Crash(std::thread::spawn(move || {
+                    for (session, fleet) in dying {
+                        fleet.stop();
+                        let _ = session.close().wait();
+                    }
+                })));
+            }
+            // In simulated time the clock holds for joins, leaves and takeovers, as it does
+            // while the processes start: the run repeats. In real time it runs on.
+            let mut k = 0;
+            while k < pending.len() {
+                if lockstep || pending[k].is_finished() {
+                    let p = pending.swap_remove(k);
+                    let joined = settle(
+                        p,
+                        &mut robots,
+                        roles,
+                        session,
+                        keys,
+                        goal_seq,
+                        lockstep,
+                        t_s,
+                    )?;
+                    if let (Some(rec), Some(i)) = (recorder, joined) {
+                        let spec = &robots[i].spec;
+                        rec.log_planner_config(
+                            spec.id.as_str(),
+                            &planner_config_for(scenario, spec),
+                        );
+                    }
+                } else {
+                    k += 1;
+                }
+            }
+            let orphans = if lockstep { orphans } else { Vec::new() };
+            for robot in &orphans {
+                let Some(&i) = index.get(robot) else {
+                    continue;
+                };
+                if roles.wait_taken_over(robot, options.peer_wait) {
+                    wait_for_tokens(
+                        session,
+                        keys,
+                        &tokens_of(keys, &robots[i].spec),
+                        options.peer_wait,
+                    )?;
+                    sync_goal(session, keys, &robots[i], goal_seq)?;
+                } else {
+                    tracing::warn!(robot, "no planner took the robot over");
+                }
+            }
+        }
+        let bodies: Vec<Option<([f64; 2], f64)>> = robots
+            .iter()
+            .map(|r| r.link.is_some().then_some((r.position, r.spec.radius_m)))
+            .collect();
+        for (i, r) in robots.iter_mut().enumerate() {
+            if r.link.is_none() {
+                continue;
+            }
+            let others: Vec<_> = (0..bodies.len())
+                .filter(|&j| j != i)
+                .filter_map(|j| bodies[j])
+                .collect();
+            r.observe(&world, &others, t_s);
+        }
+        let all_reached = robots
+            .iter()
+            .all(|r| r.time_to_goal_s.is_some() || r.left_s.is_some());
+        let final_tick = tick >= last_tick || (scenario.stop_when_all_reached && all_reached);
+        if tick.is_multiple_of(goal_every) {
+            goal_seq += 1;
+            for r in &robots {
+                if let Some(link) = &r.link {
+                    link.goal_pub
+                        .put(encode(&r.goal_message(goal_seq)))
+                        .wait()
+                        .map_err(zerr)?;
+                }
+            }
+            if tick == 0 && (lockstep || recorder.is_some()) {
+                // A barrier: a peer answers a query only after what was sent before it on
+                // the same link, so once agent and planner answer, both hold the goal before
+                // the first frame (a seeded run repeats) and the recorder, subscribed before,
+                // hears their very first messages.
+                for r in robots.iter().filter(|r| r.link.is_some()) {
+                    let _: Option<RobotStatus> =
+                        query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
+                    let _: Option<PlannerStats> =
+                        query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
+                }
+            }
+        }
+        let lidar_due = tick == 0 || frames_by(tick) > frames_by(tick - 1);
+        // What the lidars see this tick: the world, and the other robots' bodies.
+        let bodies_world: Vec<(usize, world::Obstacle)> =
+            if lidar_due && scenario.world.robots_visible {
+                robots
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, r)| r.link.is_some())
+                    .map(|(i, r)| {
+                        let body = world::Obstacle::robot_body(
+                            r.spec.id.as_str(),
+                            r.position,
+                            r.spec.radius_m,
+                            r.spec.body_height(),
+                        );
+                        (i, body)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+        for (i, r) in robots.iter_mut().enumerate() {
+            let Some(link) = &r.link else {
+                continue;
+            };
+            let seen;
+            let scan_world = if bodies_world.len() > 1 {
+                let mut w = world.clone();
+                w.obstacles.extend(
+                    bodies_world
+                        .iter()
+                        .filter(|(j, _)| *j != i)
+                        .map(|(_, b)| b.clone()),
+                );
+                seen = w;
+                &seen
+            } else {
+                &world
+            };
+            let odometry = Odometry {
+                robot_id: r.spec.id.to_string(),
+                seq: tick,
+                stamp_robot_ns: now_ns,
+                odom_from_base: Pose2 {
+                    x_m: r.odom[0],
+                    y_m: r.odom[1],
+                    yaw_rad: r.odom[2],
+                },
+                velocity_base: r.odom_velocity(),
+            };
+            let lidar = lidar_due.then(|| {
+                r.lidar_seq += 1;
+                if r.lidar_stamps.len() == 64 {
+                    r.lidar_stamps.pop_front();
+                }
+                r.lidar_stamps.push_back((r.lidar_seq, now_ns));
+                protocol::LidarFrame {
+                    robot_id: r.spec.id.to_string(),
+                    seq: r.lidar_seq,
+                    stamp_robot_ns: now_ns,
+                    base_from_lidar: r.lidar.base_from_lidar,
+                    points_lidar_m: r.lidar.scan(
+                        scan_world,
+                        [r.position[0], r.position[1], r.yaw_rad],
+                        t_s,
+                        &mut r.rng,
+                    ),
+                }
+            });
+            let state = HwState {
+                robot_id: r.spec.id.to_string(),
+                tick,
+                stamp_robot_ns: now_ns,
+                odometry,
+                lidar,
+                lockstep,
+                final_tick,
+            };
+            link.state_pub.put(encode(&state)).wait().map_err(zerr)?;
+        }
+        // Collect this tick's actuations: simulated clock waits (the agent bounds its own
+        // lock-step wait), real time waits until the next tick is due.
+        let deadline = clock.wall_deadline(now_ns + dt_ns, Duration::from_secs(10));
+        let mut answered: Vec<bool> = robots.iter().map(|r| r.link.is_none()).collect();
+        while answered.iter().any(|a| !a) {
+            let sample = match actuations.recv_deadline(deadline) {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => return Err(zerr(e)),
+            };
+            let Ok(act) =
+                decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default())
+            else {
+                tracing::warn!("malformed actuation ignored");
+                continue;
+            };
+            let Some(&i) = index.get(&act.robot_id) else {
+                continue;
+            };
+            if robots[i].link.is_some() && (act.tick == tick || (!lockstep && act.tick + 1 == tick))
+            {
+                let r = &mut robots[i];
+                r.set_velocity(act.velocity_base, now_ns);
+                r.mode = act.mode;
+                r.command_age_ms = act.answers_lidar_seq.and_then(|seq| {
+                    let (_, stamp) = r.lidar_stamps.iter().find(|(s, _)| *s == seq)?;
+                    Some(now_ns.saturating_sub(*stamp) as f64 * 1e-6)
+                });
+                robots[i].ever_nominal |= act.mode == DriveMode::Nominal;
+                modes[i] = act.mode;
+                answered[i] |= act.tick == tick;
+            }
+        }
+        for (i, r) in robots.iter_mut().enumerate() {
+            if !answered[i] {
+                r.missing_actuations += 1;
+                if now_ns.saturating_sub(r.last_actuation_ns) > watchdog_ns {
+                    // The motor controller's own watchdog: no word from the agent, stop.
+                    r.velocity_base = Twist2::default();
+                }
+            }
+        }
+        if let Some(rec) = recorder {
+            rec.log_world(now_ns, &true_obstacles(&world));
+            for r in robots.iter().filter(|r| r.link.is_some()) {
+                let clearance = r.clearance_m;
+                rec.log_truth(
+                    r.spec.id.as_str(),
+                    now_ns,
+                    &TruthRecord {
+                        t_s,
+                        x_m: r.position[0],
+                        y_m: r.position[1],
+                        yaw_rad: r.yaw_rad,
+                        radius_m: r.spec.radius_m,
+                        goal_m: r.spec.goal,
+                        velocity_base: r.velocity_base,
+                        mode: r.mode,
+                        clearance_m: clearance.is_finite().then_some(clearance),
+                        command_age_ms: r.command_age_ms,
+                    },
+                );
+            }
+        }
+        if final_tick {
+            break;
+        }
+        if let Some(out) = trace.as_mut() {
+            for (r, mode) in robots.iter().zip(&modes).filter(|(r, _)| r.link.is_some()) {
+                let v = r.velocity_base;
+                let line = format!(
+                    "{t_s:.3},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{mode:?},{:.4}\n",
+                    r.spec.id,
+                    r.position[0],
+                    r.position[1],
+                    r.yaw_rad,
+                    v.vx_mps,
+                    v.vy_mps,
+                    v.omega_radps,
+                    r.clearance_m
+                );
+                if let Err(e) = std::io::Write::write_all(out, line.as_bytes()) {
+                    tracing::warn!(error = %e, "trace write failed; tracing stops");
+                    trace = None;
+                    break;
+                }
+            }
+        }
+        for r in robots.iter_mut().filter(|r| r.link.is_some()) {
+            r.integrate(dt_s);
+        }
+        tick += 1;
+        clock.advance_to(tick * dt_ns);
+    }
+    let sim_time_s = tick as f64 * dt_s;
+    if let Some(roles) = local {
+        let t_s = clock.now_ns() as f64 * 1e-9;
+        for p in pending.drain(..) {
+            settle(
+                p,
+                &mut robots,
+                roles,
+                session,
+                keys,
+                goal_seq,
+                lockstep,
+                t_s,
+            )?;
+        }
+    }
+
+    let mut summaries = Vec::new();
+    let mut failures = Vec::new();
+    let (mut perception, mut qp, mut infeasible) =
+        (Percentiles::default(), Percentiles::default(), 0);
+    for r in &robots {
+        let (status, planner) = match &r.stats_at_leave {
+            Some(stats) => stats.clone(),
+            None => query_stats(session, keys, &r.spec.id),
+        };
+        if let (Some(rec), None) = (recorder, &r.left_s) {
+            // Messages still in flight when the run ended belong in the recording.
+            let id = r.spec.id.as_str();
+            let wait = Duration::from_secs(3);
+            let published = status.as_ref().map_or(0, |s| s.counters.lidar_published);
+            let mut complete = rec.wait_for_count(&record::topics::lidar(id), published, wait);
+            if let Some(p) = &planner {
+                complete &= rec.wait_for_count(&record::topics::cmd(id), p.commands, wait);
+            }
+            if !complete {
+                tracing::warn!(
+                    robot = id,
+                    "recording misses messages published during the run"
+                );
+            }
+        }
+        if status.is_none() {
+            failures.push(format!(
+                "robot {}: the onboard agent did not answer its stats query",
+                r.spec.id
+            ));
+        }
+        if let Some(p) = &planner {
+            perception.p50 = perception.p50.max(p.perception_us.p50);
+            perception.p99 = perception.p99.max(p.perception_us.p99);
+            qp.p50 = qp.p50.max(p.qp_us.p50);
+            qp.p99 = qp.p99.max(p.qp_us.p99);
+            infeasible += p.qp_infeasible;
+        }
+        let sessions = planner_sessions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(r.spec.id.as_str())
+            .map_or(0, |s| s.len() as u64);
+        summaries.push(r.summary(status.as_ref(), tick + 1, dt_s, sessions));
+    }
+    // The invariant of the fallback, checked in every run: engagement within the budget plus
+    // one control tick.
+    let engage_limit_ms = scenario.link.budget_ms + dt_s * 1e3 + 1e-6;
+    for s in &summaries {
+        failures.extend(scenario.expect.failures(s, engage_limit_ms));
+    }
+    Ok(Summary {
+        scenario: scenario.name.clone(),
+        sim_time_s,
+        passed: failures.is_empty(),
+        failures,
+        robots: summaries,
+        perception_us: perception,
+        qp_us: qp,
+        qp_infeasible: infeasible,
+        clock: match options.clock {
+            ClockMode::Simulated => "simulated".into(),
+            ClockMode::Realtime => "realtime".into(),
+        },
+        wall_time_s: wall_start.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,287 @@
+//! One simulated robot: its true and odometry poses, the exact integration of its commands,
+//! and what the run measures of it (clearance, collisions, goal, stuck).
+
+use super::*;
+
+/// Distance from a disc footprint to the nearest obstacle or other robot (negative: overlap).
+pub(super) fn clearance_among(
+    world: &World,
+    others: &[([f64; 2], f64)],
+    p: [f64; 2],
+    radius_m: f64,
+) -> f64 {
+    others
+        .iter()
+        .map(|(q, r)| (p[0] - q[0]).hypot(p[1] - q[1]) - r - radius_m)
+        .fold(world.clearance(p, radius_m), f64::min)
+}
+
+/// A robot in contact that closes on the obstacle faster than this is at fault (passive
+/// safety allows contact only by an obstacle coming at a robot at rest or moving away).
+pub(super) const APPROACH_MPS: f64 = 0.05;
+
+/// Ticks over which a robot that moved less than 5 cm counts as stuck (3 s at 50 Hz).
+pub(super) const STUCK_WINDOW_TICKS: usize = 150;
+
+/// One simulated robot.
+pub(super) struct SimRobot {
+    pub(super) spec: RobotSpec,
+    pub(super) lidar: LidarModel,
+    pub(super) rng: ChaCha8Rng,
+    pub(super) position: [f64; 2],
+    pub(super) yaw_rad: f64,
+    /// What odometry reports, `[x, y, yaw]` in the odometry frame (the truth without drift).
+    pub(super) odom: [f64; 3],
+    pub(super) velocity_base: Twist2,
+    pub(super) last_actuation_ns: u64,
+    pub(super) lidar_seq: u64,
+    pub(super) min_clearance_m: f64,
+    /// Clearance at this tick (set by `observe`; positions hold until `integrate`).
+    pub(super) clearance_m: f64,
+    pub(super) collision_ticks: u64,
+    pub(super) collision_ticks_approaching: u64,
+    pub(super) time_to_goal_s: Option<f64>,
+    pub(super) missing_actuations: u64,
+    pub(super) recent_positions: VecDeque<[f64; 2]>,
+    pub(super) mode: DriveMode,
+    pub(super) ever_nominal: bool,
+    pub(super) min_clearance_fallback_m: f64,
+    /// (seq, stamp) of recent lidar frames, to age the commands that answer them.
+    pub(super) lidar_stamps: VecDeque<(u64, u64)>,
+    pub(super) command_age_ms: Option<f64>,
+    /// The robot's hardware link while it is in the run (None before it joins, after it
+    /// leaves).
+    pub(super) link: Option<SimLink>,
+    pub(super) joined_s: Option<f64>,
+    pub(super) left_s: Option<f64>,
+    /// Agent and planner figures queried as the robot left.
+    pub(super) stats_at_leave: Option<RobotStats>,
+    pub(super) loop_stopped_on_leave: Option<bool>,
+    pub(super) join_started: bool,
+}
+
+/// What the simulator publishes to one robot.
+pub(super) struct SimLink {
+    pub(super) state_pub: zenoh::pubsub::Publisher<'static>,
+    pub(super) goal_pub: zenoh::pubsub::Publisher<'static>,
+}
+
+impl SimRobot {
+    /// Distance to the goal as the robot knows it: the goal is in the odometry frame, so an
+    /// odometry that drifts ends the robot off the true goal (see `odom_error_m`).
+    pub(super) fn distance_to_goal(&self) -> f64 {
+        (self.odom[0] - self.spec.goal[0]).hypot(self.odom[1] - self.spec.goal[1])
+    }
+
+    /// How far odometry is from the truth, metres.
+    pub(super) fn odom_error_m(&self) -> f64 {
+        (self.odom[0] - self.position[0]).hypot(self.odom[1] - self.position[1])
+    }
+
+    pub(super) fn observe(&mut self, world: &World, others: &[([f64; 2], f64)], t_s: f64) {
+        let c = clearance_among(world, others, self.position, self.spec.radius_m);
+        self.clearance_m = c;
+        self.min_clearance_m = self.min_clearance_m.min(c);
+        // The mode of the tick that led here.
+        if self.mode == DriveMode::Fallback && self.ever_nominal {
+            self.min_clearance_fallback_m = self.min_clearance_fallback_m.min(c);
+        }
+        if c < 0.0 {
+            self.collision_ticks += 1;
+            // The robot's own motion over the next 20 ms, the world held still: does it
+            // dig deeper into the obstacle?
+            let v = self.velocity_base;
+            let (s, co) = self.yaw_rad.sin_cos();
+            let step = 0.02;
+            let ahead = [
+                self.position[0] + (co * v.vx_mps - s * v.vy_mps) * step,
+                self.position[1] + (s * v.vx_mps + co * v.vy_mps) * step,
+            ];
+            let closing = clearance_among(world, others, ahead, self.spec.radius_m) - c;
+            if closing < -APPROACH_MPS * step {
+                self.collision_ticks_approaching += 1;
+            }
+        }
+        if self.time_to_goal_s.is_none() && self.distance_to_goal() <= self.spec.goal_tolerance_m {
+            self.time_to_goal_s = Some(t_s - self.joined_s.unwrap_or(0.0));
+        }
+    }
+
+    /// The hardware clamps what it is told to its limits; non-finite means stop.
+    pub(super) fn set_velocity(&mut self, v: Twist2, now_ns: u64) {
+        let ok = v.vx_mps.is_finite() && v.vy_mps.is_finite() && v.omega_radps.is_finite();
+        let [lx, ly] = self.spec.max_speed_mps;
+        let w = self.spec.max_omega_radps;
+        self.velocity_base = match (ok, self.spec.dynamics) {
+            (false, _) => Twist2::default(),
+            (true, Dynamics::SingleIntegrator) => Twist2 {
+                vx_mps: v.vx_mps.clamp(-lx, lx),
+                vy_mps: v.vy_mps.clamp(-ly, ly),
+                omega_radps: 0.0,
+            },
+            (true, Dynamics::Unicycle) => Twist2 {
+                vx_mps: v.vx_mps.clamp(-lx, lx),
+                vy_mps: 0.0,
+                omega_radps: v.omega_radps.clamp(-w, w),
+            },
+            (true, Dynamics::Bicycle) => Twist2 {
+                vx_mps: v.vx_mps.clamp(0.0, lx),
+                vy_mps: 0.0,
+                omega_radps: v.omega_radps.clamp(-w, w),
+            },
+        };
+        self.last_actuation_ns = now_ns;
+    }
+
+    pub(super) fn integrate(&mut self, dt_s: f64) {
+        let v = self.velocity_base;
+        match self.spec.dynamics {
+            Dynamics::SingleIntegrator => {
+                let (s, c) = self.yaw_rad.sin_cos();
+                self.position[0] += (c * v.vx_mps - s * v.vy_mps) * dt_s;
+                self.position[1] += (s * v.vx_mps + c * v.vy_mps) * dt_s;
+            }
+            Dynamics::Unicycle | Dynamics::Bicycle => {
+                let x =
+                    DVector::from_column_slice(&[self.yaw_rad, self.position[0], self.position[1]]);
+                let u = Vector2::new(v.omega_radps, v.vx_mps);
+                let next = if self.spec.dynamics == Dynamics::Bicycle {
+                    KinematicBicycle {
+                        wheelbase_m: self.spec.wheelbase_m,
+                        max_steer_rad: self.spec.max_steer_deg.to_radians(),
+                    }
+                    .step(&x, &u, dt_s)
+                } else {
+                    Unicycle.step(&x, &u, dt_s)
+                };
+                self.yaw_rad = next[0];
+                self.position = [next[1], next[2]];
+            }
+        }
+        self.integrate_odometry(dt_s);
+        if self.recent_positions.len() == STUCK_WINDOW_TICKS {
+            self.recent_positions.pop_front();
+        }
+        self.recent_positions.push_back(self.position);
+    }
+
+    /// Odometry: the truth when there is no drift, else the applied velocity scaled by the
+    /// scale error and turned by the heading bias, integrated.
+    pub(super) fn integrate_odometry(&mut self, dt_s: f64) {
+        let (scale, bias) = (
+            self.spec.odom_scale_error,
+            self.spec.odom_yaw_drift_degps.to_radians(),
+        );
+        if scale == 0.0 && bias == 0.0 {
+            self.odom = [self.position[0], self.position[1], self.yaw_rad];
+            return;
+        }
+        let v = self.velocity_base;
+        let k = 1.0 + scale;
+        let [x, y, yaw] = self.odom;
+        let (s, c) = yaw.sin_cos();
+        self.odom = [
+            x + k * (c * v.vx_mps - s * v.vy_mps) * dt_s,
+            y + k * (s * v.vx_mps + c * v.vy_mps) * dt_s,
+            yaw + (k * v.omega_radps + bias) * dt_s,
+        ];
+    }
+
+    /// The reported odometry velocity (the applied one, scaled like the odometry).
+    pub(super) fn odom_velocity(&self) -> Twist2 {
+        let k = 1.0 + self.spec.odom_scale_error;
+        Twist2 {
+            vx_mps: k * self.velocity_base.vx_mps,
+            vy_mps: k * self.velocity_base.vy_mps,
+            omega_radps: k * self.velocity_base.omega_radps,
+        }
+    }
+
+    /// Short of the goal and (nearly) motionless over the last window.
+    pub(super) fn stuck(&self) -> bool {
+        let (Some(a), Some(b)) = (self.recent_positions.front(), self.recent_positions.back())
+        else {
+            return false;
+        };
+        self.time_to_goal_s.is_none()
+            && self.recent_positions.len() == STUCK_WINDOW_TICKS
+            && (a[0] - b[0]).hypot(a[1] - b[1]) < 0.05
+    }
+
+    pub(super) fn goal_message(&self, seq: u64) -> Goal {
+        Goal {
+            robot_id: self.spec.id.to_string(),
+            seq,
+            goal_odom_m: self.spec.goal,
+            tolerance_m: self.spec.goal_tolerance_m,
+        }
+    }
+
+    /// The robot's summary at the end of the run: what the simulator measured, with the
+    /// agent's own counters from `status` (None: the agent did not answer), over `ticks`
+    /// control ticks of `dt_s`, commanded by `planner_sessions` planner sessions.
+    pub(super) fn summary(
+        &self,
+        status: Option<&RobotStatus>,
+        ticks: u64,
+        dt_s: f64,
+        planner_sessions: u64,
+    ) -> RobotSummary {
+        let c = status.map(|s| s.counters).unwrap_or_default();
+        let l = status.map(|s| s.latency_ms).unwrap_or_default();
+        RobotSummary {
+            id: self.spec.id.to_string(),
+            reached_goal: self.time_to_goal_s.is_some(),
+            time_to_goal_s: self.time_to_goal_s,
+            min_clearance_m: if self.min_clearance_m.is_finite() {
+                self.min_clearance_m
+            } else {
+                1e9
+            },
+            collision_ticks: self.collision_ticks,
+            collision_ticks_approaching: self.collision_ticks_approaching,
+            commands_applied: c.commands_applied,
+            fallback_engagements: c.fallback_engagements,
+            fallback_time_s: c.fallback_ticks as f64 * dt_s,
+            latency_ms: LatencyMs {
+                p50: l.p50,
+                p99: l.p99,
+                max: l.max,
+            },
+            rejected_messages: c.rejected_total(),
+            rejected: Rejections {
+                decode: c.rejected_decode,
+                wrong_robot: c.rejected_wrong_robot,
+                out_of_order: c.rejected_out_of_order,
+                out_of_limits: c.rejected_out_of_limits,
+            },
+            final_distance_to_goal_m: self.distance_to_goal(),
+            odom_error_m: self.odom_error_m(),
+            lidar_frames_published: c.lidar_published,
+            ticks_driven_by_planner: c.ticks_driven_by_planner,
+            ticks,
+            lockstep_timeouts: c.lockstep_timeouts,
+            missing_actuations: self.missing_actuations,
+            stuck: self.stuck(),
+            max_engage_delay_ms: c.max_engage_delay_ns as f64 / 1e6,
+            min_clearance_in_fallback_m: if self.min_clearance_fallback_m.is_finite() {
+                self.min_clearance_fallback_m
+            } else {
+                1e9
+            },
+            recoveries: c.recoveries,
+            end_mode: self.mode,
+            guard_vetoes: c.guard_vetoes,
+            impairment_dropped: c.impairment_dropped,
+            command_age_ms: status.map_or(LatencyMs::default(), |s| LatencyMs {
+                p50: s.command_age_ms.p50,
+                p99: s.command_age_ms.p99,
+                max: s.command_age_ms.max,
+            }),
+            joined_s: self.joined_s.unwrap_or(self.spec.join_s),
+            left_s: self.left_s,
+            planner_sessions,
+            loop_stopped_on_leave: self.loop_stopped_on_leave,
+        }
+    }
+}
