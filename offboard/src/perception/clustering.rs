@@ -4,8 +4,8 @@
 // `!(x > y)` is deliberate throughout: it also rejects NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use super::cells::DenseCells;
 use super::kernels::{count_runs, floor_i64, larger, running_totals, scatter_runs, smaller};
-use super::voxel::DenseCells;
 use super::PerceptionConfig;
 use std::collections::HashMap;
 

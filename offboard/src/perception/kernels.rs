@@ -112,3 +112,19 @@ pub(crate) fn dist2(p: &[f64; 2], q: &[f64; 2]) -> f64 {
     let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
     (dx * dx + dy * dy).sqrt()
 }
+
+/// Whether `p` lies in the box [lo, hi] (inclusive), without short-circuit branches; false
+/// for NaN.
+#[inline(always)]
+pub(crate) fn in_box(p: &[f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> bool {
+    (p[0] >= lo[0])
+        & (p[0] <= hi[0])
+        & (p[1] >= lo[1])
+        & (p[1] <= hi[1])
+        & (p[2] >= lo[2])
+        & (p[2] <= hi[2])
+}
+
+/// 1.5 x 2^52: (q - 1/2) + ROUND_TO_INTEGER rounds q - 1/2 to an integer held in the low
+/// mantissa bits (for |q| < 2^51).
+pub(crate) const ROUND_TO_INTEGER: f64 = 6_755_399_441_055_744.0;

@@ -5,6 +5,7 @@
 //! The x86 kernels sit in `x86` (`PERCEPTION_PORTABLE=1` forces the portable paths).
 //! Parameters and their defaults: [`PerceptionConfig`].
 
+mod cells;
 pub mod clustering;
 pub mod config;
 pub mod floor;

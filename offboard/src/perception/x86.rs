@@ -2,8 +2,8 @@
 //! portable code beside its stage computes; `PERCEPTION_PORTABLE=1` in the environment forces
 //! the portable paths (CI runs the perception tests both ways).
 
-use super::voxel::{in_box, DenseCells};
-use super::wrapping::hull::OctagonEdges;
+use super::kernels::{in_box, ROUND_TO_INTEGER};
+use super::wrapping::octagon::OctagonEdges;
 use std::sync::OnceLock;
 
 /// Whether `PERCEPTION_PORTABLE` is set (to anything but "" or "0"), read once.
@@ -89,23 +89,31 @@ pub(super) unsafe fn box_prefilter_avx(
     any_bad
 }
 
-/// [`DenseCells::codes`] in AVX intrinsics: four points' coordinates transposed to one vector
+/// The dense voxel index's cell codes (see `DenseCells::codes`) of the points in whole
+/// groups of four, in AVX intrinsics; returns how many points it coded (the caller codes the
+/// rest): four points' coordinates transposed to one vector
 /// per axis, then the fast path's rounding, boundary and range tests in f64 lanes (the
 /// integers involved are exact there).
 ///
 /// # Safety
 /// The CPU must support AVX (see [`avx`]).
 #[target_feature(enable = "avx")]
-pub(super) unsafe fn cell_codes_avx(cells: &DenseCells, points: &[[f64; 3]], out: &mut Vec<u32>) {
+pub(super) unsafe fn cell_codes_avx(
+    inv_leaf: f64,
+    kmin: [i64; 3],
+    dims: [u64; 3],
+    points: &[[f64; 3]],
+    out: &mut Vec<u32>,
+) -> usize {
     use std::arch::x86_64::*;
     out.reserve(points.len());
-    let round = _mm256_set1_pd(DenseCells::ROUND);
+    let round = _mm256_set1_pd(ROUND_TO_INTEGER);
     let half = _mm256_set1_pd(0.5);
-    let inv = _mm256_set1_pd(cells.inv_leaf);
+    let inv = _mm256_set1_pd(inv_leaf);
     let (near_lo, near_hi) = (_mm256_set1_pd(1e-6), _mm256_set1_pd(1.0 - 1e-6));
     let zero = _mm256_setzero_pd();
-    let kmin = cells.kmin.map(|k| _mm256_set1_pd(k as f64));
-    let dims = cells.dims.map(|d| _mm256_set1_pd(d as f64));
+    let kmin = kmin.map(|k| _mm256_set1_pd(k as f64));
+    let dims = dims.map(|d| _mm256_set1_pd(d as f64));
     // As i32 lanes: -1 is OUTSIDE, -2 UNCLEAR.
     let (outside, unclear) = (_mm256_set1_pd(-1.0), _mm256_set1_pd(-2.0));
     let blocks = points.chunks_exact(4);
@@ -163,7 +171,7 @@ pub(super) unsafe fn cell_codes_avx(cells: &DenseCells, points: &[[f64; 3]], out
         _mm_storeu_si128(spare.as_mut_ptr().cast(), lanes);
         out.set_len(out.len() + 4);
     }
-    out.extend(tail.iter().map(|p| cells.code(p)));
+    points.len() - tail.len()
 }
 
 /// The key with exactly `rank` keys below it, if one has (none when equal keys straddle

@@ -15,6 +15,7 @@
 pub mod box_method;
 pub mod hull;
 pub mod mec;
+pub(crate) mod octagon;
 pub mod visibility;
 
 pub use box_method::box_circle;
