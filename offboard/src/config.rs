@@ -7,20 +7,12 @@
 //! head_on_band_m 0.05, obstacle_velocity true; `[perception]` see `perception`.
 
 use crate::perception::PerceptionConfig;
+use protocol::{RobotDescription, SpeedLimits};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Robot dynamics the planner controls.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Dynamics {
-    /// u = [vx, vy]: the humanoid.
-    SingleIntegrator,
-    /// u = [omega, v].
-    Unicycle,
-    /// Ackermann car: u = [omega, v] with the steering limit, no reverse.
-    Bicycle,
-}
+/// The robot's kinematics, `[robot] dynamics` (the system's one kinematics type).
+pub type Dynamics = protocol::Kinematics;
 
 /// What the planner must know about the robot.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -40,6 +32,28 @@ pub struct RobotModel {
     pub wheelbase_m: f64,
     /// Steering limit, degrees (bicycle).
     pub max_steer_deg: f64,
+}
+
+impl RobotModel {
+    /// The speed limits, typed by the dynamics.
+    pub fn speed_limits(&self) -> SpeedLimits {
+        SpeedLimits::of(self.dynamics, self.max_speed_mps, self.max_omega_radps)
+    }
+}
+
+/// The planner's model of a robot it discovers: what its description says.
+impl From<&RobotDescription> for RobotModel {
+    fn from(d: &RobotDescription) -> Self {
+        Self {
+            dynamics: d.kinematics,
+            radius_m: d.radius_m,
+            max_speed_mps: d.max_speed_mps,
+            max_omega_radps: d.max_omega_radps,
+            lookahead_m: d.lookahead_m,
+            wheelbase_m: d.wheelbase_m,
+            max_steer_deg: d.max_steer_deg,
+        }
+    }
 }
 
 impl Default for RobotModel {

@@ -1,10 +1,10 @@
 //! Discovery: a planner that serves every robot whose agent appears (its liveliness token),
 //! with a control loop built from the robot's own description, and stops when it goes.
 
-use crate::config::{Dynamics, PlannerConfig, RobotModel};
+use crate::config::{PlannerConfig, RobotModel};
 use crate::node::{PlannerNode, PlannerNodeError};
 use crate::peers::Peers;
-use protocol::{KeyScheme, Kinematics, RobotDescription, RobotId, Topic};
+use protocol::{KeyScheme, RobotDescription, RobotId, Topic};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -13,23 +13,6 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
-
-/// The robot model a description gives.
-pub fn robot_model(d: &RobotDescription) -> RobotModel {
-    RobotModel {
-        dynamics: match d.kinematics {
-            Kinematics::SingleIntegrator => Dynamics::SingleIntegrator,
-            Kinematics::Unicycle => Dynamics::Unicycle,
-            Kinematics::Bicycle => Dynamics::Bicycle,
-        },
-        radius_m: d.radius_m,
-        max_speed_mps: d.max_speed_mps,
-        max_omega_radps: d.max_omega_radps,
-        lookahead_m: d.lookahead_m,
-        wheelbase_m: d.wheelbase_m,
-        max_steer_deg: d.max_steer_deg,
-    }
-}
 
 /// Robots served by a [`Fleet`], with why a robot is not.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -250,7 +233,7 @@ impl Fleet {
                             continue;
                         };
                         let mut config = base.clone();
-                        config.robot = robot_model(&description);
+                        config.robot = RobotModel::from(&description);
                         match PlannerNode::spawn_in_fleet(
                             &session,
                             &keys,

@@ -129,32 +129,17 @@ impl RobotPlanner {
     pub fn new(robot_id: &str, config: PlannerConfig, session: u64) -> Self {
         let r = &config.robot;
         let c = &config.controller;
-        let (input_box, weights) = match r.dynamics {
-            Dynamics::SingleIntegrator => (
-                InputBox::symmetric(Vector2::from(r.max_speed_mps)),
-                Vector2::new(1.0, 1.0),
-            ),
-            Dynamics::Unicycle | Dynamics::Bicycle => {
-                let v_min = if r.dynamics == Dynamics::Bicycle {
-                    0.0
-                } else {
-                    -r.max_speed_mps[0]
-                };
-                let la = LookAhead {
-                    distance_m: r.lookahead_m,
-                };
-                (
-                    InputBox {
-                        lower: Vector2::new(-r.max_omega_radps, v_min),
-                        upper: Vector2::new(r.max_omega_radps, r.max_speed_mps[0]),
-                    },
-                    if c.weighted {
-                        la.weights()
-                    } else {
-                        Vector2::new(1.0, 1.0)
-                    },
-                )
+        let (lower, upper) = r.speed_limits().input_bounds();
+        let input_box = InputBox {
+            lower: Vector2::from(lower),
+            upper: Vector2::from(upper),
+        };
+        let weights = match r.dynamics {
+            Dynamics::Unicycle | Dynamics::Bicycle if c.weighted => LookAhead {
+                distance_m: r.lookahead_m,
             }
+            .weights(),
+            _ => Vector2::new(1.0, 1.0),
         };
         let hard = if r.dynamics == Dynamics::Bicycle {
             KinematicBicycle {
@@ -172,7 +157,7 @@ impl RobotPlanner {
                 .with_weights(weights),
         )
         .with_hard_constraints(hard);
-        let speed = r.max_speed_mps;
+        let speed = r.speed_limits().planar_mps();
         Self {
             robot_id: robot_id.to_owned(),
             filter,
@@ -393,7 +378,7 @@ impl RobotPlanner {
             head_on_detour(&origin, &goal_point, &discs, ctl.head_on_band_m).unwrap_or(goal_point);
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
-                let speed = Vector2::from(robot.max_speed_mps);
+                let speed = Vector2::from(robot.speed_limits().planar_mps());
                 let u_nom = match ctl.nominal {
                     Nominal::Clf => ClfNominal {
                         gains: Vector2::from(ctl.clf_gains),
@@ -431,7 +416,7 @@ impl RobotPlanner {
                         };
                         let clf = ClfNominal {
                             gains,
-                            max_speed_mps: Vector2::repeat(robot.max_speed_mps[0]),
+                            max_speed_mps: Vector2::from(robot.speed_limits().planar_mps()),
                         };
                         // Steer q to the point l beyond the goal on the way in, so that the
                         // body, l behind q, ends on the goal.
@@ -474,7 +459,11 @@ impl RobotPlanner {
         };
         let to_base = |u: &Vector2<f64>| match robot.dynamics {
             Dynamics::SingleIntegrator => {
-                let v = safety::odom_velocity_to_base_within(u, theta, robot.max_speed_mps);
+                let v = safety::odom_velocity_to_base_within(
+                    u,
+                    theta,
+                    robot.speed_limits().planar_mps(),
+                );
                 Twist2 {
                     vx_mps: v.x,
                     vy_mps: v.y,

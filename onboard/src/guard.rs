@@ -7,29 +7,12 @@
 //! [0.03], `alpha` [1.2], `nominal` [goal], `decay_s` [0.5].
 
 use nalgebra::{Point2, Rotation3, Vector2, Vector3};
-use protocol::{LidarFrame, Pose2, Twist2};
+use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
     KinematicBicycle, LookAhead, SafetyFilter,
 };
 use serde::{Deserialize, Serialize};
-
-/// The robot's kinematics as the guard needs them.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GuardDynamics {
-    /// Base-frame (vx, vy).
-    SingleIntegrator,
-    /// (omega, v), reverse allowed.
-    Unicycle,
-    /// (omega, v) with a steering limit, no reverse.
-    Bicycle {
-        /// Wheelbase, m.
-        wheelbase_m: f64,
-        /// Steering limit, rad.
-        max_steer_rad: f64,
-    },
-}
 
 /// What the guard drives toward when it is in charge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -47,17 +30,19 @@ pub enum GuardNominal {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GuardConfig {
     /// Kinematics.
-    pub dynamics: GuardDynamics,
+    pub kinematics: Kinematics,
     /// Footprint radius, m.
     pub robot_radius_m: f64,
     /// Extra keep-out distance, m.
     pub margin_m: f64,
-    /// Speed limits (vx, vy) or (v, unused), m/s.
-    pub max_speed_mps: [f64; 2],
-    /// Yaw-rate limit, rad/s.
-    pub max_omega_radps: f64,
+    /// Speed limits.
+    pub speed: SpeedLimits,
     /// Look-ahead distance (unicycle, bicycle), m.
     pub lookahead_m: f64,
+    /// Wheelbase (bicycle), m.
+    pub wheelbase_m: f64,
+    /// Steering limit (bicycle), degrees.
+    pub max_steer_deg: f64,
     /// CBF gain.
     pub alpha: f64,
     /// Angular sectors.
@@ -79,12 +64,16 @@ pub struct GuardConfig {
 impl Default for GuardConfig {
     fn default() -> Self {
         Self {
-            dynamics: GuardDynamics::SingleIntegrator,
+            kinematics: Kinematics::SingleIntegrator,
             robot_radius_m: 0.25,
             margin_m: 0.03,
-            max_speed_mps: [0.5, 0.5],
-            max_omega_radps: 1.0,
+            speed: SpeedLimits::Holonomic {
+                vx_mps: 0.5,
+                vy_mps: 0.5,
+            },
             lookahead_m: 0.15,
+            wheelbase_m: 0.33,
+            max_steer_deg: 23.0,
             alpha: 1.2,
             sectors: 72,
             z_min_m: 0.15,
@@ -93,6 +82,21 @@ impl Default for GuardConfig {
             nominal: GuardNominal::Goal,
             decay_s: 0.5,
             clf_gain: 0.8,
+        }
+    }
+}
+
+impl GuardConfig {
+    /// The guard of the robot `d` describes, with the default sensing and nominal settings.
+    pub fn for_robot(d: &RobotDescription) -> Self {
+        Self {
+            kinematics: d.kinematics,
+            robot_radius_m: d.radius_m,
+            speed: d.speed_limits(),
+            lookahead_m: d.lookahead_m,
+            wheelbase_m: d.wheelbase_m,
+            max_steer_deg: d.max_steer_deg,
+            ..Self::default()
         }
     }
 }
@@ -120,43 +124,26 @@ pub struct GuardOutput {
 impl Guard {
     /// A guard with these settings.
     pub fn new(config: GuardConfig) -> Self {
-        let (input_box, weights, hard) = match config.dynamics {
-            GuardDynamics::SingleIntegrator => (
-                InputBox::symmetric(Vector2::from(config.max_speed_mps)),
-                Vector2::new(1.0, 1.0),
-                Vec::new(),
-            ),
-            GuardDynamics::Unicycle | GuardDynamics::Bicycle { .. } => {
-                let bicycle = matches!(config.dynamics, GuardDynamics::Bicycle { .. });
-                let v_min = if bicycle {
-                    0.0
-                } else {
-                    -config.max_speed_mps[0]
-                };
-                let hard = match config.dynamics {
-                    GuardDynamics::Bicycle {
-                        wheelbase_m,
-                        max_steer_rad,
-                    } => KinematicBicycle {
-                        wheelbase_m,
-                        max_steer_rad,
-                    }
-                    .steering_constraints()
-                    .to_vec(),
-                    _ => Vec::new(),
-                };
-                (
-                    InputBox {
-                        lower: Vector2::new(-config.max_omega_radps, v_min),
-                        upper: Vector2::new(config.max_omega_radps, config.max_speed_mps[0]),
-                    },
-                    LookAhead {
-                        distance_m: config.lookahead_m,
-                    }
-                    .weights(),
-                    hard,
-                )
+        let (lower, upper) = config.speed.input_bounds();
+        let input_box = InputBox {
+            lower: Vector2::from(lower),
+            upper: Vector2::from(upper),
+        };
+        let weights = match config.kinematics {
+            Kinematics::SingleIntegrator => Vector2::new(1.0, 1.0),
+            Kinematics::Unicycle | Kinematics::Bicycle => LookAhead {
+                distance_m: config.lookahead_m,
             }
+            .weights(),
+        };
+        let hard = match config.kinematics {
+            Kinematics::Bicycle => KinematicBicycle {
+                wheelbase_m: config.wheelbase_m,
+                max_steer_rad: config.max_steer_deg.to_radians(),
+            }
+            .steering_constraints()
+            .to_vec(),
+            _ => Vec::new(),
         };
         let filter = SafetyFilter::new(
             FilterSettings::default()
@@ -239,13 +226,13 @@ impl Guard {
             (GuardNominal::Goal, Some(g), _) => {
                 let p = Point2::new(pose.x_m, pose.y_m);
                 let goal = Point2::from(g);
-                let speed = Vector2::from(self.config.max_speed_mps);
+                let speed = Vector2::from(self.config.speed.planar_mps());
                 let clf = ClfNominal {
                     gains: Vector2::repeat(self.config.clf_gain),
                     max_speed_mps: speed,
                 };
-                match self.config.dynamics {
-                    GuardDynamics::SingleIntegrator => {
+                match self.config.kinematics {
+                    Kinematics::SingleIntegrator => {
                         let u = clf.command(&p, &goal);
                         let (s, c) = pose.yaw_rad.sin_cos();
                         Twist2 {
@@ -278,8 +265,8 @@ impl Guard {
         let keep_out = self.config.robot_radius_m + self.config.margin_m;
         let (s, c) = theta.sin_cos();
         self.constraints.clear();
-        let u_nom = match self.config.dynamics {
-            GuardDynamics::SingleIntegrator => {
+        let u_nom = match self.config.kinematics {
+            Kinematics::SingleIntegrator => {
                 for o in &self.obstacles_odom {
                     let b = CircleBarrier {
                         centre_odom: *o,
@@ -316,9 +303,10 @@ impl Guard {
         let result = self.filter.filter(&u_nom, &self.constraints);
         let changed = !matches!(result.outcome, FilterOutcome::Unconstrained);
         let u = result.u;
-        let velocity_base = match self.config.dynamics {
-            GuardDynamics::SingleIntegrator => {
-                let v = safety::odom_velocity_to_base_within(&u, theta, self.config.max_speed_mps);
+        let velocity_base = match self.config.kinematics {
+            Kinematics::SingleIntegrator => {
+                let v =
+                    safety::odom_velocity_to_base_within(&u, theta, self.config.speed.planar_mps());
                 Twist2 {
                     vx_mps: v.x,
                     vy_mps: v.y,

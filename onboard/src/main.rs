@@ -3,10 +3,10 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
-use onboard::guard::{GuardConfig, GuardDynamics, GuardNominal};
+use onboard::guard::{GuardConfig, GuardNominal};
 use onboard::link::LinkFault;
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
-use protocol::{KeyScheme, RobotId};
+use protocol::{KeyScheme, Kinematics, RobotId};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use zenoh::Wait;
@@ -16,13 +16,6 @@ use zenoh::Wait;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum Kinematics {
-    SingleIntegrator,
-    Unicycle,
-    Bicycle,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -40,8 +33,8 @@ struct RunArgs {
     /// Key prefix.
     #[arg(long, default_value = "cbf")]
     prefix: String,
-    /// Kinematics (for the guard and the limits).
-    #[arg(long, value_enum, default_value = "single-integrator")]
+    /// Kinematics: single-integrator, unicycle or bicycle (for the guard and the limits).
+    #[arg(long, default_value = "single-integrator")]
     dynamics: Kinematics,
     /// |vx| (or |v|) limit, m/s.
     #[arg(long, default_value_t = 0.5)]
@@ -104,38 +97,10 @@ fn main() -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let mut config = AgentConfig::new(a.robot.clone());
     config.keys = KeyScheme::new(&a.prefix).context("--prefix")?;
-    let dynamics = match a.dynamics {
-        Kinematics::SingleIntegrator => GuardDynamics::SingleIntegrator,
-        Kinematics::Unicycle => GuardDynamics::Unicycle,
-        Kinematics::Bicycle => GuardDynamics::Bicycle {
-            wheelbase_m: a.wheelbase_m,
-            max_steer_rad: a.max_steer_deg.to_radians(),
-        },
-    };
-    config.limits = match a.dynamics {
-        Kinematics::SingleIntegrator => VelocityLimits {
-            vx_mps: a.max_vx,
-            vy_mps: a.max_vy,
-            omega_radps: 0.0,
-        },
-        _ => VelocityLimits {
-            vx_mps: a.max_vx,
-            vy_mps: 0.0,
-            omega_radps: a.max_omega,
-        },
-    };
-    config.latency_budget_ns = a.budget_ms * 1_000_000;
-    config.recovery_ns = a.recovery_ms * 1_000_000;
-    config.vet_nominal = !a.no_vet;
-    config.link_faults = a.fault.clone();
-    config.fault_seed = a.fault_seed;
-    config.description = Some(protocol::RobotDescription {
+    // The robot's one description; the limits and the guard are derived from it.
+    let description = protocol::RobotDescription {
         robot_id: a.robot.to_string(),
-        kinematics: match a.dynamics {
-            Kinematics::SingleIntegrator => protocol::Kinematics::SingleIntegrator,
-            Kinematics::Unicycle => protocol::Kinematics::Unicycle,
-            Kinematics::Bicycle => protocol::Kinematics::Bicycle,
-        },
+        kinematics: a.dynamics,
         radius_m: a.radius_m,
         max_speed_mps: [a.max_vx, a.max_vy],
         max_omega_radps: a.max_omega,
@@ -144,20 +109,22 @@ fn main() -> anyhow::Result<()> {
         lookahead_m: a.lookahead_m,
         base_from_lidar: None,
         latency_budget_ms: a.budget_ms as f64,
-    });
+    };
+    config.limits = VelocityLimits::for_robot(&description);
+    config.latency_budget_ns = a.budget_ms * 1_000_000;
+    config.recovery_ns = a.recovery_ms * 1_000_000;
+    config.vet_nominal = !a.no_vet;
+    config.link_faults = a.fault.clone();
+    config.fault_seed = a.fault_seed;
     config.guard = Some(GuardConfig {
-        dynamics,
-        robot_radius_m: a.radius_m,
-        max_speed_mps: [a.max_vx, a.max_vy],
-        max_omega_radps: a.max_omega,
-        lookahead_m: a.lookahead_m,
         nominal: match a.fallback {
             FallbackNominal::Stop => GuardNominal::Stop,
             FallbackNominal::DecayLast => GuardNominal::DecayLast,
             FallbackNominal::Goal => GuardNominal::Goal,
         },
-        ..GuardConfig::default()
+        ..GuardConfig::for_robot(&description)
     });
+    config.description = Some(description);
     let recording = start_recording(&session, &config.keys, &a)?;
     let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot)?;
     let mut agent = Agent::new(&session, config)?;

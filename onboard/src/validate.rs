@@ -1,7 +1,7 @@
 //! Checks every command from the network before it can drive the robot: it must decode, be
 //! for this robot, answer a frame this agent really published, be newer, and be in limits.
 
-use protocol::{decode, DecodeError, DecodeLimits, VelocityCommand};
+use protocol::{decode, DecodeError, DecodeLimits, RobotDescription, SpeedLimits, VelocityCommand};
 use std::collections::VecDeque;
 use std::time::Instant;
 
@@ -23,6 +23,27 @@ impl Default for VelocityLimits {
             vx_mps: 0.6,
             vy_mps: 0.6,
             omega_radps: 1.0,
+        }
+    }
+}
+
+impl VelocityLimits {
+    /// The limits of the robot `d` describes: (vx, vy) for a holonomic robot, (v, omega)
+    /// otherwise.
+    pub fn for_robot(d: &RobotDescription) -> Self {
+        match d.speed_limits() {
+            SpeedLimits::Holonomic { vx_mps, vy_mps } => Self {
+                vx_mps,
+                vy_mps,
+                omega_radps: 0.0,
+            },
+            SpeedLimits::Steered {
+                v_mps, omega_radps, ..
+            } => Self {
+                vx_mps: v_mps,
+                vy_mps: 0.0,
+                omega_radps,
+            },
         }
     }
 }

@@ -5,7 +5,9 @@
 pub mod codec;
 pub mod keys;
 pub mod messages;
+pub mod robot;
 
 pub use codec::{decode, encode, DecodeError, DecodeLimits, WireMessage, WIRE_VERSION};
 pub use keys::{KeyScheme, RobotId, RobotIdError, Topic};
 pub use messages::*;
+pub use robot::SpeedLimits;

@@ -333,8 +333,10 @@ pub struct ObstacleList {
     pub obstacles: Vec<TrackedObstacle>,
 }
 
-/// How a robot moves, as its agent describes it.
+/// How a robot moves: the one kinematics type of the system (the agent describes its robot
+/// with it, the planner's `[robot] dynamics` and the scenario files name it in snake case).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Kinematics {
     /// Holonomic: commands (vx, vy), as the humanoid.
     SingleIntegrator,

@@ -1,20 +1,32 @@
-//! The agent's and the planner's settings for one robot of a scenario, each derived from
-//! the scenario's robot description by one conversion.
+//! The agent's and the planner's settings for one robot of a scenario: the robot's one
+//! description comes from the scenario, and every setting is derived from it by one
+//! conversion.
 
 use super::*;
+
+/// The description of one robot of a scenario, as its agent answers it.
+pub fn description_for(scenario: &Scenario, robot: &RobotSpec) -> protocol::RobotDescription {
+    protocol::RobotDescription {
+        robot_id: robot.id.to_string(),
+        kinematics: robot.dynamics,
+        radius_m: robot.radius_m,
+        max_speed_mps: robot.max_speed_mps,
+        max_omega_radps: robot.max_omega_radps,
+        wheelbase_m: robot.wheelbase_m,
+        max_steer_deg: robot.max_steer_deg,
+        lookahead_m: robot.lookahead_m,
+        base_from_lidar: Some(match robot.lidar {
+            LidarPreset::Humanoid => LidarModel::humanoid().base_from_lidar,
+            LidarPreset::Car => LidarModel::car().base_from_lidar,
+        }),
+        latency_budget_ms: scenario.link.budget_ms,
+    }
+}
 
 /// The planner configuration for one robot of a scenario.
 pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConfig {
     PlannerConfig {
-        robot: RobotModel {
-            dynamics: robot.dynamics,
-            radius_m: robot.radius_m,
-            max_speed_mps: robot.max_speed_mps,
-            max_omega_radps: robot.max_omega_radps,
-            lookahead_m: robot.lookahead_m,
-            wheelbase_m: robot.wheelbase_m,
-            max_steer_deg: robot.max_steer_deg,
-        },
+        robot: RobotModel::from(&description_for(scenario, robot)),
         controller: scenario.planner.controller.clone(),
         perception: scenario.planner.perception.clone(),
         fleet: scenario.planner.fleet.clone(),
@@ -29,20 +41,10 @@ pub fn agent_config_for(
     faults: &[LinkFault],
     seed: u64,
 ) -> AgentConfig {
+    let description = description_for(scenario, robot);
     let mut c = AgentConfig::new(robot.id.clone());
     c.keys = keys.clone();
-    c.limits = match robot.dynamics {
-        Dynamics::SingleIntegrator => VelocityLimits {
-            vx_mps: robot.max_speed_mps[0],
-            vy_mps: robot.max_speed_mps[1],
-            omega_radps: 0.0,
-        },
-        Dynamics::Unicycle | Dynamics::Bicycle => VelocityLimits {
-            vx_mps: robot.max_speed_mps[0],
-            vy_mps: 0.0,
-            omega_radps: robot.max_omega_radps,
-        },
-    };
+    c.limits = VelocityLimits::for_robot(&description);
     let link = &scenario.link;
     c.latency_budget_ns = (link.budget_ms * 1e6).round() as u64;
     c.recovery_ns = (link.recovery_ms * 1e6).round() as u64;
@@ -53,38 +55,7 @@ pub fn agent_config_for(
         .copied()
         .collect();
     c.fault_seed = seed;
-    c.description = Some(protocol::RobotDescription {
-        robot_id: robot.id.to_string(),
-        kinematics: match robot.dynamics {
-            Dynamics::SingleIntegrator => protocol::Kinematics::SingleIntegrator,
-            Dynamics::Unicycle => protocol::Kinematics::Unicycle,
-            Dynamics::Bicycle => protocol::Kinematics::Bicycle,
-        },
-        radius_m: robot.radius_m,
-        max_speed_mps: robot.max_speed_mps,
-        max_omega_radps: robot.max_omega_radps,
-        wheelbase_m: robot.wheelbase_m,
-        max_steer_deg: robot.max_steer_deg,
-        lookahead_m: robot.lookahead_m,
-        base_from_lidar: Some(match robot.lidar {
-            LidarPreset::Humanoid => LidarModel::humanoid().base_from_lidar,
-            LidarPreset::Car => LidarModel::car().base_from_lidar,
-        }),
-        latency_budget_ms: link.budget_ms,
-    });
     c.guard = Some(GuardConfig {
-        dynamics: match robot.dynamics {
-            Dynamics::SingleIntegrator => GuardDynamics::SingleIntegrator,
-            Dynamics::Unicycle => GuardDynamics::Unicycle,
-            Dynamics::Bicycle => GuardDynamics::Bicycle {
-                wheelbase_m: robot.wheelbase_m,
-                max_steer_rad: robot.max_steer_deg.to_radians(),
-            },
-        },
-        robot_radius_m: robot.radius_m,
-        max_speed_mps: robot.max_speed_mps,
-        max_omega_radps: robot.max_omega_radps,
-        lookahead_m: robot.lookahead_m,
         alpha: scenario.planner.controller.alpha,
         nominal: link.fallback,
         // A car's lidar sits low: its floor is far below the band anyway, obstacles are low.
@@ -93,7 +64,8 @@ pub fn agent_config_for(
         } else {
             0.15
         },
-        ..GuardConfig::default()
+        ..GuardConfig::for_robot(&description)
     });
+    c.description = Some(description);
     c
 }

@@ -9,7 +9,7 @@ use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
 use crate::world::{self, World};
 use nalgebra::{DVector, Vector2};
 use offboard::{Dynamics, PlannerConfig, PlannerNode, RobotModel};
-use onboard::guard::{GuardConfig, GuardDynamics};
+use onboard::guard::GuardConfig;
 use onboard::link::{FaultKind, LinkFault};
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{
@@ -36,7 +36,7 @@ mod membership;
 mod roles;
 mod sim_robot;
 
-pub use configs::{agent_config_for, planner_config_for};
+pub use configs::{agent_config_for, description_for, planner_config_for};
 use membership::*;
 use roles::*;
 use sim_robot::*;
