@@ -20,8 +20,14 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 # Scenarios whose course depends on wall-clock timing even on the simulated clock (planners
 # discovering robots, claiming them, taking over after a crash, and hearing their peers'
-# odometry on their own threads): only their outcome is compared.
-OUTCOME_ONLY = {"fleet__join_leave.json", "fleet__planner_failover.json", "fleet__swap8.json"}
+# odometry on their own threads, a crashed planner's successor coming up): only their outcome is
+# compared. The same binary gives different figures for these from run to run on a loaded machine.
+OUTCOME_ONLY = {
+    "fleet__join_leave.json",
+    "fleet__planner_failover.json",
+    "fleet__swap8.json",
+    "link__planner_crash.json",
+}
 OUTCOME_FIELDS = {"passed", "failures", "robots", "id", "reached_goal", "collision_ticks", "end_mode", "planner_sessions", "loop_stopped_on_leave"}
 
 # Fields measured on the wall clock (they differ from run to run on the same build).

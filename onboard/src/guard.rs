@@ -6,7 +6,7 @@
 //! 1-2 deg sway moves floor returns at 3 m by under 0.11 m), `range_m` [3.0], `margin_m`
 //! [0.03], `alpha` [1.2], `nominal` [goal], `decay_s` [0.5].
 
-use nalgebra::{Point2, Rotation3, Vector2, Vector3};
+use nalgebra::{Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
@@ -188,6 +188,8 @@ impl Guard {
                 self.nearest[sector] = (d2, [b.x, b.y]);
             }
         }
+        // The planner's base -> odometry transform, in its addition order (see
+        // `offboard::perception::point_to_odom`): recorded runs replay bit for bit.
         let (s, c) = odom_from_base.yaw_rad.sin_cos();
         self.obstacles_odom.clear();
         self.obstacles_odom
@@ -233,11 +235,11 @@ impl Guard {
                 };
                 match self.config.kinematics {
                     Kinematics::SingleIntegrator => {
-                        let u = clf.command(&p, &goal);
-                        let (s, c) = pose.yaw_rad.sin_cos();
+                        let u_odom = clf.command(&p, &goal);
+                        let u = UnitComplex::new(pose.yaw_rad).inverse_transform_vector(&u_odom);
                         Twist2 {
-                            vx_mps: c * u.x + s * u.y,
-                            vy_mps: -s * u.x + c * u.y,
+                            vx_mps: u.x,
+                            vy_mps: u.y,
                             omega_radps: 0.0,
                         }
                     }
@@ -263,7 +265,6 @@ impl Guard {
         let p = Point2::new(pose.x_m, pose.y_m);
         let theta = pose.yaw_rad;
         let keep_out = self.config.robot_radius_m + self.config.margin_m;
-        let (s, c) = theta.sin_cos();
         self.constraints.clear();
         let u_nom = match self.config.kinematics {
             Kinematics::SingleIntegrator => {
@@ -275,10 +276,7 @@ impl Guard {
                     self.constraints
                         .push(b.single_integrator_constraint(&p, self.config.alpha));
                 }
-                Vector2::new(
-                    c * nominal.vx_mps - s * nominal.vy_mps,
-                    s * nominal.vx_mps + c * nominal.vy_mps,
-                )
+                UnitComplex::new(theta) * Vector2::new(nominal.vx_mps, nominal.vy_mps)
             }
             _ => {
                 let la = LookAhead {

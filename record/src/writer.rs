@@ -133,15 +133,14 @@ fn stamp(ns: u64) -> Option<Timestamp> {
     Some(Timestamp::new(sec, (ns % 1_000_000_000) as u32))
 }
 
+/// Rz(yaw) Ry(pitch) Rx(roll), the rotation of a `Pose3`, as Foxglove's quaternion.
 fn quaternion_from_rpy([roll, pitch, yaw]: [f64; 3]) -> Quaternion {
-    let (sr, cr) = (roll * 0.5).sin_cos();
-    let (sp, cp) = (pitch * 0.5).sin_cos();
-    let (sy, cy) = (yaw * 0.5).sin_cos();
+    let q = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
     Quaternion {
-        x: sr * cp * cy - cr * sp * sy,
-        y: cr * sp * cy + sr * cp * sy,
-        z: cr * cp * sy - sr * sp * cy,
-        w: cr * cp * cy + sr * sp * sy,
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
     }
 }
 
@@ -715,5 +714,20 @@ impl Drop for Recorder {
         if let Err(e) = self.finish() {
             tracing::warn!(error = %e, "recording not closed cleanly");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quaternions_rotate_as_the_poses_do() {
+        let half = std::f64::consts::FRAC_1_SQRT_2;
+        let yaw = quaternion_from_rpy([0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+        assert!(yaw.x.abs() < 1e-15 && yaw.y.abs() < 1e-15);
+        assert!((yaw.z - half).abs() < 1e-15 && (yaw.w - half).abs() < 1e-15);
+        let roll = quaternion_from_rpy([std::f64::consts::PI, 0.0, 0.0]);
+        assert!((roll.x - 1.0).abs() < 1e-15 && roll.w.abs() < 1e-15);
     }
 }

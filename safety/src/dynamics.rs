@@ -169,8 +169,8 @@ pub fn odom_velocity_to_base_within(
     yaw: f64,
     limits: [f64; 2],
 ) -> Vector2<f64> {
-    let (s, c) = yaw.sin_cos();
-    let (vx, vy) = (c * u_odom.x + s * u_odom.y, -s * u_odom.x + c * u_odom.y);
+    let v = nalgebra::UnitComplex::new(yaw).inverse_transform_vector(u_odom);
+    let (vx, vy) = (v.x, v.y);
     let k = (limits[0] / vx.abs().max(1e-12))
         .min(limits[1] / vy.abs().max(1e-12))
         .min(1.0);

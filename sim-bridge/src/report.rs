@@ -111,7 +111,7 @@ fn outline(o: &TrueObstacle) -> Vec<(f64, f64)> {
             yaw_rad,
             ..
         } => {
-            let (s, c) = yaw_rad.sin_cos();
+            let centre_from_box = nalgebra::Isometry2::new(centre_m.into(), yaw_rad);
             [
                 (-1.0, -1.0),
                 (1.0, -1.0),
@@ -121,8 +121,9 @@ fn outline(o: &TrueObstacle) -> Vec<(f64, f64)> {
             ]
             .iter()
             .map(|(u, v)| {
-                let (dx, dy) = (u * size_m[0] / 2.0, v * size_m[1] / 2.0);
-                (centre_m[0] + c * dx - s * dy, centre_m[1] + s * dx + c * dy)
+                let corner = nalgebra::Point2::new(u * size_m[0] / 2.0, v * size_m[1] / 2.0);
+                let q = centre_from_box * corner;
+                (q.x, q.y)
             })
             .collect()
         }

@@ -40,6 +40,10 @@ pub fn circle_to_odom(c: &Circle, odom_from_base: &Pose2) -> Circle {
 }
 
 /// A base-frame x-y point in the odometry frame.
+///
+/// Written out rather than through `Isometry2`, which adds the translation last: this order
+/// is the one every recording was made with, and `sim-bridge replay` reproduces a recorded
+/// run's commands bit for bit only with it.
 pub fn point_to_odom(p: [f64; 2], odom_from_base: &Pose2) -> [f64; 2] {
     let (s, co) = odom_from_base.yaw_rad.sin_cos();
     [

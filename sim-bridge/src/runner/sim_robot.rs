@@ -2,6 +2,7 @@
 //! and what the run measures of it (clearance, collisions, goal, stuck).
 
 use super::*;
+use nalgebra::UnitComplex;
 
 /// Distance from a disc footprint to the nearest obstacle or other robot (negative: overlap).
 pub(super) fn clearance_among(
@@ -91,11 +92,11 @@ impl SimRobot {
             // The robot's own motion over the next 20 ms, the world held still: does it
             // dig deeper into the obstacle?
             let v = self.velocity_base;
-            let (s, co) = self.yaw_rad.sin_cos();
+            let v_world = UnitComplex::new(self.yaw_rad) * Vector2::new(v.vx_mps, v.vy_mps);
             let step = 0.02;
             let ahead = [
-                self.position[0] + (co * v.vx_mps - s * v.vy_mps) * step,
-                self.position[1] + (s * v.vx_mps + co * v.vy_mps) * step,
+                self.position[0] + v_world.x * step,
+                self.position[1] + v_world.y * step,
             ];
             let closing = clearance_among(world, others, ahead, self.spec.radius_m) - c;
             if closing < -APPROACH_MPS * step {
@@ -179,10 +180,10 @@ impl SimRobot {
         let v = self.velocity_base;
         let k = 1.0 + scale;
         let [x, y, yaw] = self.odom;
-        let (s, c) = yaw.sin_cos();
+        let v_odom = UnitComplex::new(yaw) * Vector2::new(v.vx_mps, v.vy_mps);
         self.odom = [
-            x + k * (c * v.vx_mps - s * v.vy_mps) * dt_s,
-            y + k * (s * v.vx_mps + c * v.vy_mps) * dt_s,
+            x + k * v_odom.x * dt_s,
+            y + k * v_odom.y * dt_s,
             yaw + (k * v.omega_radps + bias) * dt_s,
         ];
     }
