@@ -3,9 +3,8 @@
 
 use crate::clock::{ClockMode, RunClock};
 use crate::lidar::LidarModel;
-use crate::report::TruthRecord;
 use crate::scenario::{LidarPreset, RobotSpec, Scenario};
-use crate::summary::{LatencyMs, Percentiles, Rejections, RobotSummary, Summary};
+use crate::summary::{LatencyMs, Rejections, RobotSummary, Summary};
 use crate::world::{self, World};
 use nalgebra::{DVector, Vector2};
 use offboard::{Dynamics, PlannerConfig, PlannerNode, RobotModel};
@@ -33,13 +32,19 @@ use zenoh::Wait;
 
 mod configs;
 mod membership;
+mod outcome;
+mod recording;
 mod roles;
 mod sim_robot;
+mod trace;
 
 pub use configs::{agent_config_for, description_for, planner_config_for};
 use membership::*;
+use outcome::RunEnd;
+use recording::record_tick;
 use roles::*;
 use sim_robot::*;
+use trace::Trace;
 
 /// Which roles this process runs.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -179,25 +184,6 @@ pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunErro
     result
 }
 
-fn true_obstacles(world: &World) -> Vec<record::TrueObstacle> {
-    world
-        .obstacles
-        .iter()
-        .map(|o| match o.box_size_m() {
-            Some(size_m) => record::TrueObstacle::Box {
-                centre_m: o.centre,
-                size_m,
-                yaw_rad: o.yaw_rad(),
-                height_m: o.height_m,
-            },
-            None => record::TrueObstacle::Circle {
-                centre_m: o.centre,
-                radius_m: o.bounding_radius_m,
-                height_m: o.height_m,
-            },
-        })
-        .collect()
-}
 fn simulate(
     session: &zenoh::Session,
     scenario: &Scenario,
@@ -228,25 +214,7 @@ fn simulate(
         }
     }
     // Which planner sessions command each robot (a takeover or restart adds one).
-    let planner_sessions: Arc<std::sync::Mutex<HashMap<String, HashSet<u64>>>> = Default::default();
-    let sessions_c = planner_sessions.clone();
-    let _commands = session
-        .declare_subscriber(keys.key_all_robots(Topic::Cmd))
-        .callback(move |sample| {
-            if let Ok(c) = decode::<protocol::VelocityCommand>(
-                &sample.payload().to_bytes(),
-                &DecodeLimits::default(),
-            ) {
-                sessions_c
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .entry(c.robot_id)
-                    .or_default()
-                    .insert(c.planner_session);
-            }
-        })
-        .wait()
-        .map_err(zerr)?;
+    let (planner_sessions, _commands) = watch_planner_sessions(session, keys)?;
     let mut world = World::from_specs(&scenario.world.obstacles);
     let seed = options.seed.unwrap_or(scenario.seed);
     let actuations = session
@@ -260,46 +228,7 @@ fn simulate(
         } else {
             None
         };
-        let mut lidar = match spec.lidar {
-            LidarPreset::Humanoid => LidarModel::humanoid(),
-            LidarPreset::Car => LidarModel::car(),
-        };
-        if let Some(noise) = spec.lidar_range_noise_m {
-            lidar.range_noise_m = noise;
-        }
-        robots.push(SimRobot {
-            spec: spec.clone(),
-            lidar,
-            rng: ChaCha8Rng::seed_from_u64(robot_seed(seed, i)),
-            position: spec.start,
-            yaw_rad: spec.start_yaw_deg.to_radians(),
-            odom: [
-                spec.start[0],
-                spec.start[1],
-                spec.start_yaw_deg.to_radians(),
-            ],
-            velocity_base: Twist2::default(),
-            last_actuation_ns: 0,
-            lidar_seq: 0,
-            min_clearance_m: f64::INFINITY,
-            clearance_m: f64::INFINITY,
-            collision_ticks: 0,
-            collision_ticks_approaching: 0,
-            time_to_goal_s: None,
-            missing_actuations: 0,
-            recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
-            mode: DriveMode::Fallback,
-            ever_nominal: false,
-            min_clearance_fallback_m: f64::INFINITY,
-            lidar_stamps: VecDeque::new(),
-            command_age_ms: None,
-            joined_s: link.is_some().then_some(0.0),
-            link,
-            left_s: None,
-            stats_at_leave: None,
-            loop_stopped_on_leave: None,
-            join_started: spec.join_s == 0.0,
-        });
+        robots.push(SimRobot::new(spec, robot_seed(seed, i), link));
     }
 
     let dt_ns = (1e9 / scenario.control_rate_hz).round() as u64;
@@ -323,21 +252,7 @@ fn simulate(
     let mut pending: Vec<Pending> = Vec::new();
     let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
     let watchdog_ns = 100_000_000;
-    let mut trace = match &options.trace {
-        Some(path) => {
-            let mut file = std::io::BufWriter::new(
-                std::fs::File::create(path)
-                    .map_err(|e| RunError::Setup(format!("{}: {e}", path.display())))?,
-            );
-            std::io::Write::write_all(
-                &mut file,
-                b"t_s,robot,x_m,y_m,yaw_rad,vx_mps,vy_mps,omega_radps,mode,clearance_m\n",
-            )
-            .map_err(|e| RunError::Setup(format!("{}: {e}", path.display())))?;
-            Some(file)
-        }
-        None => None,
-    };
+    let mut trace = Trace::create(options.trace.as_deref())?;
     loop {
         let now_ns = clock.now_ns();
         let t_s = now_ns as f64 * 1e-9;
@@ -486,9 +401,9 @@ fn simulate(
                 Vec::new()
             };
         for (i, r) in robots.iter_mut().enumerate() {
-            let Some(link) = &r.link else {
+            if r.link.is_none() {
                 continue;
-            };
+            }
             let seen;
             let scan_world = if bodies_world.len() > 1 {
                 let mut w = world.clone();
@@ -503,80 +418,26 @@ fn simulate(
             } else {
                 &world
             };
-            let odometry = Odometry {
-                robot_id: r.spec.id.to_string(),
-                seq: tick,
-                stamp_robot_ns: now_ns,
-                odom_from_base: Pose2 {
-                    x_m: r.odom[0],
-                    y_m: r.odom[1],
-                    yaw_rad: r.odom[2],
-                },
-                velocity_base: r.odom_velocity(),
-            };
-            let lidar = lidar_due.then(|| {
-                r.lidar_seq += 1;
-                if r.lidar_stamps.len() == 64 {
-                    r.lidar_stamps.pop_front();
-                }
-                r.lidar_stamps.push_back((r.lidar_seq, now_ns));
-                protocol::LidarFrame {
-                    robot_id: r.spec.id.to_string(),
-                    seq: r.lidar_seq,
-                    stamp_robot_ns: now_ns,
-                    base_from_lidar: r.lidar.base_from_lidar,
-                    points_lidar_m: r.lidar.scan(
-                        scan_world,
-                        [r.position[0], r.position[1], r.yaw_rad],
-                        t_s,
-                        &mut r.rng,
-                    ),
-                }
-            });
-            let state = HwState {
-                robot_id: r.spec.id.to_string(),
-                tick,
-                stamp_robot_ns: now_ns,
-                odometry,
-                lidar,
-                lockstep,
-                final_tick,
-            };
-            link.state_pub.put(encode(&state)).wait().map_err(zerr)?;
+            let state = r.hw_state(scan_world, tick, now_ns, lidar_due, lockstep, final_tick);
+            if let Some(link) = &r.link {
+                link.state_pub.put(encode(&state)).wait().map_err(zerr)?;
+            }
         }
         // Collect this tick's actuations: simulated clock waits (the agent bounds its own
         // lock-step wait), real time waits until the next tick is due.
         let deadline = clock.wall_deadline(now_ns + dt_ns, Duration::from_secs(10));
-        let mut answered: Vec<bool> = robots.iter().map(|r| r.link.is_none()).collect();
-        while answered.iter().any(|a| !a) {
-            let sample = match actuations.recv_deadline(deadline) {
-                Ok(Some(s)) => s,
-                Ok(None) => break,
-                Err(e) => return Err(zerr(e)),
-            };
-            let Ok(act) =
-                decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default())
-            else {
-                tracing::warn!("malformed actuation ignored");
-                continue;
-            };
-            let Some(&i) = index.get(&act.robot_id) else {
-                continue;
-            };
-            if robots[i].link.is_some() && (act.tick == tick || (!lockstep && act.tick + 1 == tick))
-            {
-                let r = &mut robots[i];
-                r.set_velocity(act.velocity_base, now_ns);
-                r.mode = act.mode;
-                r.command_age_ms = act.answers_lidar_seq.and_then(|seq| {
-                    let (_, stamp) = r.lidar_stamps.iter().find(|(s, _)| *s == seq)?;
-                    Some(now_ns.saturating_sub(*stamp) as f64 * 1e-6)
-                });
-                robots[i].ever_nominal |= act.mode == DriveMode::Nominal;
-                modes[i] = act.mode;
-                answered[i] |= act.tick == tick;
-            }
-        }
+        let answered = collect_actuations(
+            &actuations,
+            deadline,
+            &mut robots,
+            &index,
+            &mut modes,
+            Tick {
+                tick,
+                now_ns,
+                lockstep,
+            },
+        )?;
         for (i, r) in robots.iter_mut().enumerate() {
             if !answered[i] {
                 r.missing_actuations += 1;
@@ -587,51 +448,12 @@ fn simulate(
             }
         }
         if let Some(rec) = recorder {
-            rec.log_world(now_ns, &true_obstacles(&world));
-            for r in robots.iter().filter(|r| r.link.is_some()) {
-                let clearance = r.clearance_m;
-                rec.log_truth(
-                    r.spec.id.as_str(),
-                    now_ns,
-                    &TruthRecord {
-                        t_s,
-                        x_m: r.position[0],
-                        y_m: r.position[1],
-                        yaw_rad: r.yaw_rad,
-                        radius_m: r.spec.radius_m,
-                        goal_m: r.spec.goal,
-                        velocity_base: r.velocity_base,
-                        mode: r.mode,
-                        clearance_m: clearance.is_finite().then_some(clearance),
-                        command_age_ms: r.command_age_ms,
-                    },
-                );
-            }
+            record_tick(rec, now_ns, t_s, &world, &robots);
         }
         if final_tick {
             break;
         }
-        if let Some(out) = trace.as_mut() {
-            for (r, mode) in robots.iter().zip(&modes).filter(|(r, _)| r.link.is_some()) {
-                let v = r.velocity_base;
-                let line = format!(
-                    "{t_s:.3},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{mode:?},{:.4}\n",
-                    r.spec.id,
-                    r.position[0],
-                    r.position[1],
-                    r.yaw_rad,
-                    v.vx_mps,
-                    v.vy_mps,
-                    v.omega_radps,
-                    r.clearance_m
-                );
-                if let Err(e) = std::io::Write::write_all(out, line.as_bytes()) {
-                    tracing::warn!(error = %e, "trace write failed; tracing stops");
-                    trace = None;
-                    break;
-                }
-            }
-        }
+        trace.write_tick(t_s, &robots, &modes);
         for r in robots.iter_mut().filter(|r| r.link.is_some()) {
             r.integrate(dt_s);
         }
@@ -655,70 +477,103 @@ fn simulate(
         }
     }
 
-    let mut summaries = Vec::new();
-    let mut failures = Vec::new();
-    let (mut perception, mut qp, mut infeasible) =
-        (Percentiles::default(), Percentiles::default(), 0);
-    for r in &robots {
-        let (status, planner) = match &r.stats_at_leave {
-            Some(stats) => stats.clone(),
-            None => query_stats(session, keys, &r.spec.id),
-        };
-        if let (Some(rec), None) = (recorder, &r.left_s) {
-            // Messages still in flight when the run ended belong in the recording.
-            let id = r.spec.id.as_str();
-            let wait = Duration::from_secs(3);
-            let published = status.as_ref().map_or(0, |s| s.counters.lidar_published);
-            let mut complete = rec.wait_for_count(&record::topics::lidar(id), published, wait);
-            if let Some(p) = &planner {
-                complete &= rec.wait_for_count(&record::topics::cmd(id), p.commands, wait);
-            }
-            if !complete {
-                tracing::warn!(
-                    robot = id,
-                    "recording misses messages published during the run"
-                );
-            }
-        }
-        if status.is_none() {
-            failures.push(format!(
-                "robot {}: the onboard agent did not answer its stats query",
-                r.spec.id
-            ));
-        }
-        if let Some(p) = &planner {
-            perception.p50 = perception.p50.max(p.perception_us.p50);
-            perception.p99 = perception.p99.max(p.perception_us.p99);
-            qp.p50 = qp.p50.max(p.qp_us.p50);
-            qp.p99 = qp.p99.max(p.qp_us.p99);
-            infeasible += p.qp_infeasible;
-        }
-        let sessions = planner_sessions
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(r.spec.id.as_str())
-            .map_or(0, |s| s.len() as u64);
-        summaries.push(r.summary(status.as_ref(), tick + 1, dt_s, sessions));
-    }
-    // The invariant of the fallback, checked in every run: engagement within the budget plus
-    // one control tick.
-    let engage_limit_ms = scenario.link.budget_ms + dt_s * 1e3 + 1e-6;
-    for s in &summaries {
-        failures.extend(scenario.expect.failures(s, engage_limit_ms));
-    }
-    Ok(Summary {
-        scenario: scenario.name.clone(),
+    let sessions = planner_sessions
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .clone();
+    Ok(RunEnd {
+        scenario,
+        options,
+        session,
+        keys,
+        recorder,
+        ticks: tick + 1,
+        dt_s,
         sim_time_s,
-        passed: failures.is_empty(),
-        failures,
-        robots: summaries,
-        perception_us: perception,
-        qp_us: qp,
-        qp_infeasible: infeasible,
-        clock: match options.clock {
-            ClockMode::Simulated => "simulated".into(),
-            ClockMode::Realtime => "realtime".into(),
-        },
-        wall_time_s: wall_start.elapsed().as_secs_f64(),
-    })
+        planner_sessions: &sessions,
+        wall_start,
+    }
+    .summarise(&robots))
+}
+
+/// Per robot, the planner sessions whose commands are published for it, kept up to date by
+/// the subscriber returned with it (a takeover or a restart adds one).
+type PlannerSessions = Arc<std::sync::Mutex<HashMap<String, HashSet<u64>>>>;
+
+fn watch_planner_sessions(
+    session: &zenoh::Session,
+    keys: &KeyScheme,
+) -> Result<(PlannerSessions, zenoh::pubsub::Subscriber<()>), RunError> {
+    let planner_sessions: PlannerSessions = Default::default();
+    let sessions_c = planner_sessions.clone();
+    let subscriber = session
+        .declare_subscriber(keys.key_all_robots(Topic::Cmd))
+        .callback(move |sample| {
+            if let Ok(c) = decode::<protocol::VelocityCommand>(
+                &sample.payload().to_bytes(),
+                &DecodeLimits::default(),
+            ) {
+                sessions_c
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .entry(c.robot_id)
+                    .or_default()
+                    .insert(c.planner_session);
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    Ok((planner_sessions, subscriber))
+}
+
+/// The tick actuations are collected for.
+#[derive(Clone, Copy)]
+struct Tick {
+    tick: u64,
+    now_ns: u64,
+    lockstep: bool,
+}
+
+/// Applies the agents' actuations for tick `at` as they arrive, until every robot present
+/// has answered or `deadline` passes; returns which robots answered.
+fn collect_actuations(
+    actuations: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    deadline: Instant,
+    robots: &mut [SimRobot],
+    index: &HashMap<String, usize>,
+    modes: &mut [DriveMode],
+    at: Tick,
+) -> Result<Vec<bool>, RunError> {
+    let (tick, now_ns, lockstep) = (at.tick, at.now_ns, at.lockstep);
+    let mut answered: Vec<bool> = robots.iter().map(|r| r.link.is_none()).collect();
+    while answered.iter().any(|a| !a) {
+        let sample = match actuations.recv_deadline(deadline) {
+            Ok(Some(s)) => s,
+            Ok(None) => break,
+            Err(e) => return Err(zerr(e)),
+        };
+        let Ok(act) = decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default())
+        else {
+            tracing::warn!("malformed actuation ignored");
+            continue;
+        };
+        let Some(&i) = index.get(&act.robot_id) else {
+            continue;
+        };
+        if robots[i].link.is_some() && (act.tick == tick || (!lockstep && act.tick + 1 == tick)) {
+            let r = &mut robots[i];
+            r.set_velocity(act.velocity_base, now_ns);
+            r.mode = act.mode;
+            r.command_age_ms = act.answers_lidar_seq.and_then(|seq| {
+                let (_, stamp) = r.lidar_stamps.iter().find(|(s, _)| *s == seq)?;
+                Some(now_ns.saturating_sub(*stamp) as f64 * 1e-6)
+            });
+            robots[i].ever_nominal |= act.mode == DriveMode::Nominal;
+            modes[i] = act.mode;
+            answered[i] |= act.tick == tick;
+        }
+    }
+    Ok(answered)
 }

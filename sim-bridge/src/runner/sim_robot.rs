@@ -68,6 +68,104 @@ pub(super) struct SimLink {
 }
 
 impl SimRobot {
+    /// A robot at its start, at rest, its lidar random stream seeded with `seed`; `link` is
+    /// its hardware link when it is there from the start.
+    pub(super) fn new(spec: &RobotSpec, seed: u64, link: Option<SimLink>) -> Self {
+        let mut lidar = match spec.lidar {
+            LidarPreset::Humanoid => LidarModel::humanoid(),
+            LidarPreset::Car => LidarModel::car(),
+        };
+        if let Some(noise) = spec.lidar_range_noise_m {
+            lidar.range_noise_m = noise;
+        }
+        Self {
+            spec: spec.clone(),
+            lidar,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            position: spec.start,
+            yaw_rad: spec.start_yaw_deg.to_radians(),
+            odom: [
+                spec.start[0],
+                spec.start[1],
+                spec.start_yaw_deg.to_radians(),
+            ],
+            velocity_base: Twist2::default(),
+            last_actuation_ns: 0,
+            lidar_seq: 0,
+            min_clearance_m: f64::INFINITY,
+            clearance_m: f64::INFINITY,
+            collision_ticks: 0,
+            collision_ticks_approaching: 0,
+            time_to_goal_s: None,
+            missing_actuations: 0,
+            recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
+            mode: DriveMode::Fallback,
+            ever_nominal: false,
+            min_clearance_fallback_m: f64::INFINITY,
+            lidar_stamps: VecDeque::new(),
+            command_age_ms: None,
+            joined_s: link.is_some().then_some(0.0),
+            link,
+            left_s: None,
+            stats_at_leave: None,
+            loop_stopped_on_leave: None,
+            join_started: spec.join_s == 0.0,
+        }
+    }
+
+    /// What the robot's hardware tells its agent at tick `tick` (robot time `now_ns`):
+    /// odometry, and a lidar scan of `world` when one is due.
+    pub(super) fn hw_state(
+        &mut self,
+        world: &World,
+        tick: u64,
+        now_ns: u64,
+        lidar_due: bool,
+        lockstep: bool,
+        final_tick: bool,
+    ) -> HwState {
+        let t_s = now_ns as f64 * 1e-9;
+        let odometry = Odometry {
+            robot_id: self.spec.id.to_string(),
+            seq: tick,
+            stamp_robot_ns: now_ns,
+            odom_from_base: Pose2 {
+                x_m: self.odom[0],
+                y_m: self.odom[1],
+                yaw_rad: self.odom[2],
+            },
+            velocity_base: self.odom_velocity(),
+        };
+        let lidar = lidar_due.then(|| {
+            self.lidar_seq += 1;
+            if self.lidar_stamps.len() == 64 {
+                self.lidar_stamps.pop_front();
+            }
+            self.lidar_stamps.push_back((self.lidar_seq, now_ns));
+            protocol::LidarFrame {
+                robot_id: self.spec.id.to_string(),
+                seq: self.lidar_seq,
+                stamp_robot_ns: now_ns,
+                base_from_lidar: self.lidar.base_from_lidar,
+                points_lidar_m: self.lidar.scan(
+                    world,
+                    [self.position[0], self.position[1], self.yaw_rad],
+                    t_s,
+                    &mut self.rng,
+                ),
+            }
+        });
+        HwState {
+            robot_id: self.spec.id.to_string(),
+            tick,
+            stamp_robot_ns: now_ns,
+            odometry,
+            lidar,
+            lockstep,
+            final_tick,
+        }
+    }
+
     /// Distance to the goal as the robot knows it: the goal is in the odometry frame, so an
     /// odometry that drifts ends the robot off the true goal (see `odom_error_m`).
     pub(super) fn distance_to_goal(&self) -> f64 {
