@@ -11,29 +11,31 @@ use std::collections::HashMap;
 
 /// Largest dense clustering grid; bigger use a hash map.
 const MAX_DENSE_CLUSTER_CELLS: usize = 1 << 20;
-
 /// The x-y grid used to find cluster neighbours.
 enum ClusterGrid {
-    Dense {
-        dims: [usize; 2],
-        /// Per cell: index in `order` of its first point (cells + 1 entries).
-        start: Vec<u32>,
-        /// Points grouped by cell.
-        order: Vec<u32>,
-        cell_of: Vec<u32>,
-        /// Per cell: how many occupied cells come before it (cells + 1 entries).
-        occupied_before: Vec<u32>,
-        /// Occupied cells in index order.
-        occupied: Vec<u32>,
-        /// Per occupied cell, in the order of `occupied`.
-        cell_reach: Vec<OccupiedCell>,
-    },
+    Dense(DenseGrid),
     Sparse(HashMap<(i64, i64), Vec<u32>>),
 }
 
-/// The clustering stage with its scratch: after warm-up it allocates nothing per point.
-pub(super) struct Clustering {
-    grid: ClusterGrid,
+/// A dense grid over the crop box, cells listed in index order.
+struct DenseGrid {
+    dims: [usize; 2],
+    /// Per cell: index in `order` of its first point (cells + 1 entries).
+    start: Vec<u32>,
+    /// Points grouped by cell.
+    order: Vec<u32>,
+    cell_of: Vec<u32>,
+    /// Per cell: how many occupied cells come before it (cells + 1 entries).
+    occupied_before: Vec<u32>,
+    /// Occupied cells in index order.
+    occupied: Vec<u32>,
+    /// Per occupied cell, in the order of `occupied`.
+    cell_reach: Vec<OccupiedCell>,
+}
+
+/// The union-find and the components it yields.
+#[derive(Default)]
+struct Components {
     parent: Vec<u32>,
     label: Vec<u32>,
     comp_of_root: Vec<u32>,
@@ -41,8 +43,74 @@ pub(super) struct Clustering {
     comp_start: Vec<u32>,
     /// Point indices grouped by component.
     members: Vec<u32>,
+}
+
+/// The clustering stage with its scratch: after warm-up it allocates nothing per point.
+pub(super) struct Clustering {
+    grid: ClusterGrid,
+    comps: Components,
     point_tol: Vec<f64>,
     offsets: Vec<(i64, i64)>,
+}
+
+/// The points being clustered with each one's tolerance, and how far a tolerance reaches
+/// in grid cells.
+struct Linking<'a> {
+    pts: &'a [[f64; 3]],
+    ptol: &'a [f64],
+    /// 1 / cell edge, nudged up.
+    per_edge_up: f64,
+}
+
+impl Linking<'_> {
+    /// Joins two groups (each already connected: nodes `na` and `nb` of `parent`, points
+    /// `a` and `b`) if any pair links them.
+    #[inline(always)]
+    fn link(&self, parent: &mut [u32], na: u32, nb: u32, a: &[u32], b: &[u32]) {
+        let (ra, rb) = (find(parent, na), find(parent, nb));
+        if ra == rb {
+            return;
+        }
+        for &i in a {
+            let p = &self.pts[i as usize];
+            let ti = self.ptol[i as usize];
+            for &j in b {
+                let q = &self.pts[j as usize];
+                let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                let t = larger(ti, self.ptol[j as usize]);
+                if dx * dx + dy * dy <= t * t {
+                    parent[ra.max(rb) as usize] = ra.min(rb);
+                    return;
+                }
+            }
+        }
+    }
+
+    /// How many cells to search around a cell whose points have tolerance up to `t`.
+    /// Points of cells k apart (Chebyshev) are at least (k - 1) cell edges apart, so a
+    /// tolerance t can link cells up to floor(t / edge) + 1 apart. By a product nudged up
+    /// rather than a division per cell: a reach one too large only tests more cells, one too
+    /// small could miss a link.
+    #[inline(always)]
+    fn reach(&self, t: f64) -> i64 {
+        (floor_i64(t * self.per_edge_up) + 1).clamp(2, 64)
+    }
+}
+
+/// Half the cells within `r` of a cell (the other half sees this one) into `out`.
+fn neighbours(r: i64, out: &mut Vec<(i64, i64)>) {
+    out.clear();
+    if r <= 2 {
+        out.extend_from_slice(&FORWARD_NEIGHBOURS);
+        return;
+    }
+    for dx in 0..=r {
+        for dy in -r..=r {
+            if dx > 0 || dy > 0 {
+                out.push((dx, dy));
+            }
+        }
+    }
 }
 
 impl Clustering {
@@ -61,24 +129,22 @@ impl Clustering {
             }
             let dims = [nx as usize + 1, ny as usize + 1];
             let cells = dims[0].checked_mul(dims[1])?;
-            (cells <= MAX_DENSE_CLUSTER_CELLS).then(|| ClusterGrid::Dense {
-                dims,
-                start: vec![0; cells + 1],
-                order: Vec::new(),
-                cell_of: Vec::new(),
-                occupied_before: vec![0; cells + 1],
-                occupied: Vec::new(),
-                cell_reach: Vec::new(),
+            (cells <= MAX_DENSE_CLUSTER_CELLS).then(|| {
+                ClusterGrid::Dense(DenseGrid {
+                    dims,
+                    start: vec![0; cells + 1],
+                    order: Vec::new(),
+                    cell_of: Vec::new(),
+                    occupied_before: vec![0; cells + 1],
+                    occupied: Vec::new(),
+                    cell_reach: Vec::new(),
+                })
             })
         })()
         .unwrap_or_else(|| ClusterGrid::Sparse(HashMap::new()));
         Self {
             grid,
-            parent: Vec::new(),
-            label: Vec::new(),
-            comp_of_root: Vec::new(),
-            comp_start: Vec::new(),
-            members: Vec::new(),
+            comps: Components::default(),
             point_tol: Vec::new(),
             offsets: Vec::new(),
         }
@@ -86,7 +152,8 @@ impl Clustering {
 
     /// The points (indices into the clustered slice) of component `comp`.
     pub(super) fn members(&self, comp: usize) -> &[u32] {
-        &self.members[self.comp_start[comp] as usize..self.comp_start[comp + 1] as usize]
+        let c = &self.comps;
+        &c.members[c.comp_start[comp] as usize..c.comp_start[comp + 1] as usize]
     }
 
     /// Connected components of "x-y distance <= tolerance" over `nonfloor`, where the
@@ -104,267 +171,261 @@ impl Clustering {
         nonfloor: &[[f64; 3]],
         sensor_xy: [f64; 2],
     ) -> usize {
-        let n = nonfloor.len();
         let tol = config.cluster_tol;
         let per_m = config.cluster_tol_per_m;
-        self.parent.clear();
+        self.comps.parent.clear();
         self.point_tol.clear();
         self.point_tol.extend(nonfloor.iter().map(|p| {
             let (dx, dy) = (p[0] - sensor_xy[0], p[1] - sensor_xy[1]);
             // A NaN (from a NaN sensor position) loses, as with `f64::max`.
             larger(per_m * (dx * dx + dy * dy).sqrt(), tol)
         }));
-        let pts = &nonfloor;
-        let ptol = &self.point_tol;
-        let parent = &mut self.parent;
-        // Joins two groups (each already connected: nodes `na` and `nb` of `parent`, points
-        // `a` and `b`) if any pair links them.
-        let link = |parent: &mut [u32], na: u32, nb: u32, a: &[u32], b: &[u32]| {
-            let (ra, rb) = (find(parent, na), find(parent, nb));
-            if ra == rb {
-                return;
-            }
-            for &i in a {
-                let p = &pts[i as usize];
-                let ti = ptol[i as usize];
-                for &j in b {
-                    let q = &pts[j as usize];
-                    let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
-                    let t = larger(ti, ptol[j as usize]);
-                    if dx * dx + dy * dy <= t * t {
-                        parent[ra.max(rb) as usize] = ra.min(rb);
-                        return;
-                    }
-                }
-            }
-        };
         let cell_edge = tol * CELL_PER_TOL;
-        // Cells to search around a cell whose points have tolerance up to `t`.
-        // Points of cells k apart (Chebyshev) are at least (k - 1) cell edges apart, so a
-        // tolerance t can link cells up to floor(t / edge) + 1 apart.
-        // By a product nudged up rather than a division per cell: a reach one too large
-        // only tests more cells, one too small could miss a link.
-        let per_edge_up = (1.0 + 1e-9) / cell_edge;
-        let reach = |t: f64| (floor_i64(t * per_edge_up) + 1).clamp(2, 64);
-        // Half the cells within r of a cell (the other half sees this one): one reach for
-        // the whole frame, from its largest tolerance.
-        let neighbours = |r: i64, out: &mut Vec<(i64, i64)>| {
-            out.clear();
-            if r <= 2 {
-                out.extend_from_slice(&FORWARD_NEIGHBOURS);
-                return;
-            }
-            for dx in 0..=r {
-                for dy in -r..=r {
-                    if dx > 0 || dy > 0 {
-                        out.push((dx, dy));
-                    }
-                }
-            }
+        let linking = Linking {
+            pts: nonfloor,
+            ptol: &self.point_tol,
+            per_edge_up: (1.0 + 1e-9) / cell_edge,
         };
-        let frame_reach = reach(ptol.iter().copied().fold(tol, larger));
-        let mut offsets = std::mem::take(&mut self.offsets);
+        // One reach for the whole frame, from its largest tolerance.
+        let frame_reach = linking.reach(linking.ptol.iter().copied().fold(tol, larger));
+        let comps = &mut self.comps;
         match &mut self.grid {
-            ClusterGrid::Dense {
-                dims,
-                start,
-                order,
-                cell_of,
-                occupied_before,
-                occupied,
-                cell_reach,
-            } => {
-                let (x0, y0) = (config.crop_min[0], config.crop_min[1]);
-                let [nx, ny] = *dims;
-                cell_of.clear();
-                // Any partition into cells no wider than the edge gives correct components, so
-                // the cells are found by multiplying by the inverse edge (a few ulps off, well
-                // within the 1e-9 margin of CELL_PER_TOL) and rounding q - 1/2 to nearest, in
-                // floating point throughout (it vectorises): a q on a boundary k goes to cell
-                // k - 1 or k, either of which holds it within one edge.
-                let per_edge = 1.0 / cell_edge;
-                let (x_last, y_last) = ((nx - 1) as f64, (ny - 1) as f64);
-                let cell_1d = |q: f64, last: f64| {
-                    let k = ((q - 0.5) + DenseCells::ROUND) - DenseCells::ROUND;
-                    smaller(larger(k, 0.0), last)
-                };
-                cell_of.extend(pts.iter().map(|p| {
-                    let cx = cell_1d((p[0] - x0) * per_edge, x_last);
-                    let cy = cell_1d((p[1] - y0) * per_edge, y_last);
-                    (cx * ny as f64 + cy) as u32
-                }));
-                start.iter_mut().for_each(|s| *s = 0);
-                count_runs(cell_of, start);
-                // Occupied cells in index order, and for every cell how many come before
-                // it, so the occupied cells of a column's run of cells are one slice.
-                // With the prefix sums of the counts in the same pass, the running total in
-                // a register (summing in place chains every cell through a store and a load).
-                // Every cell is written at the list's end, which advances only past an
-                // occupied one: no branch, and no `push` bookkeeping, per cell.
-                occupied.clear();
-                let mut before = 0u32;
-                let mut total = 0u32;
-                let cells = start.len() - 1;
-                occupied.resize(cells, 0);
-                for (c, (count, before_c)) in start[1..]
-                    .iter_mut()
-                    .zip(&mut occupied_before[..cells])
-                    .enumerate()
-                {
-                    *before_c = before;
-                    occupied[before as usize] = c as u32;
-                    before += u32::from(*count > 0);
-                    total += *count;
-                    *count = total;
-                }
-                occupied.truncate(before as usize);
-                occupied_before[cells] = before;
-                order.clear();
-                order.resize(n, 0);
-                // Counting sort: points grouped by cell, in index order within a cell.
-                let fill = &mut self.comp_start;
-                fill.clear();
-                fill.extend_from_slice(&start[..start.len() - 1]);
-                scatter_runs(cell_of, fill, order);
-                let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
-                cell_reach.clear();
-                let per_row = 1.0 / ny as f64;
-                // Union-find over the occupied cells (by rank), not the points: a cell's
-                // points are joined already.
-                parent.extend(0..occupied.len() as u32);
-                for &c in occupied.iter() {
-                    let m = members(c as usize);
-                    let mut t = tol;
-                    let mut bounds = [
-                        f64::INFINITY,
-                        f64::INFINITY,
-                        f64::NEG_INFINITY,
-                        f64::NEG_INFINITY,
-                    ];
-                    for &i in m {
-                        let p = &pts[i as usize];
-                        t = larger(t, ptol[i as usize]);
-                        bounds = [
-                            smaller(bounds[0], p[0]),
-                            smaller(bounds[1], p[1]),
-                            larger(bounds[2], p[0]),
-                            larger(bounds[3], p[1]),
-                        ];
-                    }
-                    // The column by multiplying: an integer division per cell was a fifth of
-                    // this pass. (c + 1/2) / ny lies at least 1/(2 ny) from an integer, far
-                    // beyond the product's rounding for grids below 2^20 cells.
-                    let column = ((f64::from(c) + 0.5) * per_row) as i64;
-                    cell_reach.push(OccupiedCell {
-                        reach: reach(t),
-                        tol: t,
-                        bounds,
-                        column,
-                        row: i64::from(c) - column * ny as i64,
-                    });
-                }
-                // Forward half of the cells within the frame's reach: the occupied cells after
-                // this one up to `frame_reach` columns and rows on, one run of ranks (fewer
-                // loop exits than a run per column); two cells k apart (Chebyshev) are tested
-                // only if k is within the reach of one of them.
-                let cells = nx * ny;
-                let span = frame_reach as usize * (ny + 1);
-                for (rank, &c) in occupied.iter().enumerate() {
-                    let c = c as usize;
-                    let here = members(c);
-                    let this = cell_reach[rank];
-                    let last = occupied_before[(c + span + 1).min(cells)] as usize;
-                    for (other, there) in cell_reach.iter().enumerate().take(last).skip(rank + 1) {
-                        let k = (there.column - this.column).max((there.row - this.row).abs());
-                        if k > this.reach.max(there.reach) {
-                            continue;
-                        }
-                        // No pair can link when the two bounding boxes lie farther apart
-                        // than either cell's largest tolerance.
-                        let (b_here, b_there) = (this.bounds, there.bounds);
-                        let gap_x =
-                            larger(larger(b_there[0] - b_here[2], b_here[0] - b_there[2]), 0.0);
-                        let gap_y =
-                            larger(larger(b_there[1] - b_here[3], b_here[1] - b_there[3]), 0.0);
-                        let t = larger(this.tol, there.tol);
-                        if gap_x * gap_x + gap_y * gap_y <= t * t {
-                            let there = members(occupied[other] as usize);
-                            link(parent, rank as u32, other as u32, here, there);
-                        }
-                    }
-                }
-                // Components in order of their first cell; members grouped by component,
-                // cell after cell.
-                let label = &mut self.label;
-                let first_of_root = &mut self.comp_of_root;
-                let components = label_components(parent, label, first_of_root);
-                let comp_start = &mut self.comp_start;
-                comp_start.clear();
-                comp_start.resize(components as usize + 1, 0);
-                for (&c, &l) in occupied.iter().zip(label.iter()) {
-                    comp_start[l as usize + 1] += start[c as usize + 1] - start[c as usize];
-                }
-                running_totals(comp_start);
-                // Reuse first_of_root as the fill cursor.
-                first_of_root.clear();
-                first_of_root.extend_from_slice(&comp_start[..components as usize]);
-                self.members.clear();
-                self.members.resize(n, 0);
-                for (&c, &l) in occupied.iter().zip(label.iter()) {
-                    let m = members(c as usize);
-                    let at = first_of_root[l as usize] as usize;
-                    self.members[at..at + m.len()].copy_from_slice(m);
-                    first_of_root[l as usize] += m.len() as u32;
-                }
-                self.offsets = offsets;
-                return components as usize;
+            ClusterGrid::Dense(grid) => grid.components(
+                [config.crop_min[0], config.crop_min[1]],
+                tol,
+                cell_edge,
+                &linking,
+                frame_reach,
+                comps,
+            ),
+            ClusterGrid::Sparse(map) => sparse_components(
+                map,
+                cell_edge,
+                &linking,
+                frame_reach,
+                &mut self.offsets,
+                comps,
+            ),
+        }
+    }
+}
+
+impl DenseGrid {
+    /// The components over the dense grid (see [`Clustering::run`]): cells by multiplying,
+    /// the union-find over the occupied cells, members grouped cell after cell.
+    fn components(
+        &mut self,
+        crop_min: [f64; 2],
+        tol: f64,
+        cell_edge: f64,
+        linking: &Linking,
+        frame_reach: i64,
+        comps: &mut Components,
+    ) -> usize {
+        let DenseGrid {
+            dims,
+            start,
+            order,
+            cell_of,
+            occupied_before,
+            occupied,
+            cell_reach,
+        } = self;
+        let parent = &mut comps.parent;
+        let [x0, y0] = crop_min;
+        let [nx, ny] = *dims;
+        cell_of.clear();
+        // Any partition into cells no wider than the edge gives correct components, so
+        // the cells are found by multiplying by the inverse edge (a few ulps off, well
+        // within the 1e-9 margin of CELL_PER_TOL) and rounding q - 1/2 to nearest, in
+        // floating point throughout (it vectorises): a q on a boundary k goes to cell
+        // k - 1 or k, either of which holds it within one edge.
+        let per_edge = 1.0 / cell_edge;
+        let (x_last, y_last) = ((nx - 1) as f64, (ny - 1) as f64);
+        let cell_1d = |q: f64, last: f64| {
+            let k = ((q - 0.5) + DenseCells::ROUND) - DenseCells::ROUND;
+            smaller(larger(k, 0.0), last)
+        };
+        cell_of.extend(linking.pts.iter().map(|p| {
+            let cx = cell_1d((p[0] - x0) * per_edge, x_last);
+            let cy = cell_1d((p[1] - y0) * per_edge, y_last);
+            (cx * ny as f64 + cy) as u32
+        }));
+        start.iter_mut().for_each(|s| *s = 0);
+        count_runs(cell_of, start);
+        // Occupied cells in index order, and for every cell how many come before
+        // it, so the occupied cells of a column's run of cells are one slice.
+        // With the prefix sums of the counts in the same pass, the running total in
+        // a register (summing in place chains every cell through a store and a load).
+        // Every cell is written at the list's end, which advances only past an
+        // occupied one: no branch, and no `push` bookkeeping, per cell.
+        occupied.clear();
+        let mut before = 0u32;
+        let mut total = 0u32;
+        let cells = start.len() - 1;
+        occupied.resize(cells, 0);
+        for (c, (count, before_c)) in start[1..]
+            .iter_mut()
+            .zip(&mut occupied_before[..cells])
+            .enumerate()
+        {
+            *before_c = before;
+            occupied[before as usize] = c as u32;
+            before += u32::from(*count > 0);
+            total += *count;
+            *count = total;
+        }
+        occupied.truncate(before as usize);
+        occupied_before[cells] = before;
+        order.clear();
+        order.resize(linking.pts.len(), 0);
+        // Counting sort: points grouped by cell, in index order within a cell.
+        let fill = &mut comps.comp_start;
+        fill.clear();
+        fill.extend_from_slice(&start[..start.len() - 1]);
+        scatter_runs(cell_of, fill, order);
+        let members = |cell: usize| &order[start[cell] as usize..start[cell + 1] as usize];
+        cell_reach.clear();
+        let per_row = 1.0 / ny as f64;
+        // Union-find over the occupied cells (by rank), not the points: a cell's
+        // points are joined already.
+        parent.extend(0..occupied.len() as u32);
+        for &c in occupied.iter() {
+            let m = members(c as usize);
+            let mut t = tol;
+            let mut bounds = [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ];
+            for &i in m {
+                let p = &linking.pts[i as usize];
+                t = larger(t, linking.ptol[i as usize]);
+                bounds = [
+                    smaller(bounds[0], p[0]),
+                    smaller(bounds[1], p[1]),
+                    larger(bounds[2], p[0]),
+                    larger(bounds[3], p[1]),
+                ];
             }
-            ClusterGrid::Sparse(map) => {
-                parent.extend(0..n as u32);
-                map.values_mut().for_each(Vec::clear);
-                let cell =
-                    |p: &[f64; 3]| (floor_i64(p[0] / cell_edge), floor_i64(p[1] / cell_edge));
-                for (i, p) in pts.iter().enumerate() {
-                    map.entry(cell(p)).or_default().push(i as u32);
+            // The column by multiplying: an integer division per cell was a fifth of
+            // this pass. (c + 1/2) / ny lies at least 1/(2 ny) from an integer, far
+            // beyond the product's rounding for grids below 2^20 cells.
+            let column = ((f64::from(c) + 0.5) * per_row) as i64;
+            cell_reach.push(OccupiedCell {
+                reach: linking.reach(t),
+                tol: t,
+                bounds,
+                column,
+                row: i64::from(c) - column * ny as i64,
+            });
+        }
+        // Forward half of the cells within the frame's reach: the occupied cells after
+        // this one up to `frame_reach` columns and rows on, one run of ranks (fewer
+        // loop exits than a run per column); two cells k apart (Chebyshev) are tested
+        // only if k is within the reach of one of them.
+        let cells = nx * ny;
+        let span = frame_reach as usize * (ny + 1);
+        for (rank, &c) in occupied.iter().enumerate() {
+            let c = c as usize;
+            let here = members(c);
+            let this = cell_reach[rank];
+            let last = occupied_before[(c + span + 1).min(cells)] as usize;
+            for (other, there) in cell_reach.iter().enumerate().take(last).skip(rank + 1) {
+                let k = (there.column - this.column).max((there.row - this.row).abs());
+                if k > this.reach.max(there.reach) {
+                    continue;
                 }
-                for list in map.values() {
-                    for &j in list.iter().skip(1) {
-                        parent[j as usize] = list[0];
-                    }
-                }
-                neighbours(frame_reach, &mut offsets);
-                for (&(cx, cy), here) in map.iter() {
-                    if here.is_empty() {
-                        continue;
-                    }
-                    for &(dx, dy) in &offsets {
-                        if let Some(there) = map.get(&(cx + dx, cy + dy)) {
-                            if !there.is_empty() {
-                                link(parent, here[0], there[0], here, there);
-                            }
-                        }
-                    }
+                // No pair can link when the two bounding boxes lie farther apart
+                // than either cell's largest tolerance.
+                let (b_here, b_there) = (this.bounds, there.bounds);
+                let gap_x = larger(larger(b_there[0] - b_here[2], b_here[0] - b_there[2]), 0.0);
+                let gap_y = larger(larger(b_there[1] - b_here[3], b_here[1] - b_there[3]), 0.0);
+                let t = larger(this.tol, there.tol);
+                if gap_x * gap_x + gap_y * gap_y <= t * t {
+                    let there = members(occupied[other] as usize);
+                    linking.link(parent, rank as u32, other as u32, here, there);
                 }
             }
         }
-        self.offsets = offsets;
-        // The hash-map grid's union-find is over points: label components in order of their
-        // first point, then group members by label.
-        let components =
-            label_components(&mut self.parent, &mut self.label, &mut self.comp_of_root);
-        self.comp_start.clear();
-        self.comp_start.resize(components as usize + 1, 0);
-        count_runs(&self.label, &mut self.comp_start);
-        running_totals(&mut self.comp_start);
-        self.members.clear();
-        self.members.resize(n, 0);
-        // Reuse comp_of_root as the fill cursor.
-        self.comp_of_root.clear();
-        self.comp_of_root
-            .extend_from_slice(&self.comp_start[..components as usize]);
-        scatter_runs(&self.label, &mut self.comp_of_root, &mut self.members);
+        // Components in order of their first cell; members grouped by component,
+        // cell after cell.
+        let label = &mut comps.label;
+        let first_of_root = &mut comps.comp_of_root;
+        let components = label_components(parent, label, first_of_root);
+        let comp_start = &mut comps.comp_start;
+        comp_start.clear();
+        comp_start.resize(components as usize + 1, 0);
+        for (&c, &l) in occupied.iter().zip(label.iter()) {
+            comp_start[l as usize + 1] += start[c as usize + 1] - start[c as usize];
+        }
+        running_totals(comp_start);
+        // Reuse first_of_root as the fill cursor.
+        first_of_root.clear();
+        first_of_root.extend_from_slice(&comp_start[..components as usize]);
+        comps.members.clear();
+        comps.members.resize(linking.pts.len(), 0);
+        for (&c, &l) in occupied.iter().zip(label.iter()) {
+            let m = members(c as usize);
+            let at = first_of_root[l as usize] as usize;
+            comps.members[at..at + m.len()].copy_from_slice(m);
+            first_of_root[l as usize] += m.len() as u32;
+        }
         components as usize
     }
+}
+
+/// The components over the hash-map grid: its union-find is over points.
+fn sparse_components(
+    map: &mut HashMap<(i64, i64), Vec<u32>>,
+    cell_edge: f64,
+    linking: &Linking,
+    frame_reach: i64,
+    offsets: &mut Vec<(i64, i64)>,
+    comps: &mut Components,
+) -> usize {
+    let parent = &mut comps.parent;
+    parent.extend(0..linking.pts.len() as u32);
+    map.values_mut().for_each(Vec::clear);
+    let cell = |p: &[f64; 3]| (floor_i64(p[0] / cell_edge), floor_i64(p[1] / cell_edge));
+    for (i, p) in linking.pts.iter().enumerate() {
+        map.entry(cell(p)).or_default().push(i as u32);
+    }
+    for list in map.values() {
+        for &j in list.iter().skip(1) {
+            parent[j as usize] = list[0];
+        }
+    }
+    neighbours(frame_reach, offsets);
+    for (&(cx, cy), here) in map.iter() {
+        if here.is_empty() {
+            continue;
+        }
+        for &(dx, dy) in offsets.iter() {
+            if let Some(there) = map.get(&(cx + dx, cy + dy)) {
+                if !there.is_empty() {
+                    linking.link(parent, here[0], there[0], here, there);
+                }
+            }
+        }
+    }
+    // The hash-map grid's union-find is over points: label components in order of their
+    // first point, then group members by label.
+    let components = label_components(&mut comps.parent, &mut comps.label, &mut comps.comp_of_root);
+    comps.comp_start.clear();
+    comps.comp_start.resize(components as usize + 1, 0);
+    count_runs(&comps.label, &mut comps.comp_start);
+    running_totals(&mut comps.comp_start);
+    comps.members.clear();
+    comps.members.resize(linking.pts.len(), 0);
+    // Reuse comp_of_root as the fill cursor.
+    comps.comp_of_root.clear();
+    comps
+        .comp_of_root
+        .extend_from_slice(&comps.comp_start[..components as usize]);
+    scatter_runs(&comps.label, &mut comps.comp_of_root, &mut comps.members);
+    components as usize
 }
 
 /// An occupied clustering cell: how many cells away its points can link, their largest

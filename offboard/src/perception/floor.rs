@@ -48,8 +48,17 @@ impl FloorFit {
                 v.extend(cand.iter().step_by(stride).map(|p| p[axis] as f32));
             }
         }
-        let [sx, sy, sz] = &self.score_xyz;
         let cos_max = cfg.floor_max_tilt_deg.to_radians().cos();
+        let (n, d) = self.best_hypothesis(cfg, cos_max)?;
+        refit(cfg, &self.candidates, n, d, cos_max)
+    }
+    /// RANSAC over the candidates: the plane through three of them, with a normal within the
+    /// tilt limit (whose cosine is `cos_max`), that most of the scoring subset lie within
+    /// `floor_thresh` of, as (unit normal, offset); stops adaptively at the configured
+    /// confidence.
+    fn best_hypothesis(&self, cfg: &PerceptionConfig, cos_max: f64) -> Option<(Vector3<f64>, f64)> {
+        let cand = &self.candidates;
+        let [sx, sy, sz] = &self.score_xyz;
         let mut rng = SplitMix64(cfg.ransac_seed);
         let mut best: Option<(u32, Vector3<f64>, f64)> = None;
         let mut needed = f64::INFINITY;
@@ -108,86 +117,7 @@ impl FloorFit {
                 }
             }
         }
-        let (_, n, d) = best?;
-        // PCA refit on the inliers in one branch-free pass: sums of e and e e^T about a point
-        // near the plane (the first inlier candidate), which keeps the covariance free of
-        // cancellation.
-        let origin = cand
-            .iter()
-            .map(|p| Vector3::from(*p))
-            .find(|v| (n.dot(v) + d).abs() < cfg.floor_thresh)?;
-        // Four lanes of partial sums, point 4 k + j into lane j: four times the independent
-        // additions (the compiler may not reorder a floating-point sum itself). The lanes are
-        // added pairwise at the end, so every build gives the same bits.
-        let thresh = cfg.floor_thresh;
-        let (o, m) = ([origin.x, origin.y, origin.z], [n.x, n.y, n.z]);
-        // Per lane: count, the sums of e, then of e e^T (xx, xy, xz, yy, yz, zz).
-        let mut lanes = [[0.0f64; 4]; 10];
-        let mut add = |lane: usize, p: &[f64; 3]| {
-            let w = f64::from(u8::from(
-                (m[0] * p[0] + m[1] * p[1] + m[2] * p[2] + d).abs() < thresh,
-            ));
-            let e = [w * (p[0] - o[0]), w * (p[1] - o[1]), w * (p[2] - o[2])];
-            let terms = [
-                w,
-                e[0],
-                e[1],
-                e[2],
-                e[0] * e[0],
-                e[0] * e[1],
-                e[0] * e[2],
-                e[1] * e[1],
-                e[1] * e[2],
-                e[2] * e[2],
-            ];
-            for (acc, t) in lanes.iter_mut().zip(terms) {
-                acc[lane] += t;
-            }
-        };
-        let fours = cand.chunks_exact(4);
-        let rest = fours.remainder();
-        for four in fours {
-            for (lane, p) in four.iter().enumerate() {
-                add(lane, p);
-            }
-        }
-        for (lane, p) in rest.iter().enumerate() {
-            add(lane, p);
-        }
-        let total = lanes.map(|l| (l[0] + l[1]) + (l[2] + l[3]));
-        let count = total[0];
-        let sum = [total[1], total[2], total[3]];
-        let sum2 = [total[4], total[5], total[6], total[7], total[8], total[9]];
-        if count < 3.0 {
-            return None;
-        }
-        let mean = Vector3::from(sum) / count;
-        let centroid = origin + mean;
-        let c = |k: usize, i: usize, j: usize| sum2[k] - sum[i] * sum[j] / count;
-        let (xy, xz, yz) = (c(1, 0, 1), c(2, 0, 2), c(4, 1, 2));
-        let cov = Matrix3::new(c(0, 0, 0), xy, xz, xy, c(3, 1, 1), yz, xz, yz, c(5, 2, 2));
-        let mut normal = match smallest_eigenvector(&cov, &n) {
-            Some(v) => v,
-            None => {
-                let eig = SymmetricEigen::new(cov);
-                let (min_idx, _) = eig
-                    .eigenvalues
-                    .iter()
-                    .enumerate()
-                    .min_by(|a, b| a.1.total_cmp(b.1))?;
-                eig.eigenvectors.column(min_idx).into_owned()
-            }
-        };
-        if normal.z < 0.0 {
-            normal = -normal;
-        }
-        if !(normal.z >= cos_max) {
-            return None;
-        }
-        Some(FloorPlane {
-            normal: [normal.x, normal.y, normal.z],
-            d: -normal.dot(&centroid),
-        })
+        best.map(|(_, n, d)| (n, d))
     }
 }
 
@@ -203,6 +133,96 @@ pub(super) fn remove_floor(
     nonfloor.clear();
     let above = |p: &[f64; 3]| n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d >= thresh;
     extend_where(nonfloor, cropped.iter().map(|p| (*p, above(p))));
+}
+
+/// The PCA refit of the plane (`n`, `d`) on its inliers among `cand`, as the floor if its
+/// normal is within the tilt limit.
+fn refit(
+    cfg: &PerceptionConfig,
+    cand: &[[f64; 3]],
+    n: Vector3<f64>,
+    d: f64,
+    cos_max: f64,
+) -> Option<FloorPlane> {
+    // PCA refit on the inliers in one branch-free pass: sums of e and e e^T about a point
+    // near the plane (the first inlier candidate), which keeps the covariance free of
+    // cancellation.
+    let origin = cand
+        .iter()
+        .map(|p| Vector3::from(*p))
+        .find(|v| (n.dot(v) + d).abs() < cfg.floor_thresh)?;
+    // Four lanes of partial sums, point 4 k + j into lane j: four times the independent
+    // additions (the compiler may not reorder a floating-point sum itself). The lanes are
+    // added pairwise at the end, so every build gives the same bits.
+    let thresh = cfg.floor_thresh;
+    let (o, m) = ([origin.x, origin.y, origin.z], [n.x, n.y, n.z]);
+    // Per lane: count, the sums of e, then of e e^T (xx, xy, xz, yy, yz, zz).
+    let mut lanes = [[0.0f64; 4]; 10];
+    let mut add = |lane: usize, p: &[f64; 3]| {
+        let w = f64::from(u8::from(
+            (m[0] * p[0] + m[1] * p[1] + m[2] * p[2] + d).abs() < thresh,
+        ));
+        let e = [w * (p[0] - o[0]), w * (p[1] - o[1]), w * (p[2] - o[2])];
+        let terms = [
+            w,
+            e[0],
+            e[1],
+            e[2],
+            e[0] * e[0],
+            e[0] * e[1],
+            e[0] * e[2],
+            e[1] * e[1],
+            e[1] * e[2],
+            e[2] * e[2],
+        ];
+        for (acc, t) in lanes.iter_mut().zip(terms) {
+            acc[lane] += t;
+        }
+    };
+    let fours = cand.chunks_exact(4);
+    let rest = fours.remainder();
+    for four in fours {
+        for (lane, p) in four.iter().enumerate() {
+            add(lane, p);
+        }
+    }
+    for (lane, p) in rest.iter().enumerate() {
+        add(lane, p);
+    }
+    let total = lanes.map(|l| (l[0] + l[1]) + (l[2] + l[3]));
+    let count = total[0];
+    let sum = [total[1], total[2], total[3]];
+    let sum2 = [total[4], total[5], total[6], total[7], total[8], total[9]];
+    if count < 3.0 {
+        return None;
+    }
+    let mean = Vector3::from(sum) / count;
+    let centroid = origin + mean;
+    let c = |k: usize, i: usize, j: usize| sum2[k] - sum[i] * sum[j] / count;
+    let (xy, xz, yz) = (c(1, 0, 1), c(2, 0, 2), c(4, 1, 2));
+    let cov = Matrix3::new(c(0, 0, 0), xy, xz, xy, c(3, 1, 1), yz, xz, yz, c(5, 2, 2));
+    let mut normal = match smallest_eigenvector(&cov, &n) {
+        Some(v) => v,
+        None => {
+            let eig = SymmetricEigen::new(cov);
+            let (min_idx, _) = eig
+                .eigenvalues
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(b.1))?;
+            eig.eigenvectors.column(min_idx).into_owned()
+        }
+    };
+    if normal.z < 0.0 {
+        normal = -normal;
+    }
+    if !(normal.z >= cos_max) {
+        return None;
+    }
+    Some(FloorPlane {
+        normal: [normal.x, normal.y, normal.z],
+        d: -normal.dot(&centroid),
+    })
 }
 
 /// SplitMix64: a tiny deterministic generator for RANSAC sampling.
