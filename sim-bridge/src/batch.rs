@@ -114,6 +114,8 @@ pub fn randomize(scenario: &Scenario, seed: u64) -> (Scenario, Vec<LinkFault>) {
             duration_s: d.range(0.5, 3.0),
             direction: Direction::Both,
         });
+        // A trial with a fault of its own judges safety and the goal, not who drove.
+        s.expect.min_planner_share = None;
     }
     (s, faults)
 }

@@ -1,13 +1,90 @@
 //! The `[expect]` rules of a scenario, checked by [`Expect`] itself against one robot's
 //! summary, with the invariants every run is held to.
 
-use crate::scenario::Expect;
+use crate::scenario::{finite, positive_opt};
 use crate::summary::RobotSummary;
+use serde::{Deserialize, Deserializer};
+
+/// The share of its ticks the planner must drive a robot in a scenario without link faults
+/// of its own.
+pub const DEFAULT_PLANNER_SHARE: f64 = 0.8;
+
+/// What the run must achieve; `[expect]` in the file.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Expect {
+    /// Every robot reaches its goal within this simulated time, seconds.
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub reach_goal_within_s: Option<f64>,
+    /// The smallest footprint-to-obstacle distance over the run is at least this, metres.
+    #[serde(default, deserialize_with = "finite")]
+    pub min_clearance_m: f64,
+    /// At most this many control ticks in contact (clearance < 0).
+    #[serde(default)]
+    pub max_collision_ticks: u64,
+    /// The run must end with every robot stuck short of its goal (a trap), if set.
+    #[serde(default)]
+    pub stuck: Option<bool>,
+    /// At least this many FALLBACK engagements per robot.
+    #[serde(default)]
+    pub min_fallback_engagements: Option<u64>,
+    /// At most this many FALLBACK engagements per robot (no flapping).
+    #[serde(default)]
+    pub max_fallback_engagements: Option<u64>,
+    /// The mode every robot must end in: `nominal` or `fallback`.
+    #[serde(default)]
+    pub end_mode: Option<protocol::DriveMode>,
+    /// Every robot spends at least this long in FALLBACK, s.
+    #[serde(default)]
+    pub min_fallback_time_s: Option<f64>,
+    /// Every robot is driven by commands from at least this many planner sessions (2: it
+    /// was taken over).
+    #[serde(default)]
+    pub min_planner_sessions: Option<u64>,
+    /// Every robot is driven by the planner for at least this fraction of the ticks it is
+    /// there (0-1). Default: [`DEFAULT_PLANNER_SHARE`] for a scenario without
+    /// `[[link.faults]]`, not checked for one with them.
+    #[serde(default, deserialize_with = "fraction_opt")]
+    pub min_planner_share: Option<f64>,
+    /// At least this many FALLBACK -> NOMINAL recoveries per robot.
+    #[serde(default)]
+    pub min_recoveries: Option<u64>,
+}
+
+impl Default for Expect {
+    fn default() -> Self {
+        Self {
+            reach_goal_within_s: None,
+            min_clearance_m: 0.0,
+            max_collision_ticks: 0,
+            stuck: None,
+            min_fallback_engagements: None,
+            max_fallback_engagements: None,
+            end_mode: None,
+            min_fallback_time_s: None,
+            min_planner_sessions: None,
+            min_planner_share: None,
+            min_recoveries: None,
+        }
+    }
+}
+
+fn fraction_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    let v = f64::deserialize(d)?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(Some(v))
+    } else {
+        Err(serde::de::Error::custom(format!(
+            "must be a fraction from 0 to 1, got {v}"
+        )))
+    }
+}
 
 impl Expect {
     /// One sentence per rule `s` breaks, in a fixed order. Besides the `[expect]` rules, every
-    /// run is held to two invariants: FALLBACK engages within `engage_limit_ms` of the last
-    /// fresh command's stamp (the budget plus one control tick), and the planner stops a
+    /// run is held to three invariants: FALLBACK engages within `engage_limit_ms` of the last
+    /// fresh command's stamp (the budget plus one control tick); no tick in NOMINAL applies a
+    /// command older than the budget, by the simulator's own clock; and the planner stops a
     /// robot's control loop once the robot has left.
     pub fn failures(&self, s: &RobotSummary, engage_limit_ms: f64) -> Vec<String> {
         let mut failures = Vec::new();
@@ -97,6 +174,30 @@ impl Expect {
                 ));
             }
         }
+        if let Some(share) = self.min_planner_share {
+            if s.planner_share < share {
+                failures.push(format!(
+                    "robot {}: the planner drove {:.1}% of its ticks, expected at least {:.1}%",
+                    s.id,
+                    100.0 * s.planner_share,
+                    100.0 * share
+                ));
+            }
+        }
+        if let Some(n) = self.min_recoveries {
+            if s.recoveries < n {
+                failures.push(format!(
+                    "robot {}: {} recoveries to NOMINAL, expected at least {n}",
+                    s.id, s.recoveries
+                ));
+            }
+        }
+        if s.stale_nominal_ticks > 0 {
+            failures.push(format!(
+                "robot {}: {} ticks in NOMINAL applied a command older than the budget (by the simulator's clock)",
+                s.id, s.stale_nominal_ticks
+            ));
+        }
         if s.collision_ticks > self.max_collision_ticks {
             failures.push(format!(
                 "robot {}: {} collision ticks (at most {} expected)",
@@ -126,7 +227,8 @@ mod tests {
             "min_clearance_in_fallback_m": 0.4, "recoveries": 1, "end_mode": "nominal",
             "guard_vetoes": 0, "impairment_dropped": 0,
             "command_age_ms": {"p50": 50.0, "p99": 60.0, "max": 70.0}, "joined_s": 0.0,
-            "left_s": null, "planner_sessions": 1, "loop_stopped_on_leave": null
+            "left_s": null, "planner_sessions": 1, "loop_stopped_on_leave": null,
+            "planner_share": 0.9, "stale_nominal_ticks": 0
         }))
         .expect("a complete robot summary")
     }
@@ -146,6 +248,8 @@ mod tests {
             end_mode: Some(DriveMode::Nominal),
             min_fallback_time_s: Some(1.0),
             min_planner_sessions: Some(1),
+            min_planner_share: Some(0.9),
+            min_recoveries: Some(1),
         };
         assert_eq!(all.failures(&good(), LIMIT_MS), Vec::<String>::new());
     }

@@ -1,6 +1,7 @@
 //! Scenario files (TOML): the world, the robots, the run and what it must achieve.
 //! The format is documented in `scenarios/README.md`; errors name the file, line and field.
 
+pub use crate::expect::Expect;
 use offboard::{ControllerConfig, PerceptionConfig};
 use serde::{Deserialize, Deserializer};
 use std::path::Path;
@@ -342,57 +343,7 @@ fn default_lidar() -> LidarPreset {
     LidarPreset::Humanoid
 }
 
-/// What the run must achieve; `[expect]` in the file.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Expect {
-    /// Every robot reaches its goal within this simulated time, seconds.
-    #[serde(default, deserialize_with = "positive_opt")]
-    pub reach_goal_within_s: Option<f64>,
-    /// The smallest footprint-to-obstacle distance over the run is at least this, metres.
-    #[serde(default, deserialize_with = "finite")]
-    pub min_clearance_m: f64,
-    /// At most this many control ticks in contact (clearance < 0).
-    #[serde(default)]
-    pub max_collision_ticks: u64,
-    /// The run must end with every robot stuck short of its goal (a trap), if set.
-    #[serde(default)]
-    pub stuck: Option<bool>,
-    /// At least this many FALLBACK engagements per robot.
-    #[serde(default)]
-    pub min_fallback_engagements: Option<u64>,
-    /// At most this many FALLBACK engagements per robot (no flapping).
-    #[serde(default)]
-    pub max_fallback_engagements: Option<u64>,
-    /// The mode every robot must end in: `nominal` or `fallback`.
-    #[serde(default)]
-    pub end_mode: Option<protocol::DriveMode>,
-    /// Every robot spends at least this long in FALLBACK, s.
-    #[serde(default)]
-    pub min_fallback_time_s: Option<f64>,
-    /// Every robot is driven by commands from at least this many planner sessions (2: it
-    /// was taken over).
-    #[serde(default)]
-    pub min_planner_sessions: Option<u64>,
-}
-
-impl Default for Expect {
-    fn default() -> Self {
-        Self {
-            reach_goal_within_s: None,
-            min_clearance_m: 0.0,
-            max_collision_ticks: 0,
-            stuck: None,
-            min_fallback_engagements: None,
-            max_fallback_engagements: None,
-            end_mode: None,
-            min_fallback_time_s: None,
-            min_planner_sessions: None,
-        }
-    }
-}
-
-fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+pub(crate) fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() && v > 0.0 {
         Ok(v)
@@ -403,7 +354,7 @@ fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     }
 }
 
-fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+pub(crate) fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     let v = f64::deserialize(d)?;
     if v.is_finite() {
         Ok(v)
@@ -414,7 +365,7 @@ fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     }
 }
 
-fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+pub(crate) fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
     positive(d).map(Some)
 }
 
@@ -557,6 +508,11 @@ impl Scenario {
             malformed(path, text, offset, named, message)
         })?;
         scenario.check(path, text)?;
+        let mut scenario = scenario;
+        // Without faults of its own a scenario is the planner's to drive.
+        if scenario.expect.min_planner_share.is_none() && scenario.link.faults.is_empty() {
+            scenario.expect.min_planner_share = Some(crate::expect::DEFAULT_PLANNER_SHARE);
+        }
         Ok(scenario)
     }
 

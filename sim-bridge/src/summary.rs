@@ -75,6 +75,13 @@ pub struct RobotSummary {
     pub ticks_driven_by_planner: u64,
     /// Control ticks in the run.
     pub ticks: u64,
+    /// Share of the ticks the robot's agent handled in which a planner command drove it (0-1).
+    #[serde(default)]
+    pub planner_share: f64,
+    /// Ticks in NOMINAL whose applied command was older than the budget, by the simulator's
+    /// own clock (now - the stamp of the frame it answers): 0 unless the agent is wrong.
+    #[serde(default)]
+    pub stale_nominal_ticks: u64,
     /// Lock-step waits that ended by timeout (simulated clock).
     pub lockstep_timeouts: u64,
     /// Ticks for which no actuation came back from the agent in time.

@@ -59,7 +59,13 @@ fn every_link_scenario_passes() {
             "delay_over_budget" => {
                 assert_eq!(r.ticks_driven_by_planner, 0, "never NOMINAL: {}", s.human())
             }
-            _ => {}
+            "jitter_at_budget" | "lossy_wifi" => {
+                // The robot goes back to the planner when the link allows, and the planner
+                // drives a real share of the run.
+                assert!(r.recoveries >= 1, "{name}: {}", s.human());
+                assert!(r.planner_share >= 0.15, "{name}: {}", s.human());
+            }
+            other => panic!("no expectations written for {other}"),
         }
     }
 }
@@ -81,7 +87,12 @@ fn hysteresis_stops_flapping() {
         RunOptions::default(),
     );
     let (a, b) = (&with.robots[0], &without.robots[0]);
-    assert!(a.fallback_engagements <= 4, "{}", with.human());
+    assert!(a.fallback_engagements <= 2, "{}", with.human());
+    // Not flapping because it never comes back would be no success: it recovers, ends
+    // NOMINAL, and the planner drives most of the run.
+    assert!(a.recoveries >= 1, "{}", with.human());
+    assert_eq!(a.end_mode, protocol::DriveMode::Nominal, "{}", with.human());
+    assert!(a.planner_share >= 0.5, "{}", with.human());
     assert!(
         b.fallback_engagements >= 2 * a.fallback_engagements.max(3),
         "no flapping to prevent? {}",

@@ -436,6 +436,7 @@ fn simulate(
                 tick,
                 now_ns,
                 lockstep,
+                budget_ms: scenario.link.budget_ms,
             },
         )?;
         for (i, r) in robots.iter_mut().enumerate() {
@@ -532,6 +533,8 @@ struct Tick {
     tick: u64,
     now_ns: u64,
     lockstep: bool,
+    /// The latency budget the agents are held to, ms.
+    budget_ms: f64,
 }
 
 /// Applies the agents' actuations for tick `at` as they arrive, until every robot present
@@ -570,6 +573,12 @@ fn collect_actuations(
                 let (_, stamp) = r.lidar_stamps.iter().find(|(s, _)| *s == seq)?;
                 Some(now_ns.saturating_sub(*stamp) as f64 * 1e-6)
             });
+            // The simulator's own check of the fallback rule: a command applied in NOMINAL is
+            // younger than the budget by this clock, not only by the agent's.
+            let stale = r.command_age_ms.is_none_or(|age| age > at.budget_ms + 1e-6);
+            if act.mode == DriveMode::Nominal && stale {
+                r.stale_nominal_ticks += 1;
+            }
             robots[i].ever_nominal |= act.mode == DriveMode::Nominal;
             modes[i] = act.mode;
             answered[i] |= act.tick == tick;

@@ -50,6 +50,9 @@ pub(super) struct SimRobot {
     /// (seq, stamp) of recent lidar frames, to age the commands that answer them.
     pub(super) lidar_stamps: VecDeque<(u64, u64)>,
     pub(super) command_age_ms: Option<f64>,
+    /// Ticks in NOMINAL whose command was older than the budget by this clock (or answered a
+    /// frame too old to be remembered).
+    pub(super) stale_nominal_ticks: u64,
     /// The robot's hardware link while it is in the run (None before it joins, after it
     /// leaves).
     pub(super) link: Option<SimLink>,
@@ -104,6 +107,7 @@ impl SimRobot {
             min_clearance_fallback_m: f64::INFINITY,
             lidar_stamps: VecDeque::new(),
             command_age_ms: None,
+            stale_nominal_ticks: 0,
             joined_s: link.is_some().then_some(0.0),
             link,
             left_s: None,
@@ -359,6 +363,8 @@ impl SimRobot {
             lidar_frames_published: c.lidar_published,
             ticks_driven_by_planner: c.ticks_driven_by_planner,
             ticks,
+            planner_share: c.ticks_driven_by_planner as f64 / c.odom_published.max(1) as f64,
+            stale_nominal_ticks: self.stale_nominal_ticks,
             lockstep_timeouts: c.lockstep_timeouts,
             missing_actuations: self.missing_actuations,
             stuck: self.stuck(),
