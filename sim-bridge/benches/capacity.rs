@@ -1,6 +1,7 @@
 //! Planner capacity: one planner process (one Zenoh session, a control loop per robot)
 //! serving N robots at 20 Hz with ~1500-point frames from a load generator in its own
-//! session over TCP loopback; prints p50/p99 sensor-to-command latency per fleet size.
+//! session over TCP loopback; prints p50/p99 sensor-to-command latency per fleet size (a
+//! frame never answered counts as infinitely late).
 //! The first second is a warm-up, not measured.
 //! Robots' lidars are not phase-locked, so by default robot i publishes i/N of a period
 //! after robot 0; `--in-phase` sends every robot's frame at once (the worst burst).
@@ -157,6 +158,9 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64
     }
     std::thread::sleep(Duration::from_millis(300));
     let mut lat = latencies.lock().unwrap().clone();
+    let answered = lat.len();
+    // A frame never answered is a miss: infinitely late, not left out of the percentiles.
+    lat.resize(answered.max(published), f64::INFINITY);
     lat.sort_by(f64::total_cmp);
     for node in nodes {
         node.stop();
@@ -166,7 +170,7 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64
     (
         percentile(&lat, 0.5),
         percentile(&lat, 0.99),
-        lat.len(),
+        answered,
         published,
     )
 }

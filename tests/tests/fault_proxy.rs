@@ -7,6 +7,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::proxy::{FaultProxy, ProxyMode};
 use tests::{binary, ChildGuard};
+use zenoh::Wait;
 
 const SCENARIO: &str = r#"
 name = "proxy/long_walk"
@@ -55,6 +56,14 @@ fn proxy_blackhole_reset_and_delay_engage_the_guard() {
         "stop",
     ]);
     let _onboard = ChildGuard::spawn(onboard);
+    // The agent publishes its status on its first tick: that is when the run starts, and the
+    // fault schedule is timed from then (processes connecting on a loaded machine take a
+    // while, and a fault before the run would test nothing).
+    let probe = tests::session_connecting_early(std::slice::from_ref(&agent_ep));
+    let status = probe
+        .declare_subscriber("cbf/g1/status")
+        .wait()
+        .expect("a status subscriber");
     // The planner reaches the robot only through the proxy.
     let mut offboard = Command::new(binary("offboard"));
     offboard.args([
@@ -82,7 +91,12 @@ fn proxy_blackhole_reset_and_delay_engage_the_guard() {
     ]);
     let sim = ChildGuard::spawn(sim);
 
-    // The fault schedule, on the wall clock (the run is in real time).
+    // The fault schedule, on the wall clock from the run's first tick (the run is in real
+    // time).
+    let first = status
+        .recv_timeout(Duration::from_secs(90))
+        .expect("the status subscriber");
+    assert!(first.is_some(), "the run never started");
     let start = Instant::now();
     let at = |s: f64| start + Duration::from_secs_f64(s);
     let schedule = [

@@ -182,7 +182,7 @@ pub fn query_first<M: protocol::WireMessage>(
 
 /// A TCP endpoint on 127.0.0.1 with a port that was free a moment ago.
 ///
-/// The port is drawn at random below the kernel's ephemeral range (Linux:
+/// The port is drawn below the kernel's ephemeral range (Linux:
 /// `ip_local_port_range`), so neither an outgoing connection nor another `bind(0)` takes it
 /// in the moment before the caller listens on it (with many sessions connecting in parallel,
 /// `bind(0)`'s port was sometimes taken by then).
@@ -202,11 +202,23 @@ pub fn free_local_endpoint() -> std::io::Result<String> {
         (high + 1, 65_536)
     };
     if end > start + 1000 {
-        for _ in 0..64 {
+        let span = u64::from(end - start);
+        // One random offset per process, then a walk that visits every port of the span once
+        // (the step is odd and coprime with the span): no two calls in a process draw the
+        // same port, and processes start at random places.
+        static OFFSET: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+        let offset = *OFFSET.get_or_init(|| {
             let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-            h.write_u64(DRAWS.fetch_add(1, std::sync::atomic::Ordering::Relaxed));
             h.write_u32(std::process::id());
-            let port = start + (h.finish() % u64::from(end - start)) as u32;
+            h.finish() % span
+        });
+        let step = (1..span)
+            .map(|k| 7919 + 2 * k)
+            .find(|s| gcd(*s, span) == 1)
+            .unwrap_or(1);
+        for _ in 0..64 {
+            let k = DRAWS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let port = start + ((offset + k.wrapping_mul(step)) % span) as u32;
             if let Ok(listener) = std::net::TcpListener::bind(("127.0.0.1", port as u16)) {
                 return Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()));
             }
@@ -216,9 +228,24 @@ pub fn free_local_endpoint() -> std::io::Result<String> {
     Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))
 }
 
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn endpoints_drawn_in_one_process_never_repeat() {
+        let ports: std::collections::HashSet<String> =
+            (0..500).map(|_| free_local_endpoint().unwrap()).collect();
+        assert_eq!(ports.len(), 500);
+    }
 
     #[test]
     fn flags_become_config_values() {
