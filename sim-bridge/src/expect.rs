@@ -1,7 +1,7 @@
 //! The `[expect]` rules of a scenario, checked by [`Expect`] itself against one robot's
 //! summary, with the invariants every run is held to.
 
-use crate::scenario::{finite, positive_opt};
+use crate::fields::{finite, positive_opt};
 use crate::summary::RobotSummary;
 use serde::{Deserialize, Deserializer};
 

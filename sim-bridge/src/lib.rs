@@ -5,6 +5,7 @@
 pub mod batch;
 pub mod clock;
 pub mod expect;
+mod fields;
 pub mod lidar;
 pub mod replay;
 pub mod report;

@@ -2,8 +2,9 @@
 //! The format is documented in `scenarios/README.md`; errors name the file, line and field.
 
 pub use crate::expect::Expect;
+use crate::fields::*;
 use offboard::{ControllerConfig, PerceptionConfig};
-use serde::{Deserialize, Deserializer};
+use serde::Deserialize;
 use std::path::Path;
 
 /// A whole scenario.
@@ -71,10 +72,6 @@ fn all_robots() -> String {
     "*".into()
 }
 
-fn non_negative_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-    non_negative(d).map(Some)
-}
-
 /// The guard's nominal in FALLBACK.
 pub use onboard::guard::GuardNominal;
 
@@ -119,17 +116,6 @@ fn default_recovery() -> f64 {
 }
 fn default_fallback() -> GuardNominal {
     GuardNominal::Goal
-}
-
-fn non_negative<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(serde::de::Error::custom(format!(
-            "must be a number >= 0, got {v}"
-        )))
-    }
 }
 
 fn default_control_rate() -> f64 {
@@ -341,76 +327,6 @@ fn default_speed() -> [f64; 2] {
 }
 fn default_lidar() -> LidarPreset {
     LidarPreset::Humanoid
-}
-
-pub(crate) fn positive<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(serde::de::Error::custom(format!(
-            "must be a number > 0, got {v}"
-        )))
-    }
-}
-
-pub(crate) fn finite<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    let v = f64::deserialize(d)?;
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(serde::de::Error::custom(format!(
-            "must be a finite number, got {v}"
-        )))
-    }
-}
-
-pub(crate) fn positive_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-    positive(d).map(Some)
-}
-
-fn finite_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
-    let v = <[f64; 2]>::deserialize(d)?;
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(v)
-    } else {
-        Err(serde::de::Error::custom(format!(
-            "must be two finite numbers, got {v:?}"
-        )))
-    }
-}
-
-fn positive_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
-    let v = <[f64; 2]>::deserialize(d)?;
-    if v.iter().all(|x| x.is_finite() && *x > 0.0) {
-        Ok(v)
-    } else {
-        Err(serde::de::Error::custom(format!(
-            "must be two numbers > 0, got {v:?}"
-        )))
-    }
-}
-
-fn positive_pair_opt<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 2]>, D::Error> {
-    positive_pair(d).map(Some)
-}
-
-fn waypoints<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 3]>, D::Error> {
-    let v = Vec::<[f64; 3]>::deserialize(d)?;
-    if !v.iter().flatten().all(|x| x.is_finite()) {
-        return Err(serde::de::Error::custom(
-            "waypoints must be finite [t_s, x, y] triples",
-        ));
-    }
-    if v.windows(2).any(|w| w[1][0] <= w[0][0]) {
-        return Err(serde::de::Error::custom("waypoint times must increase"));
-    }
-    Ok(v)
-}
-
-fn robot_id<'de, D: Deserializer<'de>>(d: D) -> Result<protocol::RobotId, D::Error> {
-    let s = String::deserialize(d)?;
-    protocol::RobotId::new(&s).map_err(serde::de::Error::custom)
 }
 
 /// A scenario file that cannot be used.
