@@ -151,6 +151,9 @@ fn unicycle_with_look_ahead_never_enters_an_obstacle() {
 
 #[test]
 fn bicycle_with_look_ahead_never_enters_an_obstacle() {
-    // The car may stall short of goals it cannot turn to; it must never collide.
-    let _ = run_nonholonomic(true, 3);
+    // The car may stall short of goals it cannot turn to; it must never collide, and a
+    // filter that only brakes would reach none.
+    let reached = run_nonholonomic(true, 3);
+    println!("bicycle: {reached} of 200 reached their goal");
+    assert!(reached > 80, "only {reached} of 200 reached their goal");
 }

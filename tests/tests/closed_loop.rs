@@ -103,6 +103,7 @@ fn random_worlds_never_collide() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(12);
+    let mut reached = 0;
     for trial in 0..trials {
         let mut obstacles = String::new();
         let n = 1 + (lcg(&mut state) * 3.0) as usize;
@@ -152,5 +153,13 @@ goal_tolerance_m = 0.25\nlidar = \"car\"\n\n[planner.controller]\nalpha = 0.5\n\
             "trial {trial}: min clearance {:.3} m, reached {}",
             r.min_clearance_m, r.reached_goal
         );
+        reached += u64::from(r.reached_goal);
     }
+    // Obstacles within 0.6 m of a 4 m path leave it passable: a filter that only brakes
+    // would be safe here and reach nothing.
+    println!("random worlds: {reached} of {trials} reached their goal");
+    assert!(
+        reached * 4 >= trials * 3,
+        "only {reached} of {trials} random worlds reached their goal"
+    );
 }

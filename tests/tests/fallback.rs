@@ -20,6 +20,8 @@ fn run_with(scenario: Scenario, options: RunOptions) -> Summary {
 fn assert_invariants(s: &Summary, budget_ms: f64, context: &str) {
     for r in &s.robots {
         assert_eq!(r.collision_ticks, 0, "{context}: {}", s.human());
+        // By the simulator's clock, not the agent's counters: no stale command in NOMINAL.
+        assert_eq!(r.stale_nominal_ticks, 0, "{context}: {}", s.human());
         assert!(r.min_clearance_m >= 0.0, "{context}: {}", s.human());
         assert!(
             r.max_engage_delay_ms <= budget_ms + 20.0 + 1e-6,
@@ -152,9 +154,11 @@ fn random_fault(rng: &mut Lcg) -> LinkFault {
     }
 }
 
-/// Contract: over seeded random worlds and random fault schedules (200 by default, set
-/// CBF_FALLBACK_TRIALS), no run has a collision tick and every engagement comes within the
-/// budget plus one control tick. Runs go four at a time: they mostly wait on sessions.
+/// Contract: over seeded random worlds of poles and boxes and random fault schedules, planner
+/// crashes among them (200 by default, set CBF_FALLBACK_TRIALS), no run has a collision tick,
+/// every engagement comes within the budget plus one control tick, no NOMINAL tick applies a
+/// stale command by the simulator's clock, and at least half the runs reach their goal.
+/// Runs go four at a time: they mostly wait on sessions.
 #[test]
 fn random_worlds_and_faults_stay_safe() {
     let trials: u64 = std::env::var("CBF_FALLBACK_TRIALS")
@@ -163,6 +167,7 @@ fn random_worlds_and_faults_stay_safe() {
         .unwrap_or(200);
     let next = std::sync::atomic::AtomicU64::new(0);
     let engaged = std::sync::atomic::AtomicU64::new(0);
+    let reached = std::sync::atomic::AtomicU64::new(0);
     std::thread::scope(|scope| {
         for _ in 0..4 {
             scope.spawn(|| loop {
@@ -172,15 +177,21 @@ fn random_worlds_and_faults_stay_safe() {
                 }
                 let mut rng = Lcg(0xfa11_bac4 ^ trial.wrapping_mul(0x9e37_79b9_7f4a_7c15));
                 let mut obstacles = String::new();
+                // Poles and yawed boxes, as tall as the guard's scan band reaches (lower
+                // obstacles need the local map: a guard of nearest returns drives through them).
                 for _ in 0..1 + (rng.next() * 3.0) as usize {
-                    let (x, y, r) = (rng.range(1.0, 3.0), rng.range(-0.6, 0.6), rng.range(0.1, 0.3));
-                    obstacles += &format!(
-                        "[[world.obstacles]]\nshape = \"circle\"\ncentre = [{x}, {y}]\nradius = {r}\nheight = 1.2\n\n"
-                    );
+                    let (x, y) = (rng.range(1.0, 3.0), rng.range(-0.6, 0.6));
+                    obstacles += &if rng.next() < 0.5 {
+                        let r = rng.range(0.1, 0.3);
+                        format!("[[world.obstacles]]\nshape = \"circle\"\ncentre = [{x}, {y}]\nradius = {r}\nheight = 1.2\n\n")
+                    } else {
+                        let (l, w, yaw) = (rng.range(0.2, 0.5), rng.range(0.2, 0.5), rng.range(0.0, 90.0));
+                        format!("[[world.obstacles]]\nshape = \"box\"\ncentre = [{x}, {y}]\nsize = [{l}, {w}]\nyaw_deg = {yaw}\nheight = 1.2\n\n")
+                    };
                 }
                 let fallback = ["stop", "decay_last", "goal"][(rng.next() * 3.0) as usize];
                 let text = format!(
-                    "name = \"fault-{trial}\"\nduration_s = 10.0\nseed = {trial}\n\n{obstacles}\
+                    "name = \"fault-{trial}\"\nduration_s = 20.0\nseed = {trial}\n\n{obstacles}\
                      [[robots]]\nid = \"g1\"\ndynamics = \"single_integrator\"\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n\n\
                      [link]\nbudget_ms = 250\nfallback = \"{fallback}\"\n"
                 );
@@ -192,14 +203,25 @@ fn random_worlds_and_faults_stay_safe() {
                 if s.robots[0].fallback_engagements > 0 {
                     engaged.fetch_add(1, Ordering::Relaxed);
                 }
+                if s.robots[0].reached_goal {
+                    reached.fetch_add(1, Ordering::Relaxed);
+                }
             });
         }
     });
     let engaged = engaged.load(Ordering::Relaxed);
+    let reached = reached.load(Ordering::Relaxed);
+    println!("fault campaign: {engaged} of {trials} runs engaged the guard, {reached} reached their goal");
     // The campaign must really exercise the fallback.
     assert!(
         engaged >= trials / 3,
         "only {engaged} of {trials} runs engaged the guard"
+    );
+    // Every fault is over by 10 s, with 10 s left to reach the goal: a robot that only brakes would
+    // be safe and reach nothing.
+    assert!(
+        reached * 2 >= trials,
+        "only {reached} of {trials} runs reached their goal"
     );
 }
 
