@@ -449,13 +449,68 @@ mod tests {
         );
     }
 
+    /// The header this build writes for a message of kind `kind`.
+    fn header(kind: u8) -> Vec<u8> {
+        let mut h = MAGIC.to_vec();
+        h.extend_from_slice(&WIRE_VERSION.to_le_bytes());
+        h.push(kind);
+        h
+    }
+
+    /// Whether a decode error came from the body parser, past the header's checks.
+    fn past_the_header(r: &Result<VelocityCommand, DecodeError>) -> bool {
+        !matches!(
+            r,
+            Err(DecodeError::BadMagic
+                | DecodeError::UnknownVersion { .. }
+                | DecodeError::WrongKind { .. }
+                | DecodeError::Oversize { .. })
+        )
+    }
+
     #[test]
     fn a_huge_length_prefix_is_refused_without_allocating_it() {
-        // Header + robot_id length claiming ~2^62 bytes (bincode varint 0xFD + u64).
-        let mut bytes = vec![b'C', b'B', 1, 0, LidarFrame::KIND, 0xFD];
+        // A valid header + robot_id length claiming ~2^62 bytes (bincode varint 0xFD + u64).
+        let mut bytes = header(LidarFrame::KIND);
+        bytes.push(0xFD);
         bytes.extend_from_slice(&(u64::MAX / 4).to_le_bytes());
         let r = decode::<LidarFrame>(&bytes, &DecodeLimits::default());
-        assert!(r.is_err(), "{r:?}");
+        // Refused by the body parser, not by the header: the length itself is what is tested.
+        assert!(
+            matches!(
+                r,
+                Err(DecodeError::Malformed(_) | DecodeError::Truncated(_))
+            ),
+            "{r:?}"
+        );
+    }
+
+    /// The mutation fuzz below reaches the body parser: with the header this build writes,
+    /// mutated messages decode, or fail in the body, not at the header.
+    #[test]
+    fn mutated_messages_get_past_the_header() {
+        let limits = DecodeLimits::default();
+        let valid = encode(&command(0.2));
+        let (mut decoded, mut body_errors) = (0, 0);
+        let mut state = 0x1234_5678_u64;
+        for _ in 0..2000 {
+            let mut bytes = valid.clone();
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let at = HEADER_LEN + (state >> 33) as usize % (bytes.len() - HEADER_LEN);
+            bytes[at] = (state >> 17) as u8;
+            let r = decode::<VelocityCommand>(&bytes, &limits);
+            assert!(past_the_header(&r), "{r:?}");
+            match r {
+                Ok(_) => decoded += 1,
+                Err(_) => body_errors += 1,
+            }
+        }
+        assert!(
+            decoded > 100 && body_errors > 100,
+            "{decoded} decoded, {body_errors} refused"
+        );
     }
 
     proptest! {
@@ -481,9 +536,12 @@ mod tests {
                 bytes[i] = value;
             }
             bytes.truncate(cut.max(1).min(bytes.len()));
-            // A valid-header prefix keeps the fuzzing inside the body parser.
-            if bytes.len() >= 5 { bytes[..5].copy_from_slice(&[b'C', b'B', 1, 0, VelocityCommand::KIND]); }
-            if let Ok(c) = decode::<VelocityCommand>(&bytes, &limits) {
+            // The header this build writes keeps the fuzzing inside the body parser.
+            let h = header(VelocityCommand::KIND);
+            if bytes.len() >= h.len() { bytes[..h.len()].copy_from_slice(&h); }
+            let r = decode::<VelocityCommand>(&bytes, &limits);
+            prop_assert!(past_the_header(&r), "{:?}", r);
+            if let Ok(c) = r {
                 prop_assert!(c.velocity_base.vx_mps.is_finite());
             }
         }
