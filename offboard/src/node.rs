@@ -115,6 +115,7 @@ impl PlannerNode {
         // Odometry and goal land in shared cells from Zenoh's thread, in arrival order, so a
         // lidar frame published after its odometry always finds it.
         let (cell, stats_c, rid) = (odom.clone(), stats.clone(), id.clone());
+        let odom_refusals = FirstOnly::default();
         let (peers_c, fleet_c, radius) =
             (peers.clone(), config.fleet.clone(), config.robot.radius_m);
         let odom_sub = session
@@ -130,13 +131,18 @@ impl PlannerNode {
                     Ok(_) => lock(&stats_c).rejected += 1,
                     Err(e) => {
                         lock(&stats_c).rejected += 1;
-                        tracing::warn!(error = %e, "odometry rejected");
+                        if odom_refusals.first() {
+                            tracing::warn!(error = %e, "odometry rejected (further ones counted only)");
+                        } else {
+                            tracing::debug!(error = %e, "odometry rejected");
+                        }
                     }
                 }
             })
             .wait()
             .map_err(zerr)?;
         let (cell, stats_c, rid) = (goal.clone(), stats.clone(), id.clone());
+        let goal_refusals = FirstOnly::default();
         let goal_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Goal))
             .callback(
@@ -150,7 +156,11 @@ impl PlannerNode {
                     Ok(_) => lock(&stats_c).rejected += 1,
                     Err(e) => {
                         lock(&stats_c).rejected += 1;
-                        tracing::warn!(error = %e, "goal rejected");
+                        if goal_refusals.first() {
+                            tracing::warn!(error = %e, "goal rejected (further ones counted only)");
+                        } else {
+                            tracing::debug!(error = %e, "goal rejected");
+                        }
                     }
                 },
             )
@@ -312,5 +322,28 @@ pub fn obstacle_list(
 impl Drop for PlannerNode {
     fn drop(&mut self) {
         self.shutdown();
+    }
+}
+
+/// True the first time only: a hostile sender must not flood the log, so each kind of
+/// refusal is logged at WARN once and counted after.
+#[derive(Debug, Default)]
+struct FirstOnly(AtomicBool);
+
+impl FirstOnly {
+    fn first(&self) -> bool {
+        !self.0.swap(true, Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refusal_is_logged_at_warn_once() {
+        let once = FirstOnly::default();
+        assert!(once.first());
+        assert!((0..1000).all(|_| !once.first()));
     }
 }
