@@ -13,7 +13,9 @@
 //!   and a heading bias of -0.2 to +0.2 deg/s (the goal stays in the odometry frame, which
 //!   starts on the world frame, so the robot ends where its odometry says the goal is);
 //! - with probability 0.5, one extra link fault (outage, delay, jitter, loss or delay ramp,
-//!   0.5-3 s long, starting in the first half of the run) is added to the scenario's own.
+//!   0.5-3 s long, starting in the first half of the run) is added to the scenario's own; such
+//!   a trial is judged on safety and its goal (`min_planner_share`, `min_recoveries` and
+//!   `end_mode` are not checked).
 
 use crate::scenario::{ObstacleSpec, Scenario};
 use crate::world::World;
@@ -114,8 +116,12 @@ pub fn randomize(scenario: &Scenario, seed: u64) -> (Scenario, Vec<LinkFault>) {
             duration_s: d.range(0.5, 3.0),
             direction: Direction::Both,
         });
-        // A trial with a fault of its own judges safety and the goal, not who drove.
+        // A trial with a fault of its own judges safety and the goal, not who drove, how often
+        // the robot came back, or the mode it ended in (a fault at the end may hold it in
+        // FALLBACK on the goal).
         s.expect.min_planner_share = None;
+        s.expect.min_recoveries = None;
+        s.expect.end_mode = None;
     }
     (s, faults)
 }

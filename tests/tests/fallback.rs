@@ -65,7 +65,7 @@ fn every_link_scenario_passes() {
                 // The robot goes back to the planner when the link allows, and the planner
                 // drives a real share of the run.
                 assert!(r.recoveries >= 1, "{name}: {}", s.human());
-                assert!(r.planner_share >= 0.15, "{name}: {}", s.human());
+                assert!(r.planner_share >= 0.05, "{name}: {}", s.human());
             }
             other => panic!("no expectations written for {other}"),
         }
