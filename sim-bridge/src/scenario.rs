@@ -412,7 +412,7 @@ impl Scenario {
 
     /// Parses and checks scenario text; `path` is used in errors.
     pub fn from_toml(path: &str, text: &str) -> Result<Self, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+        let mut scenario: Scenario = toml::from_str(text).map_err(|e| {
             let offset = e.span().map_or(0, |s| s.start);
             let message = e.message().trim().to_owned();
             // "missing field `x`" and "unknown field `x`" name the field themselves.
@@ -424,7 +424,6 @@ impl Scenario {
             malformed(path, text, offset, named, message)
         })?;
         scenario.check(path, text)?;
-        let mut scenario = scenario;
         // Without faults of its own a scenario is the planner's to drive.
         if scenario.expect.min_planner_share.is_none() && scenario.link.faults.is_empty() {
             scenario.expect.min_planner_share = Some(crate::expect::DEFAULT_PLANNER_SHARE);

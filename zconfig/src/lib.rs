@@ -206,19 +206,19 @@ pub fn free_local_endpoint() -> std::io::Result<String> {
         // One random offset per process, then a walk that visits every port of the span once
         // (the step is odd and coprime with the span): no two calls in a process draw the
         // same port, and processes start at random places.
-        static OFFSET: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
-        let offset = *OFFSET.get_or_init(|| {
+        static WALK: std::sync::OnceLock<(u64, u64)> = std::sync::OnceLock::new();
+        let (offset, step) = *WALK.get_or_init(|| {
             let mut h = std::collections::hash_map::RandomState::new().build_hasher();
             h.write_u32(std::process::id());
-            h.finish() % span
+            let step = (1..span)
+                .map(|k| 7919 + 2 * k)
+                .find(|s| gcd(*s, span) == 1)
+                .unwrap_or(1);
+            (h.finish() % span, step)
         });
-        let step = (1..span)
-            .map(|k| 7919 + 2 * k)
-            .find(|s| gcd(*s, span) == 1)
-            .unwrap_or(1);
         for _ in 0..64 {
             let k = DRAWS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            let port = start + ((offset + k.wrapping_mul(step)) % span) as u32;
+            let port = start + ((offset + (k % span) * step) % span) as u32;
             if let Ok(listener) = std::net::TcpListener::bind(("127.0.0.1", port as u16)) {
                 return Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()));
             }

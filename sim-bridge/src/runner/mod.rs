@@ -249,6 +249,8 @@ fn simulate(
         .collect();
     let mut goal_seq = 0;
     let mut tick = 0;
+    // The stamp of the tick before (a late actuation in real time answers that one).
+    let mut prev_now_ns = 0;
     let mut pending: Vec<Pending> = Vec::new();
     let mut modes: Vec<DriveMode> = vec![DriveMode::Fallback; robots.len()];
     let watchdog_ns = 100_000_000;
@@ -436,6 +438,7 @@ fn simulate(
                 tick,
                 now_ns,
                 lockstep,
+                prev_now_ns,
                 budget_ms: scenario.link.budget_ms,
             },
         )?;
@@ -459,6 +462,7 @@ fn simulate(
             r.integrate(dt_s);
         }
         tick += 1;
+        prev_now_ns = now_ns;
         clock.advance_to(tick * dt_ns);
     }
     let sim_time_s = tick as f64 * dt_s;
@@ -533,6 +537,8 @@ struct Tick {
     tick: u64,
     now_ns: u64,
     lockstep: bool,
+    /// The stamp of the tick before, ns.
+    prev_now_ns: u64,
     /// The latency budget the agents are held to, ms.
     budget_ms: f64,
 }
@@ -569,13 +575,28 @@ fn collect_actuations(
             let r = &mut robots[i];
             r.set_velocity(act.velocity_base, now_ns);
             r.mode = act.mode;
-            r.command_age_ms = act.answers_lidar_seq.and_then(|seq| {
-                let (_, stamp) = r.lidar_stamps.iter().find(|(s, _)| *s == seq)?;
-                Some(now_ns.saturating_sub(*stamp) as f64 * 1e-6)
+            // The stamp of the frame the applied command answers (None: none, or one too old
+            // to be remembered).
+            let answered_stamp = act.answers_lidar_seq.and_then(|seq| {
+                r.lidar_stamps
+                    .iter()
+                    .find(|(s, _)| *s == seq)
+                    .map(|&(_, stamp)| stamp)
             });
+            r.command_age_ms =
+                answered_stamp.map(|stamp| now_ns.saturating_sub(stamp) as f64 * 1e-6);
             // The simulator's own check of the fallback rule: a command applied in NOMINAL is
-            // younger than the budget by this clock, not only by the agent's.
-            let stale = r.command_age_ms.is_none_or(|age| age > at.budget_ms + 1e-6);
+            // younger than the budget by this clock, not only by the agent's, at the stamp of
+            // the tick the agent judged it on (in real time a late actuation answers the tick
+            // before).
+            let judged_ns = if act.tick == tick {
+                now_ns
+            } else {
+                at.prev_now_ns
+            };
+            let stale = answered_stamp.is_none_or(|stamp| {
+                judged_ns.saturating_sub(stamp) as f64 * 1e-6 > at.budget_ms + 1e-6
+            });
             if act.mode == DriveMode::Nominal && stale {
                 r.stale_nominal_ticks += 1;
             }
