@@ -1,0 +1,387 @@
+//! The local map: a rolling grid of occupied cells in the odometry frame, marked by returns
+//! in the obstacle band and freed only by rays seen to pass below what a cell held.
+//!
+//! Each frame is summarised per bearing from the lidar: the nearest return in the band
+//! (what shadows everything behind it), and per range bin the lowest ray that reached it.
+//! An occupied cell is freed when no return in the band lies at or before it on its
+//! bearings and a ray that went on beyond it passed below its top: the space it held was
+//! seen empty. A cell no such ray reaches (the blind zone, a shadow, out of range) keeps
+//! what it holds, however long; instead, its barrier grows with odometry drift.
+
+use crate::angle::sector_of;
+use crate::config::MapConfig;
+use nalgebra::{Isometry2, Point2, Vector2};
+
+/// Range bins of the per-frame ray summary.
+const RANGE_BINS: usize = 64;
+
+/// A cell: free when `top_m` is 0.
+#[derive(Clone, Copy, Debug, Default)]
+struct Cell {
+    /// Highest return in the band this cell held, metres above the base.
+    top_m: f32,
+    /// When a return last fell in it, seconds (robot clock).
+    seen_s: f64,
+}
+
+/// An occupied cell's place: its slot in the ring and its global cell coordinates.
+#[derive(Clone, Copy, Debug)]
+struct Occupied {
+    slot: u32,
+    gx: i32,
+    gy: i32,
+}
+
+/// A kept obstacle as a barrier sees it: a disc covering one occupied cell, odometry frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapDisc {
+    /// Cell centre, odometry frame.
+    pub centre_odom: Point2<f64>,
+    /// Half the cell's diagonal plus its drift growth, metres.
+    pub radius_m: f64,
+    /// Seconds since a return last fell in the cell.
+    pub age_s: f64,
+}
+
+/// What the map has done, since it was made.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MapStats {
+    /// Frames taken.
+    pub frames: u64,
+    /// Returns skipped as not finite.
+    pub non_finite: u64,
+    /// Cells freed by rays.
+    pub cleared: u64,
+    /// Cells forgotten because they left the window.
+    pub forgotten: u64,
+}
+
+/// The map of one robot.
+#[derive(Clone, Debug)]
+pub struct LocalMap {
+    config: MapConfig,
+    /// Cells per side.
+    n: usize,
+    cells: Vec<Cell>,
+    occupied: Vec<Occupied>,
+    /// Global coordinates of the window's lower-left cell.
+    window: [i64; 2],
+    /// Per ray sector: nearest return in the band, metres.
+    block: Vec<f32>,
+    /// Per ray sector and range bin: lowest (z - lidar z) / range of the returns there, then
+    /// the minimum over that bin and every bin beyond.
+    slope: Vec<f32>,
+    /// This frame's marks: global cell and height.
+    marks: Vec<(i64, i64, f32)>,
+    stats: MapStats,
+}
+
+impl LocalMap {
+    /// An empty map (settings as given; check them with [`MapConfig::validate`] first).
+    pub fn new(config: MapConfig) -> Self {
+        let n = config.cells_per_side();
+        let sectors = config.ray_sectors.max(4);
+        Self {
+            config,
+            n,
+            cells: vec![Cell::default(); n * n],
+            occupied: Vec::new(),
+            window: [i64::MIN / 4, i64::MIN / 4],
+            block: vec![f32::INFINITY; sectors],
+            slope: vec![f32::INFINITY; sectors * RANGE_BINS],
+            marks: Vec::new(),
+            stats: MapStats::default(),
+        }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &MapConfig {
+        &self.config
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> MapStats {
+        self.stats
+    }
+
+    /// Occupied cells now.
+    pub fn len(&self) -> usize {
+        self.occupied.len()
+    }
+
+    /// Whether no cell is occupied.
+    pub fn is_empty(&self) -> bool {
+        self.occupied.is_empty()
+    }
+
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        for o in self.occupied.drain(..) {
+            self.cells[o.slot as usize] = Cell::default();
+        }
+    }
+
+    fn cell_of(&self, x: f64, y: f64) -> (i64, i64) {
+        let inv = 1.0 / self.config.resolution_m;
+        ((x * inv).floor() as i64, (y * inv).floor() as i64)
+    }
+
+    fn slot_of(&self, gx: i64, gy: i64) -> Option<usize> {
+        let n = self.n as i64;
+        let (ix, iy) = (gx - self.window[0], gy - self.window[1]);
+        ((0..n).contains(&ix) && (0..n).contains(&iy))
+            .then(|| (gx.rem_euclid(n) + n * gy.rem_euclid(n)) as usize)
+    }
+
+    fn centre_of(&self, gx: i32, gy: i32) -> Point2<f64> {
+        let r = self.config.resolution_m;
+        Point2::new((f64::from(gx) + 0.5) * r, (f64::from(gy) + 0.5) * r)
+    }
+
+    /// Moves the window to centre `robot_odom`; what falls out of it is forgotten.
+    fn roll(&mut self, robot_odom: &Point2<f64>) {
+        let (cx, cy) = self.cell_of(robot_odom.x, robot_odom.y);
+        let half = (self.n / 2) as i64;
+        let window = [cx - half, cy - half];
+        if window == self.window {
+            return;
+        }
+        self.window = window;
+        let n = self.n as i64;
+        let inside = |o: &Occupied| {
+            let (ix, iy) = (i64::from(o.gx) - window[0], i64::from(o.gy) - window[1]);
+            (0..n).contains(&ix) && (0..n).contains(&iy)
+        };
+        let cells = &mut self.cells;
+        let mut forgotten = 0;
+        self.occupied.retain(|o| {
+            let keep = inside(o);
+            if !keep {
+                cells[o.slot as usize] = Cell::default();
+                forgotten += 1;
+            }
+            keep
+        });
+        self.stats.forgotten += forgotten;
+    }
+
+    /// Takes one lidar frame: `points_base` in the base frame (metres), seen from
+    /// `odom_from_base` (the pose at the frame's stamp) by a lidar at `lidar_in_base`,
+    /// at `stamp_s` on the robot's clock.
+    pub fn update(
+        &mut self,
+        points_base: &[[f64; 3]],
+        odom_from_base: &Isometry2<f64>,
+        lidar_in_base: [f64; 3],
+        stamp_s: f64,
+    ) {
+        self.stats.frames += 1;
+        let robot = Point2::from(odom_from_base.translation.vector);
+        if !(robot.x.is_finite() && robot.y.is_finite() && stamp_s.is_finite()) {
+            self.stats.non_finite += points_base.len() as u64;
+            return;
+        }
+        self.roll(&robot);
+        self.summarise(points_base, odom_from_base, lidar_in_base);
+        self.free_seen_through(odom_from_base, lidar_in_base);
+        self.apply_marks(stamp_s);
+    }
+
+    /// Fills the per-sector summary and this frame's marks.
+    fn summarise(
+        &mut self,
+        points_base: &[[f64; 3]],
+        odom_from_base: &Isometry2<f64>,
+        lidar_in_base: [f64; 3],
+    ) {
+        let c = &self.config;
+        let sectors = self.block.len();
+        let z_min = c.z_min_for(lidar_in_base[2]);
+        let z_max = c.z_max_m;
+        let max_r2 = c.max_range_m * c.max_range_m;
+        let inv_bin = RANGE_BINS as f64 / c.max_range_m;
+        let inv_res = 1.0 / c.resolution_m;
+        let (lx, ly, lz) = (lidar_in_base[0], lidar_in_base[1], lidar_in_base[2]);
+        let (sin, cos) = (odom_from_base.rotation.sin_angle(), odom_from_base.rotation.cos_angle());
+        let (tx, ty) = (
+            odom_from_base.translation.vector.x,
+            odom_from_base.translation.vector.y,
+        );
+        self.block.fill(f32::INFINITY);
+        self.slope.fill(f32::INFINITY);
+        self.marks.clear();
+        let mut non_finite = 0;
+        for p in points_base {
+            let (dx, dy) = (p[0] - lx, p[1] - ly);
+            let r2 = dx * dx + dy * dy;
+            if !(r2 <= max_r2 && p[2].is_finite()) {
+                non_finite += u64::from(!(r2.is_finite() && p[2].is_finite()));
+                continue;
+            }
+            let range = r2.sqrt();
+            if range < 1e-3 {
+                continue;
+            }
+            let s = sector_of(dy as f32, dx as f32, sectors);
+            let bin = ((range * inv_bin) as usize).min(RANGE_BINS - 1);
+            let slope = ((p[2] - lz) / range) as f32;
+            let k = s * RANGE_BINS + bin;
+            if slope < self.slope[k] {
+                self.slope[k] = slope;
+            }
+            if p[2] >= z_min && p[2] <= z_max {
+                if (range as f32) < self.block[s] {
+                    self.block[s] = range as f32;
+                }
+                let (x, y) = (tx + cos * p[0] - sin * p[1], ty + sin * p[0] + cos * p[1]);
+                self.marks.push((
+                    (x * inv_res).floor() as i64,
+                    (y * inv_res).floor() as i64,
+                    p[2] as f32,
+                ));
+            }
+        }
+        self.stats.non_finite += non_finite;
+        for row in self.slope.chunks_exact_mut(RANGE_BINS) {
+            for b in (0..RANGE_BINS - 1).rev() {
+                if row[b + 1] < row[b] {
+                    row[b] = row[b + 1];
+                }
+            }
+        }
+    }
+
+    /// Frees the occupied cells this frame's rays were seen to pass through.
+    fn free_seen_through(&mut self, odom_from_base: &Isometry2<f64>, lidar_in_base: [f64; 3]) {
+        let c = self.config;
+        let sectors = self.block.len();
+        let sector_rad = std::f64::consts::TAU / sectors as f64;
+        let tol = c.range_tolerance_m + 0.75 * c.resolution_m;
+        let inv_bin = RANGE_BINS as f64 / c.max_range_m;
+        let lz = lidar_in_base[2] as f32;
+        let margin = c.clear_height_margin_m as f32;
+        let base_from_odom = odom_from_base.inverse();
+        let lidar = Vector2::new(lidar_in_base[0], lidar_in_base[1]);
+        let mut cleared = 0;
+        let (block, slope, cells) = (&self.block, &self.slope, &mut self.cells);
+        let res = c.resolution_m;
+        self.occupied.retain(|o| {
+            let centre = Point2::new(
+                (f64::from(o.gx) + 0.5) * res,
+                (f64::from(o.gy) + 0.5) * res,
+            );
+            let rel = base_from_odom * centre - lidar;
+            let range = rel.coords.norm();
+            // Nearer than a cell or beyond the last bin: no ray summary reaches it.
+            let first_bin = ((range + tol) * inv_bin) as usize + 1;
+            if range < res || first_bin >= RANGE_BINS {
+                return true;
+            }
+            let s = sector_of(rel.y as f32, rel.x as f32, sectors);
+            // The sectors the cell spans, and one more each side.
+            let k = (((0.75 * res / range) / sector_rad).ceil() as usize + 1).min(sectors / 4);
+            let mut lowest = f32::INFINITY;
+            for j in 0..=2 * k {
+                let t = (s + sectors + j - k) % sectors;
+                if f64::from(block[t]) <= range + tol {
+                    return true;
+                }
+                lowest = lowest.min(slope[t * RANGE_BINS + first_bin]);
+            }
+            let cell = &mut cells[o.slot as usize];
+            let crossing = lz + range as f32 * lowest;
+            if crossing < cell.top_m - margin {
+                *cell = Cell::default();
+                cleared += 1;
+                false
+            } else {
+                true
+            }
+        });
+        self.stats.cleared += cleared;
+    }
+
+    fn apply_marks(&mut self, stamp_s: f64) {
+        let marks = std::mem::take(&mut self.marks);
+        for &(gx, gy, z) in &marks {
+            let Some(slot) = self.slot_of(gx, gy) else {
+                continue;
+            };
+            let cell = &mut self.cells[slot];
+            if cell.top_m == 0.0 {
+                self.occupied.push(Occupied {
+                    slot: slot as u32,
+                    gx: gx as i32,
+                    gy: gy as i32,
+                });
+                cell.top_m = z;
+            } else if z > cell.top_m {
+                cell.top_m = z;
+            }
+            cell.seen_s = stamp_s;
+        }
+        self.marks = marks;
+    }
+
+    fn disc(&self, o: &Occupied, now_s: f64) -> MapDisc {
+        let cell = &self.cells[o.slot as usize];
+        let age_s = (now_s - cell.seen_s).max(0.0);
+        let growth = (self.config.drift_mps * age_s).min(self.config.max_growth_m);
+        MapDisc {
+            centre_odom: self.centre_of(o.gx, o.gy),
+            radius_m: self.config.resolution_m * std::f64::consts::FRAC_1_SQRT_2 + growth,
+            age_s,
+        }
+    }
+
+    /// Every occupied cell as a disc, at `now_s`.
+    pub fn discs(&self, now_s: f64) -> impl Iterator<Item = MapDisc> + '_ {
+        self.occupied.iter().map(move |o| self.disc(o, now_s))
+    }
+
+    /// Whether the cell holding `p` (odometry frame) is occupied.
+    pub fn is_occupied(&self, p: &Point2<f64>) -> bool {
+        let (gx, gy) = self.cell_of(p.x, p.y);
+        self.slot_of(gx, gy)
+            .is_some_and(|slot| self.cells[slot].top_m > 0.0)
+    }
+
+    /// The distance from `p` to the nearest kept obstacle's edge (infinite on an empty map).
+    pub fn clearance(&self, p: &Point2<f64>, now_s: f64) -> f64 {
+        self.discs(now_s)
+            .map(|d| (d.centre_odom - p).norm() - d.radius_m)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The barriers round `centre` (odometry frame): in each of the configured sectors, the
+    /// occupied cell whose disc comes nearest, within the configured range; cells `skip`
+    /// accepts (a tracked mover's) are left out. Appends to `out`.
+    pub fn nearest_per_sector(
+        &self,
+        centre: &Point2<f64>,
+        now_s: f64,
+        skip: impl Fn(&Point2<f64>) -> bool,
+        out: &mut Vec<MapDisc>,
+    ) {
+        let sectors = self.config.constraint_sectors.max(4);
+        let range = self.config.constraint_range_m;
+        let mut best: Vec<Option<(f64, MapDisc)>> = vec![None; sectors];
+        for o in &self.occupied {
+            let d = self.disc(o, now_s);
+            let rel = d.centre_odom - centre;
+            let gap = rel.norm() - d.radius_m;
+            if gap > range || skip(&d.centre_odom) {
+                continue;
+            }
+            let s = sector_of(rel.y as f32, rel.x as f32, sectors);
+            if best[s].is_none_or(|(g, _)| gap < g) {
+                best[s] = Some((gap, d));
+            }
+        }
+        out.extend(best.into_iter().flatten().map(|(_, d)| d));
+    }
+}
+
+#[cfg(test)]
+#[path = "map_tests.rs"]
+mod tests;

@@ -1,0 +1,240 @@
+//! The map's rules in closed loop over the synthetic lidar: what is marked, what a ray
+//! frees, what the blind zone keeps, what the window forgets.
+
+use super::*;
+use crate::scene::{BoxObstacle, SceneLidar};
+use nalgebra::{Isometry2, Point2, Vector2};
+
+fn pose(x: f64, y: f64, yaw: f64) -> Isometry2<f64> {
+    Isometry2::new(Vector2::new(x, y), yaw)
+}
+
+/// Feeds `frames` scans of `boxes` from the poses `path(i)` gives, at 20 Hz.
+fn drive(
+    map: &mut LocalMap,
+    lidar: &SceneLidar,
+    boxes: &[BoxObstacle],
+    frames: usize,
+    t0: f64,
+    path: impl Fn(usize) -> Isometry2<f64>,
+) -> f64 {
+    let mut points = Vec::new();
+    let mut t = t0;
+    for i in 0..frames {
+        points.clear();
+        let p = path(i);
+        lidar.scan(boxes, &p, &mut points);
+        t = t0 + i as f64 * 0.05;
+        map.update(&points, &p, [0.0, 0.0, lidar.height_m], t);
+    }
+    t
+}
+
+fn occupied_inside(map: &LocalMap, b: &BoxObstacle) -> usize {
+    map.discs(0.0)
+        .filter(|d| b.contains(d.centre_odom.x, d.centre_odom.y, 0.05))
+        .count()
+}
+
+const LOW_BOX: BoxObstacle = BoxObstacle {
+    x: [2.0, 2.3],
+    y: [-0.15, 0.15],
+    height_m: 0.3,
+};
+
+#[test]
+fn a_low_box_in_the_blind_zone_is_kept_however_long() {
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let boxes = [LOW_BOX];
+    drive(&mut map, &lidar, &boxes, 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    let seen = occupied_inside(&map, &LOW_BOX);
+    assert!(seen >= 3, "seen from 2 m: {seen} cells");
+    // Walk up to 0.9 m from it (well inside the 1.5 m blind range of a 0.3 m box) and stand
+    // there for 30 s: it must stay.
+    let t = drive(&mut map, &lidar, &boxes, 22, 0.25, |i| {
+        pose(0.05 * i as f64, 0.0, 0.0)
+    });
+    drive(&mut map, &lidar, &boxes, 600, t, |_| pose(1.1, 0.0, 0.0));
+    let kept = occupied_inside(&map, &LOW_BOX);
+    assert!(kept >= seen, "kept {kept} of {seen}");
+    // The front face stays in the robot's way.
+    assert!(map.clearance(&Point2::new(1.1, 0.0), 30.0) < 0.95);
+}
+
+#[test]
+fn a_box_that_leaves_the_view_is_freed_once_rays_pass_its_place() {
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let post = BoxObstacle {
+        x: [2.5, 2.8],
+        y: [-0.15, 0.15],
+        height_m: 1.0,
+    };
+    drive(&mut map, &lidar, &[post], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    assert!(occupied_inside(&map, &post) >= 3);
+    // It is taken away while in view: the next frames' rays pass through its place.
+    drive(&mut map, &lidar, &[], 3, 0.25, |_| pose(0.0, 0.0, 0.0));
+    assert_eq!(occupied_inside(&map, &post), 0);
+    assert!(map.stats().cleared >= 3);
+}
+
+#[test]
+fn what_leaves_unseen_is_kept_until_its_place_is_seen() {
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    drive(&mut map, &lidar, &[LOW_BOX], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    drive(&mut map, &lidar, &[LOW_BOX], 10, 0.25, |i| {
+        pose(0.1 * i as f64, 0.0, 0.0)
+    });
+    let kept = occupied_inside(&map, &LOW_BOX);
+    assert!(kept > 0);
+    // Taken away while the robot stands 1 m from it: nothing can know, so it stays...
+    let t = drive(&mut map, &lidar, &[], 40, 1.0, |_| pose(1.0, 0.0, 0.0));
+    assert_eq!(occupied_inside(&map, &LOW_BOX), kept);
+    // ...until the robot backs off to where its place is in view again.
+    drive(&mut map, &lidar, &[], 10, t, |_| pose(-0.5, 0.0, 0.0));
+    assert_eq!(occupied_inside(&map, &LOW_BOX), 0);
+}
+
+#[test]
+fn a_tall_box_stays_whole_when_its_top_is_the_nearest_return() {
+    // A 1.0 m box close up: the returns move onto its top face; its front must stay.
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let crate_box = BoxObstacle {
+        x: [1.5, 2.1],
+        y: [-0.3, 0.3],
+        height_m: 1.0,
+    };
+    drive(&mut map, &lidar, &[crate_box], 40, 0.0, |i| {
+        pose(0.03 * i as f64, 0.0, 0.0)
+    });
+    let front = Point2::new(1.525, 0.025);
+    assert!(map.is_occupied(&front));
+    assert!(map.clearance(&Point2::new(1.2, 0.0), 2.0) < 0.3);
+}
+
+#[test]
+fn an_obstacle_behind_another_keeps_what_it_held() {
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let far = BoxObstacle {
+        x: [3.0, 3.2],
+        y: [-0.1, 0.1],
+        height_m: 0.8,
+    };
+    let near = BoxObstacle {
+        x: [1.8, 2.0],
+        y: [-0.5, 0.5],
+        height_m: 1.5,
+    };
+    drive(&mut map, &lidar, &[far], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    let seen = occupied_inside(&map, &far);
+    assert!(seen > 0);
+    // A screen appears in front and the far post is taken away: in the shadow, it stays.
+    drive(&mut map, &lidar, &[near], 40, 0.25, |_| pose(0.0, 0.0, 0.0));
+    assert_eq!(occupied_inside(&map, &far), seen);
+    assert!(occupied_inside(&map, &near) > 0);
+}
+
+#[test]
+fn the_window_rolls_and_forgets_what_falls_out() {
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    drive(&mut map, &lidar, &[LOW_BOX], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    assert!(occupied_inside(&map, &LOW_BOX) > 0);
+    // 10 m away the box is outside the 8 m window.
+    drive(&mut map, &lidar, &[LOW_BOX], 1, 1.0, |_| pose(-10.0, 0.0, 0.0));
+    assert_eq!(occupied_inside(&map, &LOW_BOX), 0);
+    assert!(map.stats().forgotten > 0);
+    assert!(map.len() <= 160 * 160);
+}
+
+#[test]
+fn a_corridor_leaves_its_middle_open() {
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let walls = [
+        BoxObstacle {
+            x: [0.5, 5.5],
+            y: [0.5, 0.6],
+            height_m: 2.0,
+        },
+        BoxObstacle {
+            x: [0.5, 5.5],
+            y: [-0.6, -0.5],
+            height_m: 2.0,
+        },
+    ];
+    let t = drive(&mut map, &lidar, &walls, 30, 0.0, |i| {
+        pose(0.05 * i as f64, 0.0, 0.0)
+    });
+    let here = Point2::new(1.5, 0.0);
+    // Nothing within 0.45 m of the corridor's centre line.
+    assert!(map.clearance(&here, t) > 0.4, "{}", map.clearance(&here, t));
+    let mut discs = Vec::new();
+    map.nearest_per_sector(&here, t, |_| false, &mut discs);
+    assert!(!discs.is_empty() && discs.len() <= 72);
+    // Every barrier sits on a wall, and there are barriers on both.
+    assert!(discs.iter().all(|d| d.centre_odom.y.abs() > 0.45));
+    assert!(discs.iter().any(|d| d.centre_odom.y > 0.0));
+    assert!(discs.iter().any(|d| d.centre_odom.y < 0.0));
+    // The nearest barrier on each side is the wall beside the robot.
+    let nearest = discs
+        .iter()
+        .map(|d| (d.centre_odom - here).norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(nearest < 0.6, "{nearest}");
+}
+
+#[test]
+fn kept_cells_grow_with_drift_up_to_the_cap() {
+    let lidar = SceneLidar::humanoid();
+    let config = MapConfig::default();
+    let mut map = LocalMap::new(config);
+    drive(&mut map, &lidar, &[LOW_BOX], 1, 0.0, |_| pose(0.0, 0.0, 0.0));
+    let r0 = config.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
+    let d = map.discs(0.0).next().unwrap();
+    assert!((d.radius_m - r0).abs() < 1e-12);
+    let d = map.discs(5.0).next().unwrap();
+    assert!((d.radius_m - (r0 + 5.0 * config.drift_mps)).abs() < 1e-9);
+    let d = map.discs(1e6).next().unwrap();
+    assert!((d.radius_m - (r0 + config.max_growth_m)).abs() < 1e-9);
+}
+
+#[test]
+fn non_finite_returns_are_counted_and_skipped() {
+    let mut map = LocalMap::new(MapConfig::default());
+    let points = [
+        [f64::NAN, 0.0, 0.5],
+        [1.0, f64::INFINITY, 0.5],
+        [1.0, 0.0, f64::NAN],
+        [1.0, 0.0, 0.5],
+    ];
+    map.update(&points, &pose(0.0, 0.0, 0.0), [0.0, 0.0, 1.2], 0.0);
+    assert_eq!(map.stats().non_finite, 3);
+    assert_eq!(map.len(), 1);
+    map.update(&points, &pose(f64::NAN, 0.0, 0.0), [0.0, 0.0, 1.2], 0.1);
+    assert_eq!(map.len(), 1);
+}
+
+#[test]
+fn the_car_keeps_a_curb_below_its_lidar() {
+    // A 0.15 m box: the car's lowest layer (-2 deg, 0.2 m up) meets it only beyond 1.4 m.
+    let lidar = SceneLidar::car();
+    let mut map = LocalMap::new(MapConfig::default());
+    let curb = BoxObstacle {
+        x: [2.5, 2.8],
+        y: [-0.2, 0.2],
+        height_m: 0.15,
+    };
+    drive(&mut map, &lidar, &[curb], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    let seen = occupied_inside(&map, &curb);
+    assert!(seen > 0);
+    drive(&mut map, &lidar, &[curb], 40, 0.25, |i| {
+        pose(0.04 * i as f64, 0.0, 0.0)
+    });
+    assert!(occupied_inside(&map, &curb) >= seen);
+    assert!(map.clearance(&Point2::new(1.6, 0.0), 2.25) < 1.0);
+}
