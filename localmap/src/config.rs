@@ -38,6 +38,10 @@ pub struct MapConfig {
     pub constraint_sectors: usize,
     /// Barriers from cells within this distance of the robot, metres [3].
     pub constraint_range_m: f64,
+    /// The planner keeps a cluster seen in this frame as the tracker's circle when the
+    /// circle's radius is at most this, metres [0.5]: a smooth barrier steers round a post
+    /// or a box; larger ones (walls) and everything unseen are the map's cells. 0: cells only.
+    pub compact_radius_m: f64,
 }
 
 impl Default for MapConfig {
@@ -56,6 +60,7 @@ impl Default for MapConfig {
             max_growth_m: 0.15,
             constraint_sectors: 72,
             constraint_range_m: 3.0,
+            compact_radius_m: 0.5,
         }
     }
 }
@@ -126,6 +131,7 @@ impl MapConfig {
         nonneg("drift_mps", self.drift_mps)?;
         nonneg("max_growth_m", self.max_growth_m)?;
         positive("constraint_range_m", self.constraint_range_m)?;
+        nonneg("compact_radius_m", self.compact_radius_m)?;
         for (field, n) in [
             ("ray_sectors", self.ray_sectors),
             ("constraint_sectors", self.constraint_sectors),

@@ -12,6 +12,18 @@ use crate::angle::sector_of;
 use crate::config::MapConfig;
 use nalgebra::{Isometry2, Point2, Vector2};
 
+/// The eight neighbours of a cell.
+const NEIGHBOURS: [(i64, i64); 8] = [
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (-1, 0),
+    (1, 0),
+    (-1, 1),
+    (0, 1),
+    (1, 1),
+];
+
 /// Range bins of the per-frame ray summary.
 const RANGE_BINS: usize = 64;
 
@@ -319,6 +331,19 @@ impl LocalMap {
                 cell.top_m = z;
             }
             cell.seen_s = stamp_s;
+        }
+        // What a cell held is at least as tall as what its neighbours return in the same
+        // frame: a corner seen only low (its upper part hidden behind the face in front of
+        // it) is then freed once rays pass where that face stood.
+        for &(gx, gy, z) in &marks {
+            for (dx, dy) in NEIGHBOURS {
+                if let Some(slot) = self.slot_of(gx + dx, gy + dy) {
+                    let cell = &mut self.cells[slot];
+                    if cell.top_m > 0.0 && cell.top_m < z {
+                        cell.top_m = z;
+                    }
+                }
+            }
         }
         self.marks = marks;
     }

@@ -238,3 +238,26 @@ fn the_car_keeps_a_curb_below_its_lidar() {
     assert!(occupied_inside(&map, &curb) >= seen);
     assert!(map.clearance(&Point2::new(1.6, 0.0), 2.25) < 1.0);
 }
+
+#[test]
+fn a_person_who_stood_close_and_left_is_freed() {
+    // The humanoid waits 0.3 m short of a person standing on its goal; the person leaves.
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let person = BoxObstacle {
+        x: [2.3, 2.7],
+        y: [-0.2, 0.2],
+        height_m: 1.7,
+    };
+    let t = drive(&mut map, &lidar, &[person], 40, 0.0, |i| {
+        pose(0.05 * i as f64, 0.0, 0.0)
+    });
+    assert!(occupied_inside(&map, &person) > 0);
+    drive(&mut map, &lidar, &[], 5, t, |_| pose(1.95, 0.0, 0.0));
+    let left: Vec<_> = map
+        .discs(0.0)
+        .filter(|d| person.contains(d.centre_odom.x, d.centre_odom.y, 0.05))
+        .map(|d| d.centre_odom)
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}

@@ -4,7 +4,8 @@
 //! `[controller]` nominal "clf", clf_gains [0.8, 0.8], pid_gains [1.0, 0.0, 0.0],
 //! heading_gains [2.0, 0.0, 0.0], alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1,
 //! unicycle_barrier "lookahead", weighted true, frontal_priority false, frontal_gain 1.2,
-//! head_on_band_m 0.05, obstacle_velocity true; `[perception]` see `perception`.
+//! head_on_band_m 0.05, obstacle_velocity true, no_progress_s 15, progress_m 0.2;
+//! `[perception]` see `perception`; `[map]` see [`localmap::MapConfig`].
 
 use crate::perception::PerceptionConfig;
 use protocol::{RobotDescription, SpeedLimits};
@@ -123,6 +124,12 @@ pub struct ControllerConfig {
     pub head_on_band_m: f64,
     /// Use tracked obstacle velocities (time-varying barrier).
     pub obstacle_velocity: bool,
+    /// With no progress toward the goal for this long the robot is stuck: the planner holds
+    /// it still (reporting `no_progress` or `goal_occupied`) until a new goal, seconds
+    /// (0: never).
+    pub no_progress_s: f64,
+    /// Progress is getting this much nearer the goal than ever before, metres.
+    pub progress_m: f64,
 }
 
 impl Default for ControllerConfig {
@@ -141,6 +148,8 @@ impl Default for ControllerConfig {
             frontal_gain: 1.2,
             head_on_band_m: 0.05,
             obstacle_velocity: true,
+            no_progress_s: 15.0,
+            progress_m: 0.2,
         }
     }
 }
@@ -157,6 +166,8 @@ pub struct PlannerConfig {
     pub perception: PerceptionConfig,
     /// Other robots of the fleet.
     pub fleet: FleetConfig,
+    /// The local map of static obstacles (see [`localmap::MapConfig`]).
+    pub map: localmap::MapConfig,
 }
 
 /// How a robot's planner sees the other robots its process serves.
@@ -282,6 +293,9 @@ impl PlannerConfig {
                 ));
             }
         }
+        self.map
+            .validate()
+            .map_err(|e| ("map", e.to_string()))?;
         self.perception.validate()
     }
 }

@@ -49,6 +49,14 @@ pub struct PlanOutput {
 /// Obstacles that are other robots of the fleet carry this bit in their track id.
 pub const PEER_TRACK_BIT: u64 = 1 << 63;
 
+/// Obstacles that are cells of the local map carry this bit in their track id (the rest
+/// of the id is the cell's rank among this frame's barriers).
+pub const MAP_CELL_BIT: u64 = 1 << 62;
+
+/// Map cells within this distance of a moving track's circle are that mover's body: its
+/// tracked disc and velocity stand for it, metres.
+const MOVER_MASK_M: f64 = 0.15;
+
 /// The fleet's traffic rule: with another robot ahead and near, turn the nominal to the
 /// right by `right_hand_deg`, more the nearer it is. Every robot following it turns a
 /// symmetric jam (which barrier filters alone hold still forever) into a roundabout.
@@ -118,6 +126,10 @@ pub struct RobotPlanner {
     position_pid: PositionPid,
     heading_pid: HeadingDistancePid,
     last_stamp_ns: Option<u64>,
+    map: localmap::LocalMap,
+    map_discs: Vec<localmap::MapDisc>,
+    head_on: HeadOnLatch,
+    progress: Progress,
 }
 
 fn pid(gains: [f64; 3], limit: f64) -> Pid {
@@ -178,6 +190,10 @@ impl RobotPlanner {
                 distance: pid(c.pid_gains, speed[0]),
             },
             last_stamp_ns: None,
+            map: localmap::LocalMap::new(config.map),
+            map_discs: Vec::new(),
+            head_on: HeadOnLatch::default(),
+            progress: Progress::default(),
             config,
         }
     }
@@ -185,6 +201,11 @@ impl RobotPlanner {
     /// The configuration.
     pub fn config(&self) -> &PlannerConfig {
         &self.config
+    }
+
+    /// The local map of static obstacles.
+    pub fn map(&self) -> &localmap::LocalMap {
+        &self.map
     }
 
     /// Plans for `frame`, with the robot at `odom_from_base` at the frame's stamp.
@@ -252,11 +273,21 @@ impl RobotPlanner {
             }
             h
         };
+        let use_map = self.config.map.enabled;
+        let moving = |v: &Vector2<f64>| v.norm() >= VELOCITY_DEADBAND_MPS;
         let mut obstacles: Vec<PerceivedObstacle> = self
             .tracker
             .tracks()
             .iter()
             .zip(&hulls)
+            // With the map, tracks stand for what moves and for compact obstacles seen in
+            // this frame (a smooth circle steers round them); the map holds the rest.
+            .filter(|(track, _)| {
+                !use_map
+                    || (self.config.controller.obstacle_velocity
+                        && moving(&track.velocity(min_updates)))
+                    || (!track.remembered && track.circle.r <= self.config.map.compact_radius_m)
+            })
             .map(|(track, hull)| {
                 let v = track.velocity(min_updates);
                 PerceivedObstacle {
@@ -282,6 +313,44 @@ impl RobotPlanner {
                 }
             })
             .collect();
+        if use_map {
+            self.map.update(
+                &self.points_base,
+                &pose_isometry(odom_from_base),
+                frame.base_from_lidar.translation_m,
+                t_s,
+            );
+            // Cells a track's circle stands for: inside it, or near a mover's.
+            let movers: Vec<(Point2<f64>, f64)> = obstacles
+                .iter()
+                .map(|o| {
+                    let mask = if moving(&o.velocity) { MOVER_MASK_M } else { 0.0 };
+                    (Point2::new(o.circle.cx, o.circle.cy), o.circle.r + mask)
+                })
+                .collect();
+            self.map_discs.clear();
+            self.map.nearest_per_sector(
+                &Point2::new(odom_from_base.x_m, odom_from_base.y_m),
+                t_s,
+                |c| movers.iter().any(|(m, r)| (c - m).norm() <= *r),
+                &mut self.map_discs,
+            );
+            obstacles.extend(self.map_discs.iter().enumerate().map(|(i, d)| {
+                PerceivedObstacle {
+                    circle: Circle {
+                        cx: d.centre_odom.x,
+                        cy: d.centre_odom.y,
+                        r: d.radius_m,
+                    },
+                    velocity: Vector2::zeros(),
+                    track_id: MAP_CELL_BIT | i as u64,
+                    velocity_cov: nalgebra::Matrix2::zeros(),
+                    remembered: d.age_s > 0.0,
+                    updates: 0,
+                    hull: Vec::new(),
+                }
+            }));
+        }
         obstacles.extend_from_slice(peers);
         let perception_us = t0.elapsed().as_secs_f64() * 1e6;
 
@@ -290,7 +359,7 @@ impl RobotPlanner {
             frame.stamp_robot_ns.saturating_sub(s) as f64 * 1e-9
         });
         self.last_stamp_ns = Some(frame.stamp_robot_ns);
-        let control = self.control(odom_from_base, goal, &obstacles, dt_s);
+        let control = self.control(odom_from_base, goal, &obstacles, dt_s, t_s);
         let qp_us = t1.elapsed().as_secs_f64() * 1e6;
 
         self.seq += 1;
@@ -324,6 +393,7 @@ impl RobotPlanner {
         goal: Option<&Goal>,
         obstacles: &[PerceivedObstacle],
         dt_s: f64,
+        t_s: f64,
     ) -> Control {
         let p = Point2::new(pose.x_m, pose.y_m);
         let theta = pose.yaw_rad;
@@ -359,9 +429,23 @@ impl RobotPlanner {
             }
         };
         // Stop well inside the tolerance.
-
-        if (p - goal_point).norm() <= tolerance * 0.5 {
+        let distance = (p - goal_point).norm();
+        if distance <= tolerance * 0.5 {
             return Control::hold(FilterReport::GoalReached, min_barrier);
+        }
+        let goal_seq = goal.map_or(0, |g| g.seq);
+        if self
+            .progress
+            .stalled(goal_seq, distance, t_s, ctl.no_progress_s, ctl.progress_m)
+        {
+            // A goal the robot's footprint cannot stand on: the map holds it as occupied.
+            let occupied = self.map.clearance(&goal_point, t_s) < robot.radius_m;
+            let report = if occupied {
+                FilterReport::GoalOccupied
+            } else {
+                FilterReport::NoProgress
+            };
+            return Control::hold(report, min_barrier);
         }
         let mut constraints: Vec<InputConstraint> = Vec::with_capacity(discs.len() * 2 + 2);
         // Exactly head-on (robot, obstacle and goal in a row) the barrier gradient has no
@@ -374,8 +458,10 @@ impl RobotPlanner {
             }
             .point(&p, theta),
         };
-        let nominal_goal =
-            head_on_detour(&origin, &goal_point, &discs, ctl.head_on_band_m).unwrap_or(goal_point);
+        let nominal_goal = self
+            .head_on
+            .detour(&origin, &goal_point, &discs, ctl.head_on_band_m)
+            .unwrap_or(goal_point);
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
                 let speed = Vector2::from(robot.speed_limits().planar_mps());
@@ -494,6 +580,23 @@ pub fn head_on_detour(
     discs: &[(CircleBarrier, Vector2<f64>)],
     band_m: f64,
 ) -> Option<Point2<f64>> {
+    head_on_obstacle(origin, goal, discs, band_m).map(|disc| detour_point(origin, goal, &disc))
+}
+
+/// The point 1.5 R to the left of `disc`'s centre, looking from `origin` toward `goal`.
+fn detour_point(origin: &Point2<f64>, goal: &Point2<f64>, disc: &CircleBarrier) -> Point2<f64> {
+    let to_goal = goal - origin;
+    let dir = to_goal / to_goal.norm().max(1e-9);
+    disc.centre_odom + Vector2::new(-dir.y, dir.x) * (1.5 * disc.radius_m)
+}
+
+/// The nearest obstacle exactly head-on (see [`head_on_detour`]).
+fn head_on_obstacle(
+    origin: &Point2<f64>,
+    goal: &Point2<f64>,
+    discs: &[(CircleBarrier, Vector2<f64>)],
+    band_m: f64,
+) -> Option<CircleBarrier> {
     let to_goal = goal - origin;
     let length = to_goal.norm();
     if length < 1e-9 || band_m <= 0.0 {
@@ -511,7 +614,95 @@ pub fn head_on_detour(
                 .then_some((ahead, disc))
         })
         .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, disc)| disc.centre_odom + Vector2::new(-dir.y, dir.x) * (1.5 * disc.radius_m))
+        .map(|(_, disc)| *disc)
+}
+
+/// The head-on tie-break with hysteresis: once a detour round an obstacle is chosen, it is
+/// kept (the same point, the same side) until the obstacle is passed, out of range, or the
+/// detour point is reached, so noise that moves the obstacle in and out of the band does
+/// not flip the nominal every frame.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HeadOnLatch {
+    latched: Option<(CircleBarrier, Point2<f64>)>,
+}
+
+/// A latched detour is dropped once its obstacle is this far away, metres.
+const HEAD_ON_RANGE_M: f64 = 3.0;
+
+impl HeadOnLatch {
+    /// The detour point for the robot at `origin` heading for `goal`, if any.
+    pub fn detour(
+        &mut self,
+        origin: &Point2<f64>,
+        goal: &Point2<f64>,
+        discs: &[(CircleBarrier, Vector2<f64>)],
+        band_m: f64,
+    ) -> Option<Point2<f64>> {
+        let to_goal = goal - origin;
+        if let Some((disc, point)) = self.latched {
+            let rel = disc.centre_odom - origin;
+            let passed = rel.dot(&to_goal) <= 0.0;
+            let far = rel.norm() > HEAD_ON_RANGE_M;
+            let reached = (point - origin).norm() < 0.5 * disc.radius_m;
+            if !(passed || far || reached || band_m <= 0.0) {
+                return Some(point);
+            }
+            self.latched = None;
+        }
+        let disc = head_on_obstacle(origin, goal, discs, band_m)?;
+        let point = detour_point(origin, goal, &disc);
+        self.latched = Some((disc, point));
+        Some(point)
+    }
+}
+
+/// Progress toward the goal: the nearest the robot has come, and since when.
+#[derive(Clone, Copy, Debug, Default)]
+struct Progress {
+    started: bool,
+    goal_seq: u64,
+    best_m: f64,
+    since_s: f64,
+    stuck: bool,
+}
+
+impl Progress {
+    /// Whether the robot is stuck: no new best distance `progress_m` nearer than the last
+    /// for `window_s` (0: never). Once stuck it stays stuck until the goal changes.
+    fn stalled(
+        &mut self,
+        goal_seq: u64,
+        distance_m: f64,
+        t_s: f64,
+        window_s: f64,
+        progress_m: f64,
+    ) -> bool {
+        if !self.started || goal_seq != self.goal_seq {
+            *self = Self {
+                started: true,
+                goal_seq,
+                best_m: distance_m,
+                since_s: t_s,
+                stuck: false,
+            };
+        }
+        if window_s <= 0.0 {
+            return false;
+        }
+        if distance_m < self.best_m - progress_m {
+            self.best_m = distance_m;
+            self.since_s = t_s;
+        }
+        if t_s - self.since_s >= window_s {
+            self.stuck = true;
+        }
+        self.stuck
+    }
+}
+
+/// The isometry of a planar pose (odometry from base).
+pub fn pose_isometry(pose: &Pose2) -> nalgebra::Isometry2<f64> {
+    nalgebra::Isometry2::new(Vector2::new(pose.x_m, pose.y_m), pose.yaw_rad)
 }
 
 /// Removes the points (base frame) that fall on a peer's footprint grown by `margin_m`:

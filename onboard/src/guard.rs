@@ -1,12 +1,13 @@
-//! The onboard guard: a CBF safety filter on the robot, from its own newest lidar frame, with
-//! the exact QP. Points are reduced to the nearest return per angular sector above the floor.
+//! The onboard guard: a CBF safety filter on the robot with the exact QP, against the local
+//! map it keeps from its own lidar and odometry (the planner's map implementation).
 //!
-//! Settings (`GuardConfig`, defaults in brackets): `sectors` [72], `z_min_m` [0.15] and
-//! `z_max_m` [2.0] in the base frame (a height band instead of a floor fit: the humanoid's
-//! 1-2 deg sway moves floor returns at 3 m by under 0.11 m), `range_m` [3.0], `margin_m`
-//! [0.03], `alpha` [1.2], `nominal` [goal], `decay_s` [0.5].
+//! Settings (`GuardConfig`, defaults in brackets): `map` (see [`localmap::MapConfig`]: the
+//! nearest kept cell per sector round the robot is a barrier; the obstacle band is a
+//! height band, not a floor fit: the humanoid's 1-2 deg sway moves floor returns at 3 m by
+//! under 0.11 m), `margin_m` [0.03], `alpha` [1.2], `nominal` [goal], `decay_s` [0.5].
 
-use nalgebra::{Point2, Rotation3, UnitComplex, Vector2, Vector3};
+use localmap::{LocalMap, MapConfig, MapDisc};
+use nalgebra::{Isometry2, Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
@@ -45,14 +46,8 @@ pub struct GuardConfig {
     pub max_steer_deg: f64,
     /// CBF gain.
     pub alpha: f64,
-    /// Angular sectors.
-    pub sectors: usize,
-    /// Returns below this height (base frame) are floor, m.
-    pub z_min_m: f64,
-    /// Returns above this height are overhead, m.
-    pub z_max_m: f64,
-    /// Returns beyond this range are ignored, m.
-    pub range_m: f64,
+    /// The guard's local map (what it remembers, which cells become barriers).
+    pub map: MapConfig,
     /// Nominal in charge.
     pub nominal: GuardNominal,
     /// Decay time constant of `DecayLast`, s.
@@ -75,10 +70,7 @@ impl Default for GuardConfig {
             wheelbase_m: 0.33,
             max_steer_deg: 23.0,
             alpha: 1.2,
-            sectors: 72,
-            z_min_m: 0.15,
-            z_max_m: 2.0,
-            range_m: 3.0,
+            map: MapConfig::default(),
             nominal: GuardNominal::Goal,
             decay_s: 0.5,
             clf_gain: 0.8,
@@ -106,9 +98,12 @@ impl GuardConfig {
 pub struct Guard {
     config: GuardConfig,
     filter: SafetyFilter,
-    /// Nearest return per sector, odometry frame (fixed when the scan arrives).
-    obstacles_odom: Vec<Point2<f64>>,
-    nearest: Vec<(f64, [f64; 2])>,
+    map: LocalMap,
+    /// The newest scan's stamp, seconds (robot clock): kept cells age against it.
+    scan_s: f64,
+    points_base: Vec<[f64; 3]>,
+    /// The barriers of the last filter call (or scan), odometry frame.
+    discs: Vec<MapDisc>,
     constraints: Vec<InputConstraint>,
 }
 
@@ -119,6 +114,11 @@ pub struct GuardOutput {
     pub velocity_base: Twist2,
     /// Whether the filter changed its nominal.
     pub changed: bool,
+}
+
+/// The isometry a planar pose describes (odometry from base).
+pub fn isometry(pose: &Pose2) -> Isometry2<f64> {
+    Isometry2::new(Vector2::new(pose.x_m, pose.y_m), pose.yaw_rad)
 }
 
 impl Guard {
@@ -154,15 +154,22 @@ impl Guard {
         Self {
             config,
             filter,
-            obstacles_odom: Vec::new(),
-            nearest: vec![(f64::INFINITY, [0.0; 2]); config.sectors.max(1)],
+            map: LocalMap::new(config.map),
+            scan_s: 0.0,
+            points_base: Vec::new(),
+            discs: Vec::new(),
             constraints: Vec::new(),
         }
     }
 
-    /// The obstacle points in use, odometry frame.
-    pub fn obstacles(&self) -> &[Point2<f64>] {
-        &self.obstacles_odom
+    /// The barriers in use (the nearest kept cell per sector), odometry frame.
+    pub fn obstacles(&self) -> &[MapDisc] {
+        &self.discs
+    }
+
+    /// The guard's map.
+    pub fn map(&self) -> &LocalMap {
+        &self.map
     }
 
     /// Takes a new scan, seen from `odom_from_base` (the pose at the frame's stamp).
@@ -170,40 +177,26 @@ impl Guard {
         let [r, p, y] = frame.base_from_lidar.rpy_rad;
         let rot = Rotation3::from_euler_angles(r, p, y);
         let t = Vector3::from(frame.base_from_lidar.translation_m);
-        let n = self.nearest.len();
-        self.nearest.iter_mut().for_each(|s| s.0 = f64::INFINITY);
-        let range2 = self.config.range_m * self.config.range_m;
-        for q in &frame.points_lidar_m {
+        self.points_base.clear();
+        self.points_base.extend(frame.points_lidar_m.iter().map(|q| {
             let b = rot * Vector3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) + t;
-            if !(b.z >= self.config.z_min_m && b.z <= self.config.z_max_m) {
-                continue;
-            }
-            let d2 = b.x * b.x + b.y * b.y;
-            if d2 > range2 {
-                continue;
-            }
-            let angle = b.y.atan2(b.x) + std::f64::consts::PI;
-            let sector = ((angle / std::f64::consts::TAU) * n as f64) as usize % n;
-            if d2 < self.nearest[sector].0 {
-                self.nearest[sector] = (d2, [b.x, b.y]);
-            }
-        }
-        // The planner's base -> odometry transform, in its addition order (see
-        // `offboard::perception::point_to_odom`): recorded runs replay bit for bit.
-        let (s, c) = odom_from_base.yaw_rad.sin_cos();
-        self.obstacles_odom.clear();
-        self.obstacles_odom
-            .extend(
-                self.nearest
-                    .iter()
-                    .filter(|(d2, _)| d2.is_finite())
-                    .map(|(_, [x, y])| {
-                        Point2::new(
-                            odom_from_base.x_m + c * x - s * y,
-                            odom_from_base.y_m + s * x + c * y,
-                        )
-                    }),
-            );
+            [b.x, b.y, b.z]
+        }));
+        self.scan_s = frame.stamp_robot_ns as f64 * 1e-9;
+        let pose = isometry(odom_from_base);
+        self.map.update(
+            &self.points_base,
+            &pose,
+            frame.base_from_lidar.translation_m,
+            self.scan_s,
+        );
+        self.discs.clear();
+        self.map.nearest_per_sector(
+            &Point2::new(odom_from_base.x_m, odom_from_base.y_m),
+            self.scan_s,
+            |_| false,
+            &mut self.discs,
+        );
     }
 
     /// The guard's own nominal for `pose`, base frame.
@@ -266,12 +259,15 @@ impl Guard {
         let theta = pose.yaw_rad;
         let keep_out = self.config.robot_radius_m + self.config.margin_m;
         self.constraints.clear();
+        self.discs.clear();
+        self.map
+            .nearest_per_sector(&p, self.scan_s, |_| false, &mut self.discs);
         let u_nom = match self.config.kinematics {
             Kinematics::SingleIntegrator => {
-                for o in &self.obstacles_odom {
+                for o in &self.discs {
                     let b = CircleBarrier {
-                        centre_odom: *o,
-                        radius_m: keep_out,
+                        centre_odom: o.centre_odom,
+                        radius_m: keep_out + o.radius_m,
                     };
                     self.constraints
                         .push(b.single_integrator_constraint(&p, self.config.alpha));
@@ -282,10 +278,10 @@ impl Guard {
                 let la = LookAhead {
                     distance_m: self.config.lookahead_m,
                 };
-                for o in &self.obstacles_odom {
+                for o in &self.discs {
                     let b = CircleBarrier {
-                        centre_odom: *o,
-                        radius_m: keep_out + la.distance_m,
+                        centre_odom: o.centre_odom,
+                        radius_m: keep_out + o.radius_m + la.distance_m,
                     };
                     self.constraints.push(la.constraint(
                         &b,
@@ -356,8 +352,11 @@ mod tests {
         let mut g = Guard::new(GuardConfig::default());
         g.update_scan(&wall_frame(1.0), &Pose2::default());
         assert!(!g.obstacles().is_empty());
-        // The floor returns at x = 1 sit at z = 0 and are ignored; wall points are at x = 1.
-        assert!(g.obstacles().iter().all(|o| (o.x - 1.0).abs() < 1e-6));
+        // The floor returns at x = 1 sit at z = 0 and are ignored; the wall's cells hold x = 1.
+        assert!(g
+            .obstacles()
+            .iter()
+            .all(|o| (o.centre_odom.x - 1.0).abs() <= 0.05));
         assert!(g.obstacles().len() <= 72);
     }
 
@@ -386,6 +385,70 @@ mod tests {
         }
         // Footprint 0.25 + margin 0.03 from the wall at 1.0.
         assert!(x <= 1.0 - 0.28 + 1e-6 && x > 0.6, "{x}");
+    }
+
+    /// Closed loop, the guard alone driving to a goal behind a box on its path: the box
+    /// enters the lidar's blind zone (a low one) or its top face becomes the nearest return
+    /// (a tall one); the robot must never enter it (h >= 0 on the true box).
+    fn guard_alone_against(box_height_m: f64) -> f64 {
+        use localmap::scene::{BoxObstacle, SceneLidar};
+        let lidar = SceneLidar::humanoid();
+        let obstacle = BoxObstacle {
+            x: [2.0, 2.4],
+            y: [-0.3, 0.3],
+            height_m: box_height_m,
+        };
+        let mut g = Guard::new(GuardConfig::default());
+        let (mut x, mut y) = (0.0f64, 0.02f64);
+        let mut worst = f64::INFINITY;
+        let mut points = Vec::new();
+        for tick in 0..1500 {
+            let pose = Pose2 {
+                x_m: x,
+                y_m: y,
+                yaw_rad: 0.0,
+            };
+            if tick % 2 == 0 {
+                points.clear();
+                lidar.scan(&[obstacle], &isometry(&pose), &mut points);
+                let frame = LidarFrame {
+                    robot_id: "g1".into(),
+                    seq: tick,
+                    stamp_robot_ns: tick * 20_000_000,
+                    base_from_lidar: Pose3 {
+                        translation_m: [0.0, 0.0, lidar.height_m],
+                        rpy_rad: [0.0; 3],
+                    },
+                    points_lidar_m: points
+                        .iter()
+                        .map(|p| [p[0] as f32, p[1] as f32, (p[2] - lidar.height_m) as f32])
+                        .collect(),
+                };
+                g.update_scan(&frame, &pose);
+            }
+            let nominal = g.nominal(&pose, Some([4.0, 0.0]), None);
+            let out = g.filter(&pose, &nominal);
+            x += out.velocity_base.vx_mps * 0.02;
+            y += out.velocity_base.vy_mps * 0.02;
+            let dx = (obstacle.x[0] - x).max(x - obstacle.x[1]).max(0.0);
+            let dy = (obstacle.y[0] - y).max(y - obstacle.y[1]).max(0.0);
+            worst = worst.min(dx.hypot(dy) - 0.25);
+        }
+        worst
+    }
+
+    #[test]
+    fn the_guard_alone_never_enters_a_low_box_in_its_blind_zone() {
+        let worst = guard_alone_against(0.3);
+        assert!(worst >= 0.0, "clearance {worst}");
+    }
+
+    #[test]
+    fn the_guard_alone_never_enters_a_box_whose_top_it_sees() {
+        for h in [0.6, 1.0] {
+            let worst = guard_alone_against(h);
+            assert!(worst >= 0.0, "box {h} m: clearance {worst}");
+        }
     }
 
     #[test]

@@ -77,6 +77,11 @@ pub enum FilterReport {
     NoGoal,
     /// The goal is reached; the planner holds the robot still.
     GoalReached,
+    /// No progress toward the goal for the configured time (a dead end, a trap): the
+    /// planner holds the robot still until a new goal comes.
+    NoProgress,
+    /// As `NoProgress`, and the goal lies inside what the map holds as occupied.
+    GoalOccupied,
 }
 
 /// Planner-side figures carried by each command, for diagnosis.

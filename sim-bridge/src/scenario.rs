@@ -141,6 +141,9 @@ pub struct PlannerOverrides {
     /// How each robot's planner treats the other robots.
     #[serde(default)]
     pub fleet: offboard::FleetConfig,
+    /// The local map (the planner's and the onboard guard's).
+    #[serde(default)]
+    pub map: localmap::MapConfig,
 }
 
 /// Static obstacles.
@@ -451,6 +454,15 @@ impl Scenario {
                 at("lidar_rate_hz", 0),
                 Some("lidar_rate_hz".into()),
                 "must not exceed control_rate_hz".into(),
+            ));
+        }
+        if let Err(e) = self.planner.map.validate() {
+            return Err(malformed(
+                path,
+                text,
+                at("[planner.map]", 0),
+                Some(format!("planner.map.{}", e.field)),
+                e.to_string(),
             ));
         }
         for (i, o) in self.world.obstacles.iter().enumerate() {

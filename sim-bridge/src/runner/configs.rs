@@ -30,6 +30,7 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
         controller: scenario.planner.controller.clone(),
         perception: scenario.planner.perception.clone(),
         fleet: scenario.planner.fleet.clone(),
+        map: scenario.planner.map,
     }
 }
 
@@ -58,12 +59,7 @@ pub fn agent_config_for(
     c.guard = Some(GuardConfig {
         alpha: scenario.planner.controller.alpha,
         nominal: link.fallback,
-        // A car's lidar sits low: its floor is far below the band anyway, obstacles are low.
-        z_min_m: if robot.lidar == LidarPreset::Car {
-            0.05
-        } else {
-            0.15
-        },
+        map: scenario.planner.map,
         ..GuardConfig::for_robot(&description)
     });
     c.description = Some(description);
