@@ -458,9 +458,17 @@ impl RobotPlanner {
             }
             .point(&p, theta),
         };
+        // Detours go round whole obstacles (tracked circles, peers): a map cell is a piece of
+        // a surface, and a point beside it can lie inside its neighbours' keep-out.
+        let whole: Vec<(CircleBarrier, Vector2<f64>)> = discs
+            .iter()
+            .zip(obstacles)
+            .filter(|(_, o)| o.track_id & MAP_CELL_BIT == 0 || o.track_id & PEER_TRACK_BIT != 0)
+            .map(|(d, _)| *d)
+            .collect();
         let nominal_goal = self
             .head_on
-            .detour(&origin, &goal_point, &discs, ctl.head_on_band_m)
+            .detour(&origin, &goal_point, &whole, ctl.head_on_band_m)
             .unwrap_or(goal_point);
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
