@@ -6,7 +6,9 @@
 pub mod angle;
 pub mod config;
 pub mod map;
+pub mod path;
 pub mod scene;
 
 pub use config::{MapConfig, MapConfigError};
 pub use map::{LocalMap, MapDisc, MapStats};
+pub use path::PathFinder;

@@ -214,7 +214,10 @@ impl LocalMap {
         let inv_bin = RANGE_BINS as f64 / c.max_range_m;
         let inv_res = 1.0 / c.resolution_m;
         let (lx, ly, lz) = (lidar_in_base[0], lidar_in_base[1], lidar_in_base[2]);
-        let (sin, cos) = (odom_from_base.rotation.sin_angle(), odom_from_base.rotation.cos_angle());
+        let (sin, cos) = (
+            odom_from_base.rotation.sin_angle(),
+            odom_from_base.rotation.cos_angle(),
+        );
         let (tx, ty) = (
             odom_from_base.translation.vector.x,
             odom_from_base.translation.vector.y,
@@ -278,10 +281,7 @@ impl LocalMap {
         let (block, slope, cells) = (&self.block, &self.slope, &mut self.cells);
         let res = c.resolution_m;
         self.occupied.retain(|o| {
-            let centre = Point2::new(
-                (f64::from(o.gx) + 0.5) * res,
-                (f64::from(o.gy) + 0.5) * res,
-            );
+            let centre = Point2::new((f64::from(o.gx) + 0.5) * res, (f64::from(o.gy) + 0.5) * res);
             let rel = base_from_odom * centre - lidar;
             let range = rel.coords.norm();
             // Nearer than a cell or beyond the last bin: no ray summary reaches it.
@@ -376,6 +376,22 @@ impl LocalMap {
         self.discs(now_s)
             .map(|d| (d.centre_odom - p).norm() - d.radius_m)
             .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Occupied cells whose centres lie between `inner_m` and `outer_m` of `centre`.
+    pub fn cells_in_ring(
+        &self,
+        centre: &Point2<f64>,
+        inner_m: f64,
+        outer_m: f64,
+        now_s: f64,
+    ) -> usize {
+        self.discs(now_s)
+            .filter(|d| {
+                let r = (d.centre_odom - centre).norm();
+                r > inner_m && r <= outer_m
+            })
+            .count()
     }
 
     /// The barriers round `centre` (odometry frame): in each of the configured sectors, the

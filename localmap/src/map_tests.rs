@@ -83,7 +83,9 @@ fn a_box_that_leaves_the_view_is_freed_once_rays_pass_its_place() {
 fn what_leaves_unseen_is_kept_until_its_place_is_seen() {
     let lidar = SceneLidar::humanoid();
     let mut map = LocalMap::new(MapConfig::default());
-    drive(&mut map, &lidar, &[LOW_BOX], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    drive(&mut map, &lidar, &[LOW_BOX], 5, 0.0, |_| {
+        pose(0.0, 0.0, 0.0)
+    });
     drive(&mut map, &lidar, &[LOW_BOX], 10, 0.25, |i| {
         pose(0.1 * i as f64, 0.0, 0.0)
     });
@@ -142,10 +144,14 @@ fn an_obstacle_behind_another_keeps_what_it_held() {
 fn the_window_rolls_and_forgets_what_falls_out() {
     let lidar = SceneLidar::humanoid();
     let mut map = LocalMap::new(MapConfig::default());
-    drive(&mut map, &lidar, &[LOW_BOX], 5, 0.0, |_| pose(0.0, 0.0, 0.0));
+    drive(&mut map, &lidar, &[LOW_BOX], 5, 0.0, |_| {
+        pose(0.0, 0.0, 0.0)
+    });
     assert!(occupied_inside(&map, &LOW_BOX) > 0);
     // 10 m away the box is outside the 8 m window.
-    drive(&mut map, &lidar, &[LOW_BOX], 1, 1.0, |_| pose(-10.0, 0.0, 0.0));
+    drive(&mut map, &lidar, &[LOW_BOX], 1, 1.0, |_| {
+        pose(-10.0, 0.0, 0.0)
+    });
     assert_eq!(occupied_inside(&map, &LOW_BOX), 0);
     assert!(map.stats().forgotten > 0);
     assert!(map.len() <= 160 * 160);
@@ -193,7 +199,9 @@ fn kept_cells_grow_with_drift_up_to_the_cap() {
     let lidar = SceneLidar::humanoid();
     let config = MapConfig::default();
     let mut map = LocalMap::new(config);
-    drive(&mut map, &lidar, &[LOW_BOX], 1, 0.0, |_| pose(0.0, 0.0, 0.0));
+    drive(&mut map, &lidar, &[LOW_BOX], 1, 0.0, |_| {
+        pose(0.0, 0.0, 0.0)
+    });
     let r0 = config.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
     let d = map.discs(0.0).next().unwrap();
     assert!((d.radius_m - r0).abs() < 1e-12);

@@ -90,7 +90,11 @@ impl SceneLidar {
                 if t > self.max_range_m {
                     continue;
                 }
-                let (wx, wy, z) = (o.x + t * dir[0], o.y + t * dir[1], self.height_m + t * dir[2]);
+                let (wx, wy, z) = (
+                    o.x + t * dir[0],
+                    o.y + t * dir[1],
+                    self.height_m + t * dir[2],
+                );
                 let p = odom_from_base.inverse_transform_point(&nalgebra::Point2::new(wx, wy));
                 out.push([p.x, p.y, z.max(0.0)]);
             }

@@ -4,7 +4,8 @@
 //! `[controller]` nominal "clf", clf_gains [0.8, 0.8], pid_gains [1.0, 0.0, 0.0],
 //! heading_gains [2.0, 0.0, 0.0], alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1,
 //! unicycle_barrier "lookahead", weighted true, frontal_priority false, frontal_gain 1.2,
-//! head_on_band_m 0.05, obstacle_velocity true, no_progress_s 15, progress_m 0.2;
+//! head_on_band_m 0.05, obstacle_velocity true, no_progress_s 15, progress_m 0.2,
+//! path_guidance true, carrot_m 1.0;
 //! `[perception]` see `perception`; `[map]` see [`localmap::MapConfig`].
 
 use crate::perception::PerceptionConfig;
@@ -130,6 +131,11 @@ pub struct ControllerConfig {
     pub no_progress_s: f64,
     /// Progress is getting this much nearer the goal than ever before, metres.
     pub progress_m: f64,
+    /// Steer the nominal along the shortest way through the local map (round a corridor's
+    /// bend, through a doorway off the straight line) instead of straight at the goal.
+    pub path_guidance: bool,
+    /// How far along that way the nominal aims, metres.
+    pub carrot_m: f64,
 }
 
 impl Default for ControllerConfig {
@@ -150,6 +156,8 @@ impl Default for ControllerConfig {
             obstacle_velocity: true,
             no_progress_s: 15.0,
             progress_m: 0.2,
+            path_guidance: true,
+            carrot_m: 1.0,
         }
     }
 }
@@ -293,9 +301,7 @@ impl PlannerConfig {
                 ));
             }
         }
-        self.map
-            .validate()
-            .map_err(|e| ("map", e.to_string()))?;
+        self.map.validate().map_err(|e| ("map", e.to_string()))?;
         self.perception.validate()
     }
 }

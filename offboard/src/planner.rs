@@ -53,6 +53,11 @@ pub const PEER_TRACK_BIT: u64 = 1 << 63;
 /// of the id is the cell's rank among this frame's barriers).
 pub const MAP_CELL_BIT: u64 = 1 << 62;
 
+/// The ring beyond a track's circle that must be (nearly) free of map cells for the track
+/// to stand for a thing of its own, metres; and how many cells in it are too many.
+const FREE_RING_M: f64 = 0.3;
+const FREE_RING_CELLS: usize = 3;
+
 /// Map cells within this distance of a moving track's circle are that mover's body: its
 /// tracked disc and velocity stand for it, metres.
 const MOVER_MASK_M: f64 = 0.15;
@@ -130,6 +135,7 @@ pub struct RobotPlanner {
     map_discs: Vec<localmap::MapDisc>,
     head_on: HeadOnLatch,
     progress: Progress,
+    path: localmap::PathFinder,
 }
 
 fn pid(gains: [f64; 3], limit: f64) -> Pid {
@@ -194,6 +200,7 @@ impl RobotPlanner {
             map_discs: Vec::new(),
             head_on: HeadOnLatch::default(),
             progress: Progress::default(),
+            path: localmap::PathFinder::default(),
             config,
         }
     }
@@ -274,7 +281,23 @@ impl RobotPlanner {
             h
         };
         let use_map = self.config.map.enabled;
+        if use_map {
+            self.map.update(
+                &self.points_base,
+                &pose_isometry(odom_from_base),
+                frame.base_from_lidar.translation_m,
+                t_s,
+            );
+        }
         let moving = |v: &Vector2<f64>| v.norm() >= VELOCITY_DEADBAND_MPS;
+        // A cluster is a thing of its own only with free space round it: map cells just
+        // beyond its circle mean it is a piece of larger structure (a stretch of wall, whose
+        // centroid slides along it as the view changes), which the map's cells stand for.
+        let map = &self.map;
+        let free_standing = |c: &Circle| {
+            map.cells_in_ring(&Point2::new(c.cx, c.cy), c.r, c.r + FREE_RING_M, t_s)
+                < FREE_RING_CELLS
+        };
         let mut obstacles: Vec<PerceivedObstacle> = self
             .tracker
             .tracks()
@@ -284,9 +307,10 @@ impl RobotPlanner {
             // this frame (a smooth circle steers round them); the map holds the rest.
             .filter(|(track, _)| {
                 !use_map
-                    || (self.config.controller.obstacle_velocity
-                        && moving(&track.velocity(min_updates)))
-                    || (!track.remembered && track.circle.r <= self.config.map.compact_radius_m)
+                    || ((self.config.controller.obstacle_velocity
+                        && moving(&track.velocity(min_updates))
+                        || !track.remembered && track.circle.r <= self.config.map.compact_radius_m)
+                        && free_standing(&track.circle))
             })
             .map(|(track, hull)| {
                 let v = track.velocity(min_updates);
@@ -314,17 +338,15 @@ impl RobotPlanner {
             })
             .collect();
         if use_map {
-            self.map.update(
-                &self.points_base,
-                &pose_isometry(odom_from_base),
-                frame.base_from_lidar.translation_m,
-                t_s,
-            );
             // Cells a track's circle stands for: inside it, or near a mover's.
             let movers: Vec<(Point2<f64>, f64)> = obstacles
                 .iter()
                 .map(|o| {
-                    let mask = if moving(&o.velocity) { MOVER_MASK_M } else { 0.0 };
+                    let mask = if moving(&o.velocity) {
+                        MOVER_MASK_M
+                    } else {
+                        0.0
+                    };
                     (Point2::new(o.circle.cx, o.circle.cy), o.circle.r + mask)
                 })
                 .collect();
@@ -335,21 +357,29 @@ impl RobotPlanner {
                 |c| movers.iter().any(|(m, r)| (c - m).norm() <= *r),
                 &mut self.map_discs,
             );
-            obstacles.extend(self.map_discs.iter().enumerate().map(|(i, d)| {
-                PerceivedObstacle {
-                    circle: Circle {
-                        cx: d.centre_odom.x,
-                        cy: d.centre_odom.y,
-                        r: d.radius_m,
-                    },
-                    velocity: Vector2::zeros(),
-                    track_id: MAP_CELL_BIT | i as u64,
-                    velocity_cov: nalgebra::Matrix2::zeros(),
-                    remembered: d.age_s > 0.0,
-                    updates: 0,
-                    hull: Vec::new(),
-                }
-            }));
+            obstacles.extend(
+                self.map_discs
+                    .iter()
+                    .enumerate()
+                    .map(|(i, d)| PerceivedObstacle {
+                        circle: Circle {
+                            cx: d.centre_odom.x,
+                            cy: d.centre_odom.y,
+                            r: d.radius_m,
+                        },
+                        velocity: Vector2::zeros(),
+                        track_id: MAP_CELL_BIT | i as u64,
+                        velocity_cov: nalgebra::Matrix2::zeros(),
+                        remembered: d.age_s > 0.0,
+                        updates: 0,
+                        hull: Vec::new(),
+                    }),
+            );
+        }
+        if std::env::var_os("DEBUG_OBS").is_some() {
+            for o in obstacles.iter().filter(|o| o.track_id & MAP_CELL_BIT == 0) {
+                eprintln!("t {t_s:.2} robot ({:.2},{:.2}) track {} c ({:.2},{:.2}) r {:.2} v ({:.2},{:.2}) rem {}", odom_from_base.x_m, odom_from_base.y_m, o.track_id, o.circle.cx, o.circle.cy, o.circle.r, o.velocity.x, o.velocity.y, o.remembered);
+            }
         }
         obstacles.extend_from_slice(peers);
         let perception_us = t0.elapsed().as_secs_f64() * 1e6;
@@ -433,11 +463,13 @@ impl RobotPlanner {
         if distance <= tolerance * 0.5 {
             return Control::hold(FilterReport::GoalReached, min_barrier);
         }
-        let goal_seq = goal.map_or(0, |g| g.seq);
-        if self
-            .progress
-            .stalled(goal_seq, distance, t_s, ctl.no_progress_s, ctl.progress_m)
-        {
+        if self.progress.stalled(
+            [goal_point.x, goal_point.y],
+            distance,
+            t_s,
+            ctl.no_progress_s,
+            ctl.progress_m,
+        ) {
             // A goal the robot's footprint cannot stand on: the map holds it as occupied.
             let occupied = self.map.clearance(&goal_point, t_s) < robot.radius_m;
             let report = if occupied {
@@ -466,10 +498,45 @@ impl RobotPlanner {
             .filter(|(_, o)| o.track_id & MAP_CELL_BIT == 0 || o.track_id & PEER_TRACK_BIT != 0)
             .map(|(d, _)| *d)
             .collect();
+        // The way through the map, when there is one; straight at the goal otherwise.
+        let guide = if ctl.path_guidance && self.config.map.enabled {
+            // Tracked circles block the way as their barriers do (grown by the footprint);
+            // the map's cells by the footprint less half a guidance cell, so that the coarse
+            // grid does not close a gap the barriers leave open.
+            let tracked: Vec<(Point2<f64>, f64)> = obstacles
+                .iter()
+                .zip(&discs)
+                .filter(|(o, _)| o.track_id & MAP_CELL_BIT == 0)
+                .map(|(_, (d, _))| (d.centre_odom, d.radius_m - ctl.safety_margin_m))
+                .collect();
+            let footprint = robot.radius_m - 0.5 * localmap::path::PATH_CELL_M;
+            self.path
+                .carrot(
+                    &self.map,
+                    &tracked,
+                    &p,
+                    &goal_point,
+                    footprint,
+                    ctl.carrot_m,
+                    t_s,
+                )
+                .unwrap_or(goal_point)
+        } else {
+            goal_point
+        };
+        // Near the goal, the goal itself (the carrot is a cell centre).
+        let guide = if (goal_point - p).norm() <= ctl.carrot_m {
+            goal_point
+        } else {
+            guide
+        };
+        // A detour point inside what the map holds (a fragment of a wall) is no way round.
+        let map = &self.map;
+        let free = |q: &Point2<f64>| map.clearance(q, t_s) >= inflate;
         let nominal_goal = self
             .head_on
-            .detour(&origin, &goal_point, &whole, ctl.head_on_band_m)
-            .unwrap_or(goal_point);
+            .detour(&origin, &guide, &whole, ctl.head_on_band_m, free)
+            .unwrap_or(guide);
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
                 let speed = Vector2::from(robot.speed_limits().planar_mps());
@@ -645,6 +712,7 @@ impl HeadOnLatch {
         goal: &Point2<f64>,
         discs: &[(CircleBarrier, Vector2<f64>)],
         band_m: f64,
+        free: impl Fn(&Point2<f64>) -> bool,
     ) -> Option<Point2<f64>> {
         let to_goal = goal - origin;
         if let Some((disc, point)) = self.latched {
@@ -659,6 +727,9 @@ impl HeadOnLatch {
         }
         let disc = head_on_obstacle(origin, goal, discs, band_m)?;
         let point = detour_point(origin, goal, &disc);
+        if !free(&point) {
+            return None;
+        }
         self.latched = Some((disc, point));
         Some(point)
     }
@@ -668,7 +739,9 @@ impl HeadOnLatch {
 #[derive(Clone, Copy, Debug, Default)]
 struct Progress {
     started: bool,
-    goal_seq: u64,
+    /// The goal it measures progress to (goals are re-sent with new sequence numbers: a
+    /// new place is a new goal).
+    goal: [f64; 2],
     best_m: f64,
     since_s: f64,
     stuck: bool,
@@ -676,19 +749,19 @@ struct Progress {
 
 impl Progress {
     /// Whether the robot is stuck: no new best distance `progress_m` nearer than the last
-    /// for `window_s` (0: never). Once stuck it stays stuck until the goal changes.
+    /// for `window_s` (0: never). Once stuck it stays stuck until the goal moves.
     fn stalled(
         &mut self,
-        goal_seq: u64,
+        goal: [f64; 2],
         distance_m: f64,
         t_s: f64,
         window_s: f64,
         progress_m: f64,
     ) -> bool {
-        if !self.started || goal_seq != self.goal_seq {
+        if !self.started || goal != self.goal {
             *self = Self {
                 started: true,
-                goal_seq,
+                goal,
                 best_m: distance_m,
                 since_s: t_s,
                 stuck: false,

@@ -178,10 +178,11 @@ impl Guard {
         let rot = Rotation3::from_euler_angles(r, p, y);
         let t = Vector3::from(frame.base_from_lidar.translation_m);
         self.points_base.clear();
-        self.points_base.extend(frame.points_lidar_m.iter().map(|q| {
-            let b = rot * Vector3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) + t;
-            [b.x, b.y, b.z]
-        }));
+        self.points_base
+            .extend(frame.points_lidar_m.iter().map(|q| {
+                let b = rot * Vector3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) + t;
+                [b.x, b.y, b.z]
+            }));
         self.scan_s = frame.stamp_robot_ns as f64 * 1e-9;
         let pose = isometry(odom_from_base);
         self.map.update(

@@ -86,8 +86,13 @@ pub struct RobotSummary {
     pub lockstep_timeouts: u64,
     /// Ticks for which no actuation came back from the agent in time.
     pub missing_actuations: u64,
-    /// Short of its goal and moving less than 5 cm over the last 3 s (e.g. in a trap).
+    /// Short of its goal and stopped: its planner found no progress (`stuck_reason`
+    /// `no_progress`, or `goal_occupied` when the goal lies in what the map holds), or it
+    /// moved less than 5 cm over the last 3 s (`not_moving`, e.g. in a trap).
     pub stuck: bool,
+    /// Why it is stuck: `no_progress`, `goal_occupied` or `not_moving`; null when not stuck.
+    #[serde(default)]
+    pub stuck_reason: Option<String>,
     /// Largest time from the sensor stamp of the last fresh command to FALLBACK, robot
     /// clock, ms (at most the budget plus one control tick).
     pub max_engage_delay_ms: f64,

@@ -501,9 +501,16 @@ fn simulate(
     .summarise(&robots))
 }
 
-/// Per robot, the planner sessions whose commands are published for it, kept up to date by
-/// the subscriber returned with it (a takeover or a restart adds one).
-type PlannerSessions = Arc<std::sync::Mutex<HashMap<String, HashSet<u64>>>>;
+/// Per robot, the planner sessions whose commands are published for it (a takeover or a
+/// restart adds one) and the filter report of its newest command.
+#[derive(Clone, Debug, Default)]
+pub(super) struct PlannerWatch {
+    pub(super) sessions: HashMap<String, HashSet<u64>>,
+    pub(super) last_report: HashMap<String, protocol::FilterReport>,
+}
+
+/// The watch, kept up to date by the subscriber returned with it.
+type PlannerSessions = Arc<std::sync::Mutex<PlannerWatch>>;
 
 fn watch_planner_sessions(
     session: &zenoh::Session,
@@ -518,9 +525,12 @@ fn watch_planner_sessions(
                 &sample.payload().to_bytes(),
                 &DecodeLimits::default(),
             ) {
-                sessions_c
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
+                let mut watch = sessions_c.lock().unwrap_or_else(|e| e.into_inner());
+                watch
+                    .last_report
+                    .insert(c.robot_id.clone(), c.diagnostics.filter);
+                watch
+                    .sessions
                     .entry(c.robot_id)
                     .or_default()
                     .insert(c.planner_session);

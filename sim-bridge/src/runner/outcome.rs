@@ -24,8 +24,9 @@ pub(super) struct RunEnd<'a> {
     pub(super) ticks: u64,
     pub(super) dt_s: f64,
     pub(super) sim_time_s: f64,
-    /// Per robot, the planner sessions whose commands were published for it.
-    pub(super) planner_sessions: &'a HashMap<String, HashSet<u64>>,
+    /// Per robot, the planner sessions whose commands were published for it, and the
+    /// report of the newest.
+    pub(super) planner_sessions: &'a super::PlannerWatch,
     pub(super) wall_start: Instant,
 }
 
@@ -59,9 +60,15 @@ impl RunEnd<'_> {
             }
             let sessions = self
                 .planner_sessions
+                .sessions
                 .get(r.spec.id.as_str())
                 .map_or(0, |s| s.len() as u64);
-            summaries.push(r.summary(status.as_ref(), self.ticks, self.dt_s, sessions));
+            let report = self
+                .planner_sessions
+                .last_report
+                .get(r.spec.id.as_str())
+                .copied();
+            summaries.push(r.summary(status.as_ref(), self.ticks, self.dt_s, sessions, report));
         }
         // The invariant of the fallback, checked in every run: engagement within the budget
         // plus one control tick.

@@ -322,14 +322,24 @@ impl SimRobot {
 
     /// The robot's summary at the end of the run: what the simulator measured, with the
     /// agent's own counters from `status` (None: the agent did not answer), over `ticks`
-    /// control ticks of `dt_s`, commanded by `planner_sessions` planner sessions.
+    /// control ticks of `dt_s`, commanded by `planner_sessions` planner sessions, the newest
+    /// command reporting `planner_report`.
     pub(super) fn summary(
         &self,
         status: Option<&RobotStatus>,
         ticks: u64,
         dt_s: f64,
         planner_sessions: u64,
+        planner_report: Option<protocol::FilterReport>,
     ) -> RobotSummary {
+        // The planner's own verdict first (it knows why); else the simulator's measure.
+        let stuck_reason = match planner_report {
+            _ if self.time_to_goal_s.is_some() => None,
+            Some(protocol::FilterReport::NoProgress) => Some("no_progress"),
+            Some(protocol::FilterReport::GoalOccupied) => Some("goal_occupied"),
+            _ if self.stuck() => Some("not_moving"),
+            _ => None,
+        };
         let c = status.map(|s| s.counters).unwrap_or_default();
         let l = status.map(|s| s.latency_ms).unwrap_or_default();
         RobotSummary {
@@ -367,7 +377,8 @@ impl SimRobot {
             stale_nominal_ticks: self.stale_nominal_ticks,
             lockstep_timeouts: c.lockstep_timeouts,
             missing_actuations: self.missing_actuations,
-            stuck: self.stuck(),
+            stuck: stuck_reason.is_some(),
+            stuck_reason: stuck_reason.map(str::to_owned),
             max_engage_delay_ms: c.max_engage_delay_ns as f64 / 1e6,
             min_clearance_in_fallback_m: if self.min_clearance_fallback_m.is_finite() {
                 self.min_clearance_fallback_m

@@ -1,0 +1,279 @@
+//! A way through the map for the nominal controller: a breadth-first wave from the goal over
+//! a coarse grid of the window, obstacles grown by the footprint, and a carrot on it.
+//!
+//! The barriers keep the robot safe whatever the nominal asks; this only keeps the nominal
+//! from pulling the robot into a corner a corridor bends round (an L, a doorway off its
+//! line) where a filter alone stops. Space never seen counts as free.
+
+use crate::map::LocalMap;
+use nalgebra::Point2;
+use std::collections::VecDeque;
+
+/// The guidance grid's cell, metres.
+pub const PATH_CELL_M: f64 = 0.1;
+
+/// Reusable buffers of the search.
+#[derive(Clone, Debug, Default)]
+pub struct PathFinder {
+    blocked: Vec<bool>,
+    distance: Vec<u32>,
+    queue: VecDeque<u32>,
+}
+
+const UNREACHED: u32 = u32::MAX;
+
+impl PathFinder {
+    /// The point `carrot_m` along the shortest way from `robot` to `goal` (odometry frame)
+    /// through cells at least `footprint_m` from every kept obstacle and outside every disc
+    /// of `discs` (odometry frame centre and radius, already grown by the footprint); None
+    /// when no way is known (the goal walled off in the window).
+    #[allow(clippy::too_many_arguments)]
+    pub fn carrot(
+        &mut self,
+        map: &LocalMap,
+        discs: &[(Point2<f64>, f64)],
+        robot: &Point2<f64>,
+        goal: &Point2<f64>,
+        footprint_m: f64,
+        carrot_m: f64,
+        now_s: f64,
+    ) -> Option<Point2<f64>> {
+        let extent = map.config().extent_m;
+        let n = ((extent / PATH_CELL_M).floor() as usize).max(3);
+        let origin = Point2::new(robot.x - 0.5 * extent, robot.y - 0.5 * extent);
+        let cell = |p: &Point2<f64>| -> (i64, i64) {
+            (
+                ((p.x - origin.x) / PATH_CELL_M).floor() as i64,
+                ((p.y - origin.y) / PATH_CELL_M).floor() as i64,
+            )
+        };
+        let ni = n as i64;
+        let index = |(x, y): (i64, i64)| (y * ni + x) as usize;
+        let inside = |(x, y): (i64, i64)| (0..ni).contains(&x) && (0..ni).contains(&y);
+        let centre = |(x, y): (i64, i64)| {
+            Point2::new(
+                origin.x + (x as f64 + 0.5) * PATH_CELL_M,
+                origin.y + (y as f64 + 0.5) * PATH_CELL_M,
+            )
+        };
+        self.blocked.clear();
+        self.blocked.resize(n * n, false);
+        let grown = map
+            .discs(now_s)
+            .map(|d| (d.centre_odom, d.radius_m + footprint_m))
+            .chain(discs.iter().copied());
+        for (c, r) in grown {
+            let (cx, cy) = cell(&c);
+            let k = (r / PATH_CELL_M).ceil() as i64 + 1;
+            for y in cy - k..=cy + k {
+                for x in cx - k..=cx + k {
+                    if inside((x, y)) && (centre((x, y)) - c).norm() < r {
+                        self.blocked[index((x, y))] = true;
+                    }
+                }
+            }
+        }
+        // The goal, or where the line to it leaves the window.
+        let half = 0.5 * extent - PATH_CELL_M;
+        let to_goal = goal - robot;
+        let scale = (half / to_goal.x.abs().max(to_goal.y.abs()).max(1e-9)).min(1.0);
+        let target = cell(&(robot + to_goal * scale));
+        let start = cell(robot);
+        if !inside(target) || !inside(start) {
+            return None;
+        }
+        let seed = self.nearest_free(target, n, 20)?;
+        self.distance.clear();
+        self.distance.resize(n * n, UNREACHED);
+        self.queue.clear();
+        self.distance[index(seed)] = 0;
+        self.queue.push_back(index(seed) as u32);
+        while let Some(i) = self.queue.pop_front() {
+            let (x, y) = ((i as usize % n) as i64, (i as usize / n) as i64);
+            let next = self.distance[i as usize] + 1;
+            for (dx, dy) in STEPS {
+                let c = (x + dx, y + dy);
+                if inside(c) {
+                    let j = index(c);
+                    if !self.blocked[j] && self.distance[j] == UNREACHED {
+                        self.distance[j] = next;
+                        self.queue.push_back(j as u32);
+                    }
+                }
+            }
+        }
+        // From the robot (or the nearest reached cell: it may stand in its own margin), down
+        // the wave for `carrot_m`.
+        let margin_cells = (footprint_m / PATH_CELL_M).ceil() as i64 + 1;
+        let mut at = self.nearest_reached(start, n, margin_cells)?;
+        let mut walked = 0.0;
+        while walked < carrot_m && self.distance[index(at)] > 0 {
+            let here = self.distance[index(at)];
+            let step = STEPS
+                .iter()
+                .map(|(dx, dy)| (at.0 + dx, at.1 + dy))
+                .filter(|c| inside(*c) && self.distance[index(*c)] < here)
+                .min_by_key(|c| {
+                    (
+                        self.distance[index(*c)],
+                        (c.0 - at.0).abs() + (c.1 - at.1).abs(),
+                    )
+                })?;
+            walked += PATH_CELL_M * (((step.0 - at.0).abs() + (step.1 - at.1).abs()) as f64).sqrt();
+            at = step;
+        }
+        Some(centre(at))
+    }
+
+    /// The nearest unblocked cell to `c`, searching rings outward.
+    fn nearest_free(&self, c: (i64, i64), n: usize, rings: i64) -> Option<(i64, i64)> {
+        self.nearest(c, n, rings, |i| !self.blocked[i])
+    }
+
+    /// The nearest cell the wave reached.
+    fn nearest_reached(&self, c: (i64, i64), n: usize, rings: i64) -> Option<(i64, i64)> {
+        self.nearest(c, n, rings, |i| self.distance[i] != UNREACHED)
+    }
+
+    fn nearest(
+        &self,
+        c: (i64, i64),
+        n: usize,
+        rings: i64,
+        ok: impl Fn(usize) -> bool,
+    ) -> Option<(i64, i64)> {
+        let ni = n as i64;
+        for ring in 0..ni.min(rings) {
+            for y in c.1 - ring..=c.1 + ring {
+                for x in c.0 - ring..=c.0 + ring {
+                    let on_ring = (x - c.0).abs() == ring || (y - c.1).abs() == ring;
+                    if on_ring
+                        && (0..ni).contains(&x)
+                        && (0..ni).contains(&y)
+                        && ok((y * ni + x) as usize)
+                    {
+                        return Some((x, y));
+                    }
+                }
+            }
+        }
+        None
+    }
+}
+
+/// The eight neighbours, straight ones first.
+const STEPS: [(i64, i64); 8] = [
+    (1, 0),
+    (-1, 0),
+    (0, 1),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{BoxObstacle, SceneLidar};
+    use crate::MapConfig;
+    use nalgebra::{Isometry2, Vector2};
+
+    fn mapped(boxes: &[BoxObstacle], at: Isometry2<f64>) -> LocalMap {
+        let lidar = SceneLidar::humanoid();
+        let mut map = LocalMap::new(MapConfig::default());
+        let mut points = Vec::new();
+        for i in 0..3 {
+            points.clear();
+            lidar.scan(boxes, &at, &mut points);
+            map.update(&points, &at, [0.0, 0.0, 1.2], i as f64 * 0.05);
+        }
+        map
+    }
+
+    #[test]
+    fn the_carrot_leads_round_a_wall_not_into_it() {
+        // A wall across the way from y = -2 to 0.6: the goal straight behind it.
+        let wall = BoxObstacle {
+            x: [1.5, 1.7],
+            y: [-2.0, 0.6],
+            height_m: 2.0,
+        };
+        let map = mapped(&[wall], Isometry2::new(Vector2::zeros(), 0.0));
+        let mut finder = PathFinder::default();
+        let carrot = finder
+            .carrot(
+                &map,
+                &Point2::origin(),
+                &Point2::new(3.0, 0.0),
+                0.3,
+                1.0,
+                0.1,
+            )
+            .unwrap();
+        // The way goes up round the wall's open end, not straight at it.
+        assert!(carrot.y > 0.3, "{carrot:?}");
+        // With nothing in the way it points at the goal.
+        let empty = mapped(&[], Isometry2::new(Vector2::zeros(), 0.0));
+        let carrot = finder
+            .carrot(
+                &empty,
+                &Point2::origin(),
+                &Point2::new(3.0, 0.0),
+                0.3,
+                1.0,
+                0.1,
+            )
+            .unwrap();
+        assert!(carrot.y.abs() < 0.11 && carrot.x > 0.8, "{carrot:?}");
+    }
+
+    #[test]
+    fn a_goal_outside_a_closed_room_has_no_way() {
+        // The robot stands in a closed room; every wall is in view from inside.
+        let room = [
+            BoxObstacle {
+                x: [-1.5, -1.3],
+                y: [-1.5, 1.5],
+                height_m: 2.0,
+            },
+            BoxObstacle {
+                x: [1.3, 1.5],
+                y: [-1.5, 1.5],
+                height_m: 2.0,
+            },
+            BoxObstacle {
+                x: [-1.5, 1.5],
+                y: [1.3, 1.5],
+                height_m: 2.0,
+            },
+            BoxObstacle {
+                x: [-1.5, 1.5],
+                y: [-1.5, -1.3],
+                height_m: 2.0,
+            },
+        ];
+        let map = mapped(&room, Isometry2::new(Vector2::zeros(), 0.0));
+        let mut finder = PathFinder::default();
+        let way = finder.carrot(
+            &map,
+            &Point2::origin(),
+            &Point2::new(3.0, 0.0),
+            0.3,
+            1.0,
+            0.1,
+        );
+        assert_eq!(way, None);
+        // A goal in the room has one.
+        let way = finder.carrot(
+            &map,
+            &Point2::origin(),
+            &Point2::new(0.8, 0.5),
+            0.3,
+            1.0,
+            0.1,
+        );
+        assert!(way.is_some());
+    }
+}
