@@ -26,8 +26,11 @@ pub struct MapConfig {
     /// Angular sectors of the per-frame ray summary [180].
     pub ray_sectors: usize,
     /// A ray clears a cell only when it passes this far below the highest return the cell
-    /// held, metres [0.05] (range noise and body sway).
+    /// held, metres [0.01] (range noise), plus `clear_height_margin_per_m` per metre of
+    /// range [0.02] (body sway: the humanoid rocks 1-2 deg).
     pub clear_height_margin_m: f64,
+    /// See `clear_height_margin_m`, metres per metre.
+    pub clear_height_margin_per_m: f64,
     /// A return within this range of a cell (plus the cell size) keeps the cell, metres [0.03].
     pub range_tolerance_m: f64,
     /// Odometry drift: a kept cell grows by this per second since it was last hit, m/s [0.01].
@@ -54,7 +57,8 @@ impl Default for MapConfig {
             z_max_m: 1.8,
             max_range_m: 6.0,
             ray_sectors: 180,
-            clear_height_margin_m: 0.05,
+            clear_height_margin_m: 0.01,
+            clear_height_margin_per_m: 0.02,
             range_tolerance_m: 0.03,
             drift_mps: 0.01,
             max_growth_m: 0.15,
@@ -127,6 +131,7 @@ impl MapConfig {
         }
         positive("max_range_m", self.max_range_m)?;
         nonneg("clear_height_margin_m", self.clear_height_margin_m)?;
+        nonneg("clear_height_margin_per_m", self.clear_height_margin_per_m)?;
         nonneg("range_tolerance_m", self.range_tolerance_m)?;
         nonneg("drift_mps", self.drift_mps)?;
         nonneg("max_growth_m", self.max_growth_m)?;

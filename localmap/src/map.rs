@@ -12,6 +12,10 @@ use crate::angle::sector_of;
 use crate::config::MapConfig;
 use nalgebra::{Isometry2, Point2, Vector2};
 
+/// Cells hit within this long count as in view now (a spinning lidar's returns fall on a
+/// surface's cells in turns), seconds.
+const RECENT_S: f64 = 0.15;
+
 /// The eight neighbours of a cell.
 const NEIGHBOURS: [(i64, i64); 8] = [
     (-1, -1),
@@ -274,7 +278,10 @@ impl LocalMap {
         let tol = c.range_tolerance_m + 0.75 * c.resolution_m;
         let inv_bin = RANGE_BINS as f64 / c.max_range_m;
         let lz = lidar_in_base[2] as f32;
-        let margin = c.clear_height_margin_m as f32;
+        let (margin, margin_per_m) = (
+            c.clear_height_margin_m as f32,
+            c.clear_height_margin_per_m as f32,
+        );
         let base_from_odom = odom_from_base.inverse();
         let lidar = Vector2::new(lidar_in_base[0], lidar_in_base[1]);
         let mut cleared = 0;
@@ -290,19 +297,26 @@ impl LocalMap {
                 return true;
             }
             let s = sector_of(rel.y as f32, rel.x as f32, sectors);
-            // The sectors the cell spans, and one more each side.
-            let k = (((0.75 * res / range) / sector_rad).ceil() as usize + 1).min(sectors / 4);
+            // The rays that can have passed through the cell: the sectors it spans (at least
+            // one each side of its own). A return in the band on those or one more sector each
+            // side, at or before the cell, keeps it (a wall seen at a slant comes nearer on
+            // one side: rays beside the cell are no evidence).
+            let k = (((0.75 * res / range) / sector_rad).ceil() as usize)
+                .max(1)
+                .min(sectors / 4);
             let mut lowest = f32::INFINITY;
-            for j in 0..=2 * k {
-                let t = (s + sectors + j - k) % sectors;
+            for j in 0..=2 * (k + 1) {
+                let t = (s + sectors + j - (k + 1)) % sectors;
                 if f64::from(block[t]) <= range + tol {
                     return true;
                 }
-                lowest = lowest.min(slope[t * RANGE_BINS + first_bin]);
+                if j >= 1 && j <= 2 * k + 1 {
+                    lowest = lowest.min(slope[t * RANGE_BINS + first_bin]);
+                }
             }
             let cell = &mut cells[o.slot as usize];
             let crossing = lz + range as f32 * lowest;
-            if crossing < cell.top_m - margin {
+            if crossing < cell.top_m - margin - margin_per_m * range as f32 {
                 *cell = Cell::default();
                 cleared += 1;
                 false
@@ -378,15 +392,19 @@ impl LocalMap {
             .fold(f64::INFINITY, f64::min)
     }
 
-    /// Occupied cells whose centres lie between `inner_m` and `outer_m` of `centre`.
+    /// Occupied cells whose centres lie between `inner_m` and `outer_m` of `centre`; with
+    /// `recent`, only those a return fell in lately (the last 0.15 s: what is in view there
+    /// now, not what is remembered).
     pub fn cells_in_ring(
         &self,
         centre: &Point2<f64>,
         inner_m: f64,
         outer_m: f64,
+        recent: bool,
         now_s: f64,
     ) -> usize {
         self.discs(now_s)
+            .filter(|d| !recent || d.age_s <= RECENT_S)
             .filter(|d| {
                 let r = (d.centre_odom - centre).norm();
                 r > inner_m && r <= outer_m

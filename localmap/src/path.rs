@@ -26,7 +26,7 @@ impl PathFinder {
     /// The point `carrot_m` along the shortest way from `robot` to `goal` (odometry frame)
     /// through cells at least `footprint_m` from every kept obstacle and outside every disc
     /// of `discs` (odometry frame centre and radius, already grown by the footprint); None
-    /// when no way is known (the goal walled off in the window).
+    /// when no way is known (the goal walled off in the window, or occupied).
     #[allow(clippy::too_many_arguments)]
     pub fn carrot(
         &mut self,
@@ -82,7 +82,13 @@ impl PathFinder {
         if !inside(target) || !inside(start) {
             return None;
         }
-        let seed = self.nearest_free(target, n, 20)?;
+        // A goal in the window that is occupied (something stands on it) has no way to it:
+        // the robot waits facing it. Where the line leaves the window, the nearest free cell.
+        let seed = if scale >= 1.0 {
+            (!self.blocked[index(target)]).then_some(target)?
+        } else {
+            self.nearest_free(target, n, 20)?
+        };
         self.distance.clear();
         self.distance.resize(n * n, UNREACHED);
         self.queue.clear();
@@ -205,6 +211,7 @@ mod tests {
         let carrot = finder
             .carrot(
                 &map,
+                &[],
                 &Point2::origin(),
                 &Point2::new(3.0, 0.0),
                 0.3,
@@ -219,6 +226,7 @@ mod tests {
         let carrot = finder
             .carrot(
                 &empty,
+                &[],
                 &Point2::origin(),
                 &Point2::new(3.0, 0.0),
                 0.3,
@@ -258,6 +266,7 @@ mod tests {
         let mut finder = PathFinder::default();
         let way = finder.carrot(
             &map,
+            &[],
             &Point2::origin(),
             &Point2::new(3.0, 0.0),
             0.3,
@@ -268,6 +277,7 @@ mod tests {
         // A goal in the room has one.
         let way = finder.carrot(
             &map,
+            &[],
             &Point2::origin(),
             &Point2::new(0.8, 0.5),
             0.3,

@@ -57,6 +57,8 @@ pub const MAP_CELL_BIT: u64 = 1 << 62;
 /// to stand for a thing of its own, metres; and how many cells in it are too many.
 const FREE_RING_M: f64 = 0.3;
 const FREE_RING_CELLS: usize = 3;
+/// Largest circle believed free-standing where the window cannot check its ring, metres.
+const SMALL_OUTSIDE_MAX_R_M: f64 = 0.5;
 
 /// Map cells within this distance of a moving track's circle are that mover's body: its
 /// tracked disc and velocity stand for it, metres.
@@ -294,9 +296,19 @@ impl RobotPlanner {
         // beyond its circle mean it is a piece of larger structure (a stretch of wall, whose
         // centroid slides along it as the view changes), which the map's cells stand for.
         let map = &self.map;
-        let free_standing = |c: &Circle| {
-            map.cells_in_ring(&Point2::new(c.cx, c.cy), c.r, c.r + FREE_RING_M, t_s)
-                < FREE_RING_CELLS
+        // A mover counts only what is in view round it now: behind a walking person lies
+        // a trail its body shadows, kept by the map until seen.
+        // Only where the map holds the whole ring (inside its window) can it tell.
+        let half_window = 0.5 * self.config.map.extent_m - self.config.map.resolution_m;
+        let free_standing = |c: &Circle, mover: bool| {
+            let reach = c.r + FREE_RING_M;
+            let inside = (c.cx - odom_from_base.x_m).abs() + reach <= half_window
+                && (c.cy - odom_from_base.y_m).abs() + reach <= half_window;
+            // Beyond the window, a small thing is believed (a person coming at the robot); a
+            // large one is a stretch of wall the window cuts, its velocity a slide.
+            (inside || c.r <= SMALL_OUTSIDE_MAX_R_M || mover)
+                && map.cells_in_ring(&Point2::new(c.cx, c.cy), c.r, reach, mover, t_s)
+                    < FREE_RING_CELLS
         };
         let mut obstacles: Vec<PerceivedObstacle> = self
             .tracker
@@ -306,11 +318,13 @@ impl RobotPlanner {
             // With the map, tracks stand for what moves and for compact obstacles seen in
             // this frame (a smooth circle steers round them); the map holds the rest.
             .filter(|(track, _)| {
+                let mover = self.config.controller.obstacle_velocity
+                    && moving(&track.velocity(min_updates));
+                let compact =
+                    !track.remembered && track.circle.r <= self.config.map.compact_radius_m;
                 !use_map
-                    || ((self.config.controller.obstacle_velocity
-                        && moving(&track.velocity(min_updates))
-                        || !track.remembered && track.circle.r <= self.config.map.compact_radius_m)
-                        && free_standing(&track.circle))
+                    || mover && free_standing(&track.circle, true)
+                    || compact && free_standing(&track.circle, false)
             })
             .map(|(track, hull)| {
                 let v = track.velocity(min_updates);
@@ -378,7 +392,7 @@ impl RobotPlanner {
         }
         if std::env::var_os("DEBUG_OBS").is_some() {
             for o in obstacles.iter().filter(|o| o.track_id & MAP_CELL_BIT == 0) {
-                eprintln!("t {t_s:.2} robot ({:.2},{:.2}) track {} c ({:.2},{:.2}) r {:.2} v ({:.2},{:.2}) rem {}", odom_from_base.x_m, odom_from_base.y_m, o.track_id, o.circle.cx, o.circle.cy, o.circle.r, o.velocity.x, o.velocity.y, o.remembered);
+                eprintln!("t {t_s:.2} robot ({:.2},{:.2}) track {} c ({:.2},{:.2}) r {:.2} v ({:.2},{:.2})", odom_from_base.x_m, odom_from_base.y_m, o.track_id, o.circle.cx, o.circle.cy, o.circle.r, o.velocity.x, o.velocity.y);
             }
         }
         obstacles.extend_from_slice(peers);
