@@ -56,7 +56,7 @@ pub const MAP_CELL_BIT: u64 = 1 << 62;
 /// The ring beyond a track's circle that must be (nearly) free of map cells for the track
 /// to stand for a thing of its own, metres; and how many cells in it are too many.
 const FREE_RING_M: f64 = 0.3;
-const FREE_RING_CELLS: usize = 3;
+const FREE_RING_CELLS: usize = 1;
 /// Largest circle believed free-standing where the window cannot check its ring, metres.
 const SMALL_OUTSIDE_MAX_R_M: f64 = 0.5;
 
@@ -763,7 +763,8 @@ struct Progress {
 
 impl Progress {
     /// Whether the robot is stuck: no new best distance `progress_m` nearer than the last
-    /// for `window_s` (0: never). Once stuck it stays stuck until the goal moves.
+    /// for `window_s` (0: never). Once stuck it stays stuck until the goal moves or the robot
+    /// is, all the same, `progress_m` nearer than ever.
     fn stalled(
         &mut self,
         goal: [f64; 2],
@@ -784,9 +785,12 @@ impl Progress {
         if window_s <= 0.0 {
             return false;
         }
+        // Progress (the guard may have driven the robot on while the link was bad) clears
+        // a stall; a robot held still makes none, so a dead end stays one.
         if distance_m < self.best_m - progress_m {
             self.best_m = distance_m;
             self.since_s = t_s;
+            self.stuck = false;
         }
         if t_s - self.since_s >= window_s {
             self.stuck = true;

@@ -15,6 +15,9 @@ use safety::{
 };
 use serde::{Deserialize, Serialize};
 
+/// How far along the way through its map the guard's goal nominal aims, metres.
+const GUIDE_CARROT_M: f64 = 1.0;
+
 /// What the guard drives toward when it is in charge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -104,6 +107,10 @@ pub struct Guard {
     points_base: Vec<[f64; 3]>,
     /// The barriers of the last filter call (or scan), odometry frame.
     discs: Vec<MapDisc>,
+    /// The way to the goal through the map, as the planner finds it.
+    path: localmap::PathFinder,
+    /// The carrot of the newest scan: (scan stamp, goal, carrot).
+    carrot: Option<(f64, [f64; 2], Point2<f64>)>,
     constraints: Vec<InputConstraint>,
 }
 
@@ -158,7 +165,31 @@ impl Guard {
             scan_s: 0.0,
             points_base: Vec::new(),
             discs: Vec::new(),
+            path: localmap::PathFinder::default(),
+            carrot: None,
             constraints: Vec::new(),
+        }
+    }
+
+    /// Where the goal nominal aims: the planner's way through the map (found once per scan),
+    /// or the goal itself when there is none or it is near.
+    fn aim(&mut self, p: &Point2<f64>, goal: [f64; 2]) -> Point2<f64> {
+        let target = Point2::from(goal);
+        if (target - p).norm() <= GUIDE_CARROT_M {
+            return target;
+        }
+        match self.carrot {
+            Some((stamp, g, c)) if stamp == self.scan_s && g == goal => c,
+            _ => {
+                let footprint =
+                    self.config.robot_radius_m - 0.5 * localmap::path::PATH_CELL_M;
+                let c = self
+                    .path
+                    .carrot(&self.map, &[], p, &target, footprint, GUIDE_CARROT_M, self.scan_s)
+                    .unwrap_or(target);
+                self.carrot = Some((self.scan_s, goal, c));
+                c
+            }
         }
     }
 
@@ -202,7 +233,7 @@ impl Guard {
 
     /// The guard's own nominal for `pose`, base frame.
     pub fn nominal(
-        &self,
+        &mut self,
         pose: &Pose2,
         goal: Option<[f64; 2]>,
         last: Option<(Twist2, f64)>,
@@ -221,7 +252,7 @@ impl Guard {
             }
             (GuardNominal::Goal, Some(g), _) => {
                 let p = Point2::new(pose.x_m, pose.y_m);
-                let goal = Point2::from(g);
+                let goal = self.aim(&p, g);
                 let speed = Vector2::from(self.config.speed.planar_mps());
                 let clf = ClfNominal {
                     gains: Vector2::repeat(self.config.clf_gain),
@@ -454,11 +485,11 @@ mod tests {
 
     #[test]
     fn nominals() {
-        let g = Guard::new(GuardConfig::default());
+        let mut g = Guard::new(GuardConfig::default());
         let pose = Pose2::default();
         assert!(g.nominal(&pose, Some([1.0, 0.0]), None).vx_mps > 0.0);
         assert_eq!(g.nominal(&pose, None, None), Twist2::default());
-        let g = Guard::new(GuardConfig {
+        let mut g = Guard::new(GuardConfig {
             nominal: GuardNominal::DecayLast,
             ..GuardConfig::default()
         });
