@@ -390,11 +390,6 @@ impl RobotPlanner {
                     }),
             );
         }
-        if std::env::var_os("DEBUG_OBS").is_some() {
-            for o in obstacles.iter().filter(|o| o.track_id & MAP_CELL_BIT == 0) {
-                eprintln!("t {t_s:.2} robot ({:.2},{:.2}) track {} c ({:.2},{:.2}) r {:.2} v ({:.2},{:.2})", odom_from_base.x_m, odom_from_base.y_m, o.track_id, o.circle.cx, o.circle.cy, o.circle.r, o.velocity.x, o.velocity.y);
-            }
-        }
         obstacles.extend_from_slice(peers);
         let perception_us = t0.elapsed().as_secs_f64() * 1e6;
 

@@ -181,11 +181,18 @@ impl Guard {
         match self.carrot {
             Some((stamp, g, c)) if stamp == self.scan_s && g == goal => c,
             _ => {
-                let footprint =
-                    self.config.robot_radius_m - 0.5 * localmap::path::PATH_CELL_M;
+                let footprint = self.config.robot_radius_m - 0.5 * localmap::path::PATH_CELL_M;
                 let c = self
                     .path
-                    .carrot(&self.map, &[], p, &target, footprint, GUIDE_CARROT_M, self.scan_s)
+                    .carrot(
+                        &self.map,
+                        &[],
+                        p,
+                        &target,
+                        footprint,
+                        GUIDE_CARROT_M,
+                        self.scan_s,
+                    )
                     .unwrap_or(target);
                 self.carrot = Some((self.scan_s, goal, c));
                 c

@@ -1,5 +1,6 @@
-//! The controller scenarios over Zenoh: every file under `scenarios/humanoid` and
-//! `scenarios/car` passes its `[expect]` with clearance >= 0 for the whole run; the plain
+//! The controller scenarios over Zenoh: every file under `scenarios/humanoid`,
+//! `scenarios/car` and `scenarios/indoor` passes its `[expect]` with clearance >= 0 for the
+//! whole run; the plain
 //! unicycle barrier's sticking point is reproduced and the look-ahead barrier passes.
 
 use sim_bridge::{run, RunOptions, Scenario, Summary};
@@ -15,7 +16,7 @@ fn run_scenario(scenario: Scenario) -> Summary {
 #[test]
 fn every_controller_scenario_passes_and_never_collides() {
     let mut ran = Vec::new();
-    for dir in ["humanoid", "car"] {
+    for dir in ["humanoid", "car", "indoor"] {
         let mut files: Vec<_> = std::fs::read_dir(scenario_path(dir))
             .unwrap()
             .map(|e| e.unwrap().path())
@@ -50,6 +51,16 @@ fn every_controller_scenario_passes_and_never_collides() {
         "car/moving_on_goal",
         "car/approaching",
         "car/head_on_symmetric",
+        "car/gap_between_boxes",
+        "car/low_box",
+        "car/pole_forest",
+        "indoor/corridor",
+        "indoor/doorway",
+        "indoor/l_corridor",
+        "indoor/low_box",
+        "indoor/pole_forest",
+        "indoor/hidden_obstacle",
+        "indoor/dead_end",
     ] {
         assert!(
             ran.iter().any(|r| r == needed),
@@ -75,7 +86,11 @@ fn car_single_obstacle_with(extra: &str, dynamics: &str) -> Summary {
 #[test]
 fn plain_unicycle_barrier_sticks_and_look_ahead_passes() {
     for dynamics in ["unicycle", "bicycle"] {
-        let plain = car_single_obstacle_with("unicycle_barrier = \"plain\"", dynamics);
+        // The barrier alone: no way through the map to lead the nominal round early.
+        let plain = car_single_obstacle_with(
+            "unicycle_barrier = \"plain\"\npath_guidance = false",
+            dynamics,
+        );
         let r = &plain.robots[0];
         assert!(
             !r.reached_goal && r.stuck && r.min_clearance_m >= 0.0,
@@ -107,7 +122,8 @@ fn unweighted_look_ahead_still_stalls() {
 }
 
 /// Invariant: a static obstacle that slides into the lidar's blind zone is still avoided
-/// (h >= 0 throughout). The memory is what does it: without it the same run collides.
+/// (h >= 0 throughout). The memory is what does it: without the map and with the tracker's
+/// timer off, the same run collides (the guard vets nothing here: the planner is trusted).
 #[test]
 fn blind_zone_memory_keeps_the_humanoid_off_a_low_box() {
     let scenario = Scenario::from_file(&scenario_path("humanoid/low_box_blind_zone.toml")).unwrap();
@@ -118,8 +134,15 @@ fn blind_zone_memory_keeps_the_humanoid_off_a_low_box() {
         "{}",
         with_memory.human()
     );
+    // The map, not the tracker's timer, remembers: with the timer off it still passes.
+    let mut no_timer = scenario.clone();
+    no_timer.planner.perception.memory_s = 0.0;
+    let mapped = run_scenario(no_timer);
+    assert!(mapped.passed, "{}", mapped.human());
     let mut forgetful = scenario;
     forgetful.planner.perception.memory_s = 0.0;
+    forgetful.planner.map.enabled = false;
+    forgetful.link.vet_nominal = false;
     let without = run_scenario(forgetful);
     assert!(
         without.robots[0].collision_ticks > 0,

@@ -10,7 +10,6 @@ use crate::scenario::Scenario;
 use crate::summary::{Percentiles, Summary};
 use protocol::KeyScheme;
 use record::Recorder;
-use std::collections::{HashMap, HashSet};
 use std::time::Instant;
 
 /// Everything the summary is made from besides the robots.
