@@ -36,6 +36,10 @@ const RANGE_BINS: usize = 64;
 struct Cell {
     /// Highest return in the band this cell held, metres above the base.
     top_m: f32,
+    /// Highest return in it in the frame `frame`, metres.
+    frame_top_m: f32,
+    /// The last frame a return fell in it (the map's frame count).
+    frame: u64,
     /// When a return last fell in it, seconds (robot clock).
     seen_s: f64,
 }
@@ -89,6 +93,8 @@ pub struct LocalMap {
     slope: Vec<f32>,
     /// This frame's marks: global cell and height.
     marks: Vec<(i64, i64, f32)>,
+    /// The slots this frame's marks fell in, each once.
+    touched: Vec<(u32, i64, i64)>,
     stats: MapStats,
 }
 
@@ -106,6 +112,7 @@ impl LocalMap {
             block: vec![f32::INFINITY; sectors],
             slope: vec![f32::INFINITY; sectors * RANGE_BINS],
             marks: Vec::new(),
+            touched: Vec::new(),
             stats: MapStats::default(),
         }
     }
@@ -237,27 +244,30 @@ impl LocalMap {
                 non_finite += u64::from(!(r2.is_finite() && p[2].is_finite()));
                 continue;
             }
-            let range = r2.sqrt();
+            // Bearings, ranges and slopes in f32: millimetres at these ranges, twice as fast.
+            let range = (r2 as f32).sqrt();
             if range < 1e-3 {
                 continue;
             }
             let s = sector_of(dy as f32, dx as f32, sectors);
-            let bin = ((range * inv_bin) as usize).min(RANGE_BINS - 1);
-            let slope = ((p[2] - lz) / range) as f32;
+            let bin = ((range * inv_bin as f32) as usize).min(RANGE_BINS - 1);
+            let slope = (p[2] - lz) as f32 / range;
             let k = s * RANGE_BINS + bin;
             if slope < self.slope[k] {
                 self.slope[k] = slope;
             }
             if p[2] >= z_min && p[2] <= z_max {
-                if (range as f32) < self.block[s] {
-                    self.block[s] = range as f32;
+                if range < self.block[s] {
+                    self.block[s] = range;
                 }
                 let (x, y) = (tx + cos * p[0] - sin * p[1], ty + sin * p[0] + cos * p[1]);
-                self.marks.push((
-                    (x * inv_res).floor() as i64,
-                    (y * inv_res).floor() as i64,
-                    p[2] as f32,
-                ));
+                let (gx, gy) = ((x * inv_res).floor() as i64, (y * inv_res).floor() as i64);
+                let z = p[2] as f32;
+                // Neighbouring returns of a dense lidar fall in the same cell: one mark.
+                match self.marks.last_mut() {
+                    Some(last) if last.0 == gx && last.1 == gy => last.2 = last.2.max(z),
+                    _ => self.marks.push((gx, gy, z)),
+                }
             }
         }
         self.stats.non_finite += non_finite;
@@ -328,12 +338,21 @@ impl LocalMap {
     }
 
     fn apply_marks(&mut self, stamp_s: f64) {
+        let frame = self.stats.frames;
         let marks = std::mem::take(&mut self.marks);
+        self.touched.clear();
         for &(gx, gy, z) in &marks {
             let Some(slot) = self.slot_of(gx, gy) else {
                 continue;
             };
             let cell = &mut self.cells[slot];
+            if cell.frame != frame {
+                cell.frame = frame;
+                cell.frame_top_m = z;
+                self.touched.push((slot as u32, gx, gy));
+            } else if z > cell.frame_top_m {
+                cell.frame_top_m = z;
+            }
             if cell.top_m == 0.0 {
                 self.occupied.push(Occupied {
                     slot: slot as u32,
@@ -349,10 +368,11 @@ impl LocalMap {
         // What a cell held is at least as tall as what its neighbours return in the same
         // frame: a corner seen only low (its upper part hidden behind the face in front of
         // it) is then freed once rays pass where that face stood.
-        for &(gx, gy, z) in &marks {
+        for &(slot, gx, gy) in &self.touched {
+            let z = self.cells[slot as usize].frame_top_m;
             for (dx, dy) in NEIGHBOURS {
-                if let Some(slot) = self.slot_of(gx + dx, gy + dy) {
-                    let cell = &mut self.cells[slot];
+                if let Some(n) = self.slot_of(gx + dx, gy + dy) {
+                    let cell = &mut self.cells[n];
                     if cell.top_m > 0.0 && cell.top_m < z {
                         cell.top_m = z;
                     }
@@ -425,7 +445,17 @@ impl LocalMap {
         let sectors = self.config.constraint_sectors.max(4);
         let range = self.config.constraint_range_m;
         let mut best: Vec<Option<(f64, MapDisc)>> = vec![None; sectors];
+        // No disc is larger than this: cells farther than range + it are out.
+        let reach = range + self.config.resolution_m + self.config.max_growth_m;
+        let res = self.config.resolution_m;
         for o in &self.occupied {
+            let (cx, cy) = (
+                (f64::from(o.gx) + 0.5) * res - centre.x,
+                (f64::from(o.gy) + 0.5) * res - centre.y,
+            );
+            if cx * cx + cy * cy > reach * reach {
+                continue;
+            }
             let d = self.disc(o, now_s);
             let rel = d.centre_odom - centre;
             let gap = rel.norm() - d.radius_m;
