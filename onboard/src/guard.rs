@@ -200,7 +200,8 @@ impl Guard {
         }
     }
 
-    /// The barriers in use (the nearest kept cell per sector), odometry frame.
+    /// The barriers of the last [`Guard::filter`] call (the nearest kept cell per sector),
+    /// odometry frame.
     pub fn obstacles(&self) -> &[MapDisc] {
         &self.discs
     }
@@ -216,11 +217,24 @@ impl Guard {
         let rot = Rotation3::from_euler_angles(r, p, y);
         let t = Vector3::from(frame.base_from_lidar.translation_m);
         self.points_base.clear();
-        self.points_base
-            .extend(frame.points_lidar_m.iter().map(|q| {
-                let b = rot * Vector3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) + t;
-                [b.x, b.y, b.z]
-            }));
+        if frame.base_from_lidar.rpy_rad == [0.0; 3] {
+            // A level mount (the usual case): a translation only.
+            self.points_base
+                .extend(frame.points_lidar_m.iter().map(|q| {
+                    [
+                        f64::from(q[0]) + t.x,
+                        f64::from(q[1]) + t.y,
+                        f64::from(q[2]) + t.z,
+                    ]
+                }));
+        } else {
+            self.points_base
+                .extend(frame.points_lidar_m.iter().map(|q| {
+                    let b =
+                        rot * Vector3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) + t;
+                    [b.x, b.y, b.z]
+                }));
+        }
         self.scan_s = frame.stamp_robot_ns as f64 * 1e-9;
         let pose = isometry(odom_from_base);
         self.map.update(
@@ -228,13 +242,6 @@ impl Guard {
             &pose,
             frame.base_from_lidar.translation_m,
             self.scan_s,
-        );
-        self.discs.clear();
-        self.map.nearest_per_sector(
-            &Point2::new(odom_from_base.x_m, odom_from_base.y_m),
-            self.scan_s,
-            |_| false,
-            &mut self.discs,
         );
     }
 
@@ -390,6 +397,7 @@ mod tests {
     fn sectors_keep_the_nearest_return_and_skip_the_floor() {
         let mut g = Guard::new(GuardConfig::default());
         g.update_scan(&wall_frame(1.0), &Pose2::default());
+        g.filter(&Pose2::default(), &Twist2::default());
         assert!(!g.obstacles().is_empty());
         // The floor returns at x = 1 sit at z = 0 and are ignored; the wall's cells hold x = 1.
         assert!(g
