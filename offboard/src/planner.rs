@@ -138,6 +138,8 @@ pub struct RobotPlanner {
     head_on: HeadOnLatch,
     progress: Progress,
     path: localmap::PathFinder,
+    /// Time the last frame's way through the map took, microseconds (world model, not QP).
+    guidance_us: f64,
 }
 
 fn pid(gains: [f64; 3], limit: f64) -> Pid {
@@ -203,6 +205,7 @@ impl RobotPlanner {
             head_on: HeadOnLatch::default(),
             progress: Progress::default(),
             path: localmap::PathFinder::default(),
+            guidance_us: 0.0,
             config,
         }
     }
@@ -398,8 +401,11 @@ impl RobotPlanner {
             frame.stamp_robot_ns.saturating_sub(s) as f64 * 1e-9
         });
         self.last_stamp_ns = Some(frame.stamp_robot_ns);
+        self.guidance_us = 0.0;
         let control = self.control(odom_from_base, goal, &obstacles, dt_s, t_s);
-        let qp_us = t1.elapsed().as_secs_f64() * 1e6;
+        // The way through the map belongs to the world model's time, not the QP's.
+        let qp_us = (t1.elapsed().as_secs_f64() * 1e6 - self.guidance_us).max(0.0);
+        let perception_us = perception_us + self.guidance_us;
 
         self.seq += 1;
         PlanOutput {
@@ -508,6 +514,7 @@ impl RobotPlanner {
             .map(|(d, _)| *d)
             .collect();
         // The way through the map, when there is one; straight at the goal otherwise.
+        let t_guide = Instant::now();
         let guide = if ctl.path_guidance && self.config.map.enabled {
             // Tracked circles block the way as their barriers do (grown by the footprint);
             // the map's cells by the footprint less half a guidance cell, so that the coarse
@@ -533,6 +540,7 @@ impl RobotPlanner {
         } else {
             goal_point
         };
+        self.guidance_us = t_guide.elapsed().as_secs_f64() * 1e6;
         // Near the goal, the goal itself (the carrot is a cell centre).
         let guide = if (goal_point - p).norm() <= ctl.carrot_m {
             goal_point
