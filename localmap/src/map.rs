@@ -42,6 +42,8 @@ struct Cell {
     frame: u64,
     /// When a return last fell in it, seconds (robot clock).
     seen_s: f64,
+    /// When it became occupied, seconds.
+    first_s: f64,
 }
 
 /// An occupied cell's place: its slot in the ring and its global cell coordinates.
@@ -61,6 +63,8 @@ pub struct MapDisc {
     pub radius_m: f64,
     /// Seconds since a return last fell in the cell.
     pub age_s: f64,
+    /// Seconds since the cell became occupied.
+    pub held_s: f64,
 }
 
 /// What the map has done, since it was made.
@@ -360,6 +364,7 @@ impl LocalMap {
                     gy: gy as i32,
                 });
                 cell.top_m = z;
+                cell.first_s = stamp_s;
             } else if z > cell.top_m {
                 cell.top_m = z;
             }
@@ -390,12 +395,32 @@ impl LocalMap {
             centre_odom: self.centre_of(o.gx, o.gy),
             radius_m: self.config.resolution_m * std::f64::consts::FRAC_1_SQRT_2 + growth,
             age_s,
+            held_s: (now_s - cell.first_s).max(0.0),
         }
     }
 
     /// Every occupied cell as a disc, at `now_s`.
     pub fn discs(&self, now_s: f64) -> impl Iterator<Item = MapDisc> + '_ {
         self.occupied.iter().map(move |o| self.disc(o, now_s))
+    }
+
+    /// Whether the cell holding `p` became occupied within `window_s` of `now_s` with no
+    /// neighbour held longer: something that came into space seen free (a person walking
+    /// in), not more of a known surface (a wall's next return).
+    pub fn appeared(&self, p: &Point2<f64>, now_s: f64, window_s: f64) -> bool {
+        let (gx, gy) = self.cell_of(p.x, p.y);
+        let held = |gx: i64, gy: i64| {
+            self.slot_of(gx, gy).and_then(|slot| {
+                let c = &self.cells[slot];
+                (c.top_m > 0.0).then_some(now_s - c.first_s)
+            })
+        };
+        match held(gx, gy) {
+            Some(h) if h <= window_s => NEIGHBOURS
+                .iter()
+                .all(|(dx, dy)| held(gx + dx, gy + dy).is_none_or(|h| h <= window_s)),
+            _ => false,
+        }
     }
 
     /// Whether the cell holding `p` (odometry frame) is occupied.

@@ -585,7 +585,7 @@ impl Agent {
                             .last_good
                             .map(|(v, t)| (v, now_ns.saturating_sub(t) as f64 * 1e-9));
                         let nominal = guard.nominal(&pose, goal, last);
-                        guard.filter(&pose, &nominal).velocity_base
+                        guard.filter_in_charge(&pose, &nominal).velocity_base
                     }
                     None => Twist2::default(),
                 };

@@ -51,6 +51,12 @@ pub struct GuardConfig {
     pub alpha: f64,
     /// The guard's local map (what it remembers, which cells become barriers).
     pub map: MapConfig,
+    /// What appears in space seen free (a person walking in) is taken to come at the robot
+    /// this fast, m/s (0: everything static).
+    pub mover_speed_mps: f64,
+    /// A cell is such an appearance for this long after it first held a return, with no
+    /// neighbour held longer, seconds.
+    pub appeared_window_s: f64,
     /// Nominal in charge.
     pub nominal: GuardNominal,
     /// Decay time constant of `DecayLast`, s.
@@ -74,6 +80,8 @@ impl Default for GuardConfig {
             max_steer_deg: 23.0,
             alpha: 1.2,
             map: MapConfig::default(),
+            mover_speed_mps: 1.5,
+            appeared_window_s: 0.5,
             nominal: GuardNominal::Goal,
             decay_s: 0.5,
             clf_gain: 0.8,
@@ -301,6 +309,17 @@ impl Guard {
 
     /// Filters a base-frame velocity for the robot at `pose` against the scan's obstacles.
     pub fn filter(&mut self, pose: &Pose2, nominal: &Twist2) -> GuardOutput {
+        self.filter_with(pose, nominal, false)
+    }
+
+    /// As [`Guard::filter`], for the guard in charge (FALLBACK): with passive safety, what
+    /// just appeared in free space is taken to come at the robot at `mover_speed_mps`. (When
+    /// it vets the planner's command, the planner's tracks know how things actually move.)
+    pub fn filter_in_charge(&mut self, pose: &Pose2, nominal: &Twist2) -> GuardOutput {
+        self.filter_with(pose, nominal, true)
+    }
+
+    fn filter_with(&mut self, pose: &Pose2, nominal: &Twist2, passive: bool) -> GuardOutput {
         let p = Point2::new(pose.x_m, pose.y_m);
         let theta = pose.yaw_rad;
         let keep_out = self.config.robot_radius_m + self.config.margin_m;
@@ -308,6 +327,32 @@ impl Guard {
         self.discs.clear();
         self.map
             .nearest_per_sector(&p, self.scan_s, |_| false, &mut self.discs);
+        // Passive safety: what just appeared in free space may be someone walking in; it is
+        // taken to come straight at the robot at the configured speed. Only for a robot that
+        // can back away: a car without reverse that brakes for it is run into where it stands
+        // (issue 20: reverse for cars).
+        let can_back_away = match self.config.speed {
+            SpeedLimits::Holonomic { .. } => true,
+            SpeedLimits::Steered { reverse, .. } => reverse,
+        };
+        let (map, speed, window, scan_s) = (
+            &self.map,
+            if can_back_away && passive {
+                self.config.mover_speed_mps
+            } else {
+                0.0
+            },
+            self.config.appeared_window_s,
+            self.scan_s,
+        );
+        let closing = |c: &Point2<f64>| -> Vector2<f64> {
+            let away = p - c;
+            if speed > 0.0 && away.norm() > 1e-9 && map.appeared(c, scan_s, window) {
+                away.normalize() * speed
+            } else {
+                Vector2::zeros()
+            }
+        };
         let u_nom = match self.config.kinematics {
             Kinematics::SingleIntegrator => {
                 for o in &self.discs {
@@ -315,8 +360,11 @@ impl Guard {
                         centre_odom: o.centre_odom,
                         radius_m: keep_out + o.radius_m,
                     };
-                    self.constraints
-                        .push(b.single_integrator_constraint(&p, self.config.alpha));
+                    self.constraints.push(b.single_integrator_moving_constraint(
+                        &p,
+                        &closing(&o.centre_odom),
+                        self.config.alpha,
+                    ));
                 }
                 UnitComplex::new(theta) * Vector2::new(nominal.vx_mps, nominal.vy_mps)
             }
@@ -333,7 +381,7 @@ impl Guard {
                         &b,
                         &p,
                         theta,
-                        &Vector2::zeros(),
+                        &closing(&o.centre_odom),
                         self.config.alpha,
                     ));
                 }
@@ -482,6 +530,73 @@ mod tests {
             worst = worst.min(dx.hypot(dy) - 0.25);
         }
         worst
+    }
+
+    /// Closed loop, passive safety: a person (a 0.4 m box, 1.7 m tall) walks at 1.0 m/s
+    /// straight at a robot standing still under its guard. In charge, the guard takes what
+    /// appears in free space to come at it and backs away: never touched. Vetting only (all
+    /// static), it stands and is run into.
+    fn person_walks_at(in_charge: bool) -> f64 {
+        use localmap::scene::{BoxObstacle, SceneLidar};
+        let lidar = SceneLidar::humanoid();
+        let mut g = Guard::new(GuardConfig::default());
+        let (mut x, mut y) = (0.0f64, 0.0f64);
+        let mut worst = f64::INFINITY;
+        let mut points = Vec::new();
+        for tick in 0..250u64 {
+            let t = tick as f64 * 0.02;
+            let front = 4.0 - 1.0 * t;
+            let person = BoxObstacle {
+                x: [front, front + 0.4],
+                y: [-0.2, 0.2],
+                height_m: 1.7,
+            };
+            let pose = Pose2 {
+                x_m: x,
+                y_m: y,
+                yaw_rad: 0.0,
+            };
+            if tick % 2 == 0 {
+                points.clear();
+                lidar.scan(&[person], &isometry(&pose), &mut points);
+                let frame = LidarFrame {
+                    robot_id: "g1".into(),
+                    seq: tick,
+                    stamp_robot_ns: tick * 20_000_000,
+                    base_from_lidar: Pose3 {
+                        translation_m: [0.0, 0.0, lidar.height_m],
+                        rpy_rad: [0.0; 3],
+                    },
+                    points_lidar_m: points
+                        .iter()
+                        .map(|p| [p[0] as f32, p[1] as f32, (p[2] - lidar.height_m) as f32])
+                        .collect(),
+                };
+                g.update_scan(&frame, &pose);
+            }
+            let out = if in_charge {
+                g.filter_in_charge(&pose, &Twist2::default())
+            } else {
+                g.filter(&pose, &Twist2::default())
+            };
+            x += out.velocity_base.vx_mps * 0.02;
+            y += out.velocity_base.vy_mps * 0.02;
+            let dx = (person.x[0] - x).max(x - person.x[1]).max(0.0);
+            let dy = (person.y[0] - y).max(y - person.y[1]).max(0.0);
+            worst = worst.min(dx.hypot(dy) - 0.25);
+        }
+        worst
+    }
+
+    #[test]
+    fn in_charge_the_guard_backs_away_from_someone_walking_at_it() {
+        let worst = person_walks_at(true);
+        assert!(worst >= 0.0, "in charge: clearance {worst}");
+        let vetting = person_walks_at(false);
+        assert!(
+            vetting < 0.0,
+            "standing still it should be run into: {vetting}"
+        );
     }
 
     #[test]

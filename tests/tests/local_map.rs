@@ -225,12 +225,11 @@ fn the_map_holds_what_is_in_view_and_little_else() {
     assert!(wrong <= 0.01, "free held {:.4}", wrong);
 }
 
-/// Invariant, closed loop: h >= 0 on every static obstacle with only the onboard guard
-/// driving (its map, its way through it), in every humanoid, car and indoor scene whose
-/// obstacles stand still. (A person walking at the robot is issue 20's: the guard treats
-/// every return as static.)
+/// Invariant, closed loop: h >= 0 on every obstacle with only the onboard guard driving (its
+/// map, its way through it, and passive safety: what appears in free space is taken to come
+/// at the robot at 1.5 m/s), in every humanoid, car and indoor scene, people walking in too.
 #[test]
-fn the_guard_alone_never_touches_a_static_obstacle() {
+fn the_guard_alone_never_touches_an_obstacle() {
     let mut ran = 0;
     for dir in ["humanoid", "car", "indoor"] {
         let mut files: Vec<_> = std::fs::read_dir(scenario_path(dir))
@@ -241,14 +240,6 @@ fn the_guard_alone_never_touches_a_static_obstacle() {
         files.sort();
         for path in files {
             let scenario = Scenario::from_file(&path).unwrap();
-            if scenario
-                .world
-                .obstacles
-                .iter()
-                .any(|o| !o.waypoints.is_empty())
-            {
-                continue;
-            }
             let options = RunOptions {
                 faults: vec![LinkFault::parse("outage@0+1000").unwrap()],
                 ..RunOptions::default()
@@ -272,7 +263,7 @@ fn the_guard_alone_never_touches_a_static_obstacle() {
             ran += 1;
         }
     }
-    assert!(ran >= 15, "{ran} scenes");
+    assert!(ran >= 20, "{ran} scenes");
 }
 
 /// Invariant: a planner that restarts mid-run (a new session, an empty map) cannot drive the
