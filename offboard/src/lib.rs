@@ -4,11 +4,13 @@
 
 pub mod config;
 pub mod fleet;
+pub mod head_on;
 pub mod node;
 pub mod odom_history;
 pub mod peers;
 pub mod perception;
 pub mod planner;
+mod progress;
 pub mod stats;
 pub mod tracking;
 

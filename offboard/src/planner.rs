@@ -2,9 +2,11 @@
 //! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
+use crate::head_on::HeadOnLatch;
 use crate::perception::{
     circle_to_odom, lidar_to_base, point_to_base, point_to_odom, Circle, Pipeline,
 };
+use crate::progress::Progress;
 use crate::tracking::{Detection, Tracker, TrackerConfig};
 use nalgebra::{Point2, Vector2};
 use protocol::{
@@ -663,145 +665,6 @@ impl RobotPlanner {
         }
     }
 }
-/// The detour point for the exactly head-on case: when an obstacle centre lies ahead within
-/// `band_m` of the segment from `origin` to `goal` (its keep-out disc ending before the goal), the point at distance 1.5 R to the left of
-/// that centre (looking toward the goal). None otherwise.
-pub fn head_on_detour(
-    origin: &Point2<f64>,
-    goal: &Point2<f64>,
-    discs: &[(CircleBarrier, Vector2<f64>)],
-    band_m: f64,
-) -> Option<Point2<f64>> {
-    head_on_obstacle(origin, goal, discs, band_m).map(|disc| detour_point(origin, goal, &disc))
-}
-
-/// The point 1.5 R to the left of `disc`'s centre, looking from `origin` toward `goal`.
-fn detour_point(origin: &Point2<f64>, goal: &Point2<f64>, disc: &CircleBarrier) -> Point2<f64> {
-    let to_goal = goal - origin;
-    let dir = to_goal / to_goal.norm().max(1e-9);
-    disc.centre_odom + Vector2::new(-dir.y, dir.x) * (1.5 * disc.radius_m)
-}
-
-/// The nearest obstacle exactly head-on (see [`head_on_detour`]).
-fn head_on_obstacle(
-    origin: &Point2<f64>,
-    goal: &Point2<f64>,
-    discs: &[(CircleBarrier, Vector2<f64>)],
-    band_m: f64,
-) -> Option<CircleBarrier> {
-    let to_goal = goal - origin;
-    let length = to_goal.norm();
-    if length < 1e-9 || band_m <= 0.0 {
-        return None;
-    }
-    let dir = to_goal / length;
-    discs
-        .iter()
-        .filter_map(|(disc, _)| {
-            let rel = disc.centre_odom - origin;
-            let ahead = rel.dot(&dir);
-            let lateral = dir.x * rel.y - dir.y * rel.x;
-            // Only an obstacle wholly before the goal: one parked on the goal is waited for.
-            (ahead > 0.0 && ahead + disc.radius_m < length && lateral.abs() < band_m)
-                .then_some((ahead, disc))
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, disc)| *disc)
-}
-
-/// The head-on tie-break with hysteresis: once a detour round an obstacle is chosen, it is
-/// kept (the same point, the same side) until the obstacle is passed, out of range, or the
-/// detour point is reached, so noise that moves the obstacle in and out of the band does
-/// not flip the nominal every frame.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct HeadOnLatch {
-    latched: Option<(CircleBarrier, Point2<f64>)>,
-}
-
-/// A latched detour is dropped once its obstacle is this far away, metres.
-const HEAD_ON_RANGE_M: f64 = 3.0;
-
-impl HeadOnLatch {
-    /// The detour point for the robot at `origin` heading for `goal`, if any.
-    pub fn detour(
-        &mut self,
-        origin: &Point2<f64>,
-        goal: &Point2<f64>,
-        discs: &[(CircleBarrier, Vector2<f64>)],
-        band_m: f64,
-        free: impl Fn(&Point2<f64>) -> bool,
-    ) -> Option<Point2<f64>> {
-        let to_goal = goal - origin;
-        if let Some((disc, point)) = self.latched {
-            let rel = disc.centre_odom - origin;
-            let passed = rel.dot(&to_goal) <= 0.0;
-            let far = rel.norm() > HEAD_ON_RANGE_M;
-            let reached = (point - origin).norm() < 0.5 * disc.radius_m;
-            if !(passed || far || reached || band_m <= 0.0) {
-                return Some(point);
-            }
-            self.latched = None;
-        }
-        let disc = head_on_obstacle(origin, goal, discs, band_m)?;
-        let point = detour_point(origin, goal, &disc);
-        if !free(&point) {
-            return None;
-        }
-        self.latched = Some((disc, point));
-        Some(point)
-    }
-}
-
-/// Progress toward the goal: the nearest the robot has come, and since when.
-#[derive(Clone, Copy, Debug, Default)]
-struct Progress {
-    started: bool,
-    /// The goal it measures progress to (goals are re-sent with new sequence numbers: a
-    /// new place is a new goal).
-    goal: [f64; 2],
-    best_m: f64,
-    since_s: f64,
-    stuck: bool,
-}
-
-impl Progress {
-    /// Whether the robot is stuck: no new best distance `progress_m` nearer than the last
-    /// for `window_s` (0: never). Once stuck it stays stuck until the goal moves or the robot
-    /// is, all the same, `progress_m` nearer than ever.
-    fn stalled(
-        &mut self,
-        goal: [f64; 2],
-        distance_m: f64,
-        t_s: f64,
-        window_s: f64,
-        progress_m: f64,
-    ) -> bool {
-        if !self.started || goal != self.goal {
-            *self = Self {
-                started: true,
-                goal,
-                best_m: distance_m,
-                since_s: t_s,
-                stuck: false,
-            };
-        }
-        if window_s <= 0.0 {
-            return false;
-        }
-        // Progress (the guard may have driven the robot on while the link was bad) clears
-        // a stall; a robot held still makes none, so a dead end stays one.
-        if distance_m < self.best_m - progress_m {
-            self.best_m = distance_m;
-            self.since_s = t_s;
-            self.stuck = false;
-        }
-        if t_s - self.since_s >= window_s {
-            self.stuck = true;
-        }
-        self.stuck
-    }
-}
-
 /// The isometry of a planar pose (odometry from base).
 pub fn pose_isometry(pose: &Pose2) -> nalgebra::Isometry2<f64> {
     nalgebra::Isometry2::new(Vector2::new(pose.x_m, pose.y_m), pose.yaw_rad)

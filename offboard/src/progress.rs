@@ -1,0 +1,52 @@
+//! Progress toward the goal, for stopping cleanly where there is no way (a dead end): the
+//! nearest the robot has come, and since when.
+
+/// Progress toward the goal: the nearest the robot has come, and since when.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Progress {
+    started: bool,
+    /// The goal it measures progress to (goals are re-sent with new sequence numbers: a
+    /// new place is a new goal).
+    goal: [f64; 2],
+    best_m: f64,
+    since_s: f64,
+    stuck: bool,
+}
+
+impl Progress {
+    /// Whether the robot is stuck: no new best distance `progress_m` nearer than the last
+    /// for `window_s` (0: never). Once stuck it stays stuck until the goal moves or the robot
+    /// is, all the same, `progress_m` nearer than ever.
+    pub(crate) fn stalled(
+        &mut self,
+        goal: [f64; 2],
+        distance_m: f64,
+        t_s: f64,
+        window_s: f64,
+        progress_m: f64,
+    ) -> bool {
+        if !self.started || goal != self.goal {
+            *self = Self {
+                started: true,
+                goal,
+                best_m: distance_m,
+                since_s: t_s,
+                stuck: false,
+            };
+        }
+        if window_s <= 0.0 {
+            return false;
+        }
+        // Progress (the guard may have driven the robot on while the link was bad) clears
+        // a stall; a robot held still makes none, so a dead end stays one.
+        if distance_m < self.best_m - progress_m {
+            self.best_m = distance_m;
+            self.since_s = t_s;
+            self.stuck = false;
+        }
+        if t_s - self.since_s >= window_s {
+            self.stuck = true;
+        }
+        self.stuck
+    }
+}
