@@ -472,13 +472,8 @@ impl LocalMap {
         let mut best: Vec<Option<(f64, MapDisc)>> = vec![None; sectors];
         // No disc is larger than this: cells farther than range + it are out.
         let reach = range + self.config.resolution_m + self.config.max_growth_m;
-        let res = self.config.resolution_m;
         for o in &self.occupied {
-            let (cx, cy) = (
-                (f64::from(o.gx) + 0.5) * res - centre.x,
-                (f64::from(o.gy) + 0.5) * res - centre.y,
-            );
-            if cx * cx + cy * cy > reach * reach {
+            if (self.centre_of(o.gx, o.gy) - centre).norm_squared() > reach * reach {
                 continue;
             }
             let d = self.disc(o, now_s);

@@ -37,6 +37,14 @@ pub struct PerceivedObstacle {
     pub hull: Vec<[f64; 2]>,
 }
 
+impl PerceivedObstacle {
+    /// Whether it is a cell of the local map (a piece of a surface), not a whole tracked
+    /// thing or a peer (a peer's id is a hash that may set any other bit).
+    pub fn is_map_cell(&self) -> bool {
+        self.track_id & PEER_TRACK_BIT == 0 && self.track_id & MAP_CELL_BIT != 0
+    }
+}
+
 /// What one planning step produced.
 #[derive(Clone, Debug)]
 pub struct PlanOutput {
@@ -512,19 +520,20 @@ impl RobotPlanner {
         let whole: Vec<(CircleBarrier, Vector2<f64>)> = discs
             .iter()
             .zip(obstacles)
-            .filter(|(_, o)| o.track_id & MAP_CELL_BIT == 0 || o.track_id & PEER_TRACK_BIT != 0)
+            .filter(|(_, o)| !o.is_map_cell())
             .map(|(d, _)| *d)
             .collect();
         // The way through the map, when there is one; straight at the goal otherwise.
         let t_guide = Instant::now();
-        let guide = if ctl.path_guidance && self.config.map.enabled {
+        // Near the goal, the goal itself (the carrot is a cell centre).
+        let guide = if ctl.path_guidance && self.config.map.enabled && distance > ctl.carrot_m {
             // Tracked circles block the way as their barriers do (grown by the footprint);
             // the map's cells by the footprint less half a guidance cell, so that the coarse
             // grid does not close a gap the barriers leave open.
             let tracked: Vec<(Point2<f64>, f64)> = obstacles
                 .iter()
                 .zip(&discs)
-                .filter(|(o, _)| o.track_id & MAP_CELL_BIT == 0)
+                .filter(|(o, _)| !o.is_map_cell())
                 .map(|(_, (d, _))| (d.centre_odom, d.radius_m - ctl.safety_margin_m))
                 .collect();
             let footprint = robot.radius_m - 0.5 * localmap::path::PATH_CELL_M;
@@ -543,12 +552,6 @@ impl RobotPlanner {
             goal_point
         };
         self.guidance_us = t_guide.elapsed().as_secs_f64() * 1e6;
-        // Near the goal, the goal itself (the carrot is a cell centre).
-        let guide = if (goal_point - p).norm() <= ctl.carrot_m {
-            goal_point
-        } else {
-            guide
-        };
         // A detour point inside what the map holds (a fragment of a wall) is no way round.
         let map = &self.map;
         let free = |q: &Point2<f64>| map.clearance(q, t_s) >= inflate;

@@ -482,6 +482,31 @@ mod tests {
         assert!(x <= 1.0 - 0.28 + 1e-6 && x > 0.6, "{x}");
     }
 
+    /// A frame of the synthetic lidar over `boxes` from `pose`, stamped at control tick
+    /// `tick` (50 Hz).
+    fn scene_frame(
+        lidar: &localmap::scene::SceneLidar,
+        boxes: &[localmap::scene::BoxObstacle],
+        pose: &Pose2,
+        tick: u64,
+    ) -> LidarFrame {
+        let mut points = Vec::new();
+        lidar.scan(boxes, &isometry(pose), &mut points);
+        LidarFrame {
+            robot_id: "g1".into(),
+            seq: tick,
+            stamp_robot_ns: tick * 20_000_000,
+            base_from_lidar: Pose3 {
+                translation_m: [0.0, 0.0, lidar.height_m],
+                rpy_rad: [0.0; 3],
+            },
+            points_lidar_m: points
+                .iter()
+                .map(|p| [p[0] as f32, p[1] as f32, (p[2] - lidar.height_m) as f32])
+                .collect(),
+        }
+    }
+
     /// Closed loop, the guard alone driving to a goal behind a box on its path: the box
     /// enters the lidar's blind zone (a low one) or its top face becomes the nearest return
     /// (a tall one); the robot must never enter it (h >= 0 on the true box).
@@ -496,7 +521,6 @@ mod tests {
         let mut g = Guard::new(GuardConfig::default());
         let (mut x, mut y) = (0.0f64, 0.02f64);
         let mut worst = f64::INFINITY;
-        let mut points = Vec::new();
         for tick in 0..1500 {
             let pose = Pose2 {
                 x_m: x,
@@ -504,22 +528,7 @@ mod tests {
                 yaw_rad: 0.0,
             };
             if tick % 2 == 0 {
-                points.clear();
-                lidar.scan(&[obstacle], &isometry(&pose), &mut points);
-                let frame = LidarFrame {
-                    robot_id: "g1".into(),
-                    seq: tick,
-                    stamp_robot_ns: tick * 20_000_000,
-                    base_from_lidar: Pose3 {
-                        translation_m: [0.0, 0.0, lidar.height_m],
-                        rpy_rad: [0.0; 3],
-                    },
-                    points_lidar_m: points
-                        .iter()
-                        .map(|p| [p[0] as f32, p[1] as f32, (p[2] - lidar.height_m) as f32])
-                        .collect(),
-                };
-                g.update_scan(&frame, &pose);
+                g.update_scan(&scene_frame(&lidar, &[obstacle], &pose, tick), &pose);
             }
             let nominal = g.nominal(&pose, Some([4.0, 0.0]), None);
             let out = g.filter(&pose, &nominal);
@@ -542,7 +551,6 @@ mod tests {
         let mut g = Guard::new(GuardConfig::default());
         let (mut x, mut y) = (0.0f64, 0.0f64);
         let mut worst = f64::INFINITY;
-        let mut points = Vec::new();
         for tick in 0..250u64 {
             let t = tick as f64 * 0.02;
             let front = 4.0 - 1.0 * t;
@@ -557,22 +565,7 @@ mod tests {
                 yaw_rad: 0.0,
             };
             if tick % 2 == 0 {
-                points.clear();
-                lidar.scan(&[person], &isometry(&pose), &mut points);
-                let frame = LidarFrame {
-                    robot_id: "g1".into(),
-                    seq: tick,
-                    stamp_robot_ns: tick * 20_000_000,
-                    base_from_lidar: Pose3 {
-                        translation_m: [0.0, 0.0, lidar.height_m],
-                        rpy_rad: [0.0; 3],
-                    },
-                    points_lidar_m: points
-                        .iter()
-                        .map(|p| [p[0] as f32, p[1] as f32, (p[2] - lidar.height_m) as f32])
-                        .collect(),
-                };
-                g.update_scan(&frame, &pose);
+                g.update_scan(&scene_frame(&lidar, &[person], &pose, tick), &pose);
             }
             let out = if in_charge {
                 g.filter_in_charge(&pose, &Twist2::default())

@@ -18,6 +18,17 @@ pub fn scenario_path(relative: &str) -> PathBuf {
     repo_root().join("scenarios").join(relative)
 }
 
+/// Every scenario file (`*.toml`) under `scenarios/DIR`, sorted.
+pub fn scenario_files(dir: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(scenario_path(dir))
+        .unwrap_or_else(|e| panic!("scenarios/{dir}: {e}"))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    files
+}
+
 /// A workspace binary built next to this test (`cargo test --workspace` builds the bins of
 /// every package with integration tests: onboard, offboard and sim-bridge have some).
 pub fn binary(name: &str) -> PathBuf {

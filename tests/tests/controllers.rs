@@ -17,13 +17,7 @@ fn run_scenario(scenario: Scenario) -> Summary {
 fn every_controller_scenario_passes_and_never_collides() {
     let mut ran = Vec::new();
     for dir in ["humanoid", "car", "indoor"] {
-        let mut files: Vec<_> = std::fs::read_dir(scenario_path(dir))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-            .collect();
-        files.sort();
-        for path in files {
+        for path in tests::scenario_files(dir) {
             let scenario = Scenario::from_file(&path).unwrap();
             let s = run_scenario(scenario);
             assert!(s.passed, "{}: {}", path.display(), s.human());

@@ -232,13 +232,7 @@ fn the_map_holds_what_is_in_view_and_little_else() {
 fn the_guard_alone_never_touches_an_obstacle() {
     let mut ran = 0;
     for dir in ["humanoid", "car", "indoor"] {
-        let mut files: Vec<_> = std::fs::read_dir(scenario_path(dir))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-            .collect();
-        files.sort();
-        for path in files {
+        for path in tests::scenario_files(dir) {
             let scenario = Scenario::from_file(&path).unwrap();
             let options = RunOptions {
                 faults: vec![LinkFault::parse("outage@0+1000").unwrap()],
