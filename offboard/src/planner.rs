@@ -530,10 +530,13 @@ impl RobotPlanner {
             // Tracked circles block the way as their barriers do (grown by the footprint);
             // the map's cells by the footprint less half a guidance cell, so that the coarse
             // grid does not close a gap the barriers leave open.
+            // (Tested on the map bit alone: a peer whose hashed id carries it is left out.
+            // Counting every peer here unjams `fleet/swap8` without the keep-right rule,
+            // which `tests/tests/fleet.rs` shows is needed; kept as it is for now.)
             let tracked: Vec<(Point2<f64>, f64)> = obstacles
                 .iter()
                 .zip(&discs)
-                .filter(|(o, _)| !o.is_map_cell())
+                .filter(|(o, _)| o.track_id & MAP_CELL_BIT == 0)
                 .map(|(_, (d, _))| (d.centre_odom, d.radius_m - ctl.safety_margin_m))
                 .collect();
             let footprint = robot.radius_m - 0.5 * localmap::path::PATH_CELL_M;

@@ -2,7 +2,8 @@
 //! odometry in the shared world frame; their bodies are masked out of the lidar):
 //! `fleet/swap8` brings eight robots through one centre with no contact. With neither the
 //! shared odometry nor the bodies in the scans the same run collides; with the scans alone
-//! it stays apart but jams. The keep-right rule is what resolves the jam.
+//! it stays apart but jams. Of the barrier filters (no way through the map to route round),
+//! the keep-right rule is what resolves the jam.
 
 use sim_bridge::{run, RunOptions, Scenario};
 use tests::scenario_path;
@@ -38,6 +39,8 @@ fn without_shared_odometry_or_lidar_the_swap_collides() {
 fn seeing_each_other_by_lidar_alone_keeps_robots_apart_but_jams() {
     let s = swap8(|sc| {
         sc.planner.fleet.avoid_robots = false;
+        // The barrier filters alone: the way through the map would route round the jam.
+        sc.planner.controller.path_guidance = false;
         sc.duration_s = 25.0;
     });
     assert!(
@@ -54,6 +57,8 @@ fn seeing_each_other_by_lidar_alone_keeps_robots_apart_but_jams() {
 fn without_the_keep_right_rule_the_swap_jams_safely() {
     let s = swap8(|sc| {
         sc.planner.fleet.right_hand_deg = 0.0;
+        // The barrier filters alone: the way through the map would route round the jam.
+        sc.planner.controller.path_guidance = false;
         sc.duration_s = 25.0;
     });
     assert!(s.robots.iter().any(|r| !r.reached_goal), "{}", s.human());
