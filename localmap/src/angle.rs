@@ -6,21 +6,17 @@ use std::f32::consts::{FRAC_PI_2, PI, TAU};
 /// atan2(y, x) in (-pi, pi], within 2e-5 rad (f32).
 #[inline]
 pub fn fast_atan2(y: f32, x: f32) -> f32 {
+    // Selects, not branches: the loop over a frame's returns vectorises.
     let (ax, ay) = (x.abs(), y.abs());
-    let (lo, hi) = if ax < ay { (ax, ay) } else { (ay, ax) };
-    if hi == 0.0 {
-        return 0.0;
-    }
-    let a = lo / hi;
+    let steep = ax < ay;
+    let (lo, hi) = if steep { (ax, ay) } else { (ay, ax) };
+    // At the origin lo = hi = 0 and the ratio is 0 / tiny = 0.
+    let a = lo / if hi > 0.0 { hi } else { f32::MIN_POSITIVE };
     let s = a * a;
     let mut r =
         a * (0.999_866 + s * (-0.330_299_5 + s * (0.180_141 + s * (-0.085_133 + s * 0.020_835_1))));
-    if ay > ax {
-        r = FRAC_PI_2 - r;
-    }
-    if x < 0.0 {
-        r = PI - r;
-    }
+    r = if steep { FRAC_PI_2 - r } else { r };
+    r = if x < 0.0 { PI - r } else { r };
     if y < 0.0 {
         -r
     } else {

@@ -7,6 +7,7 @@ pub mod angle;
 pub mod config;
 pub mod map;
 pub mod path;
+mod returns;
 pub mod scene;
 
 pub use config::{MapConfig, MapConfigError};

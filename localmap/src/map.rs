@@ -10,6 +10,7 @@
 
 use crate::angle::sector_of;
 use crate::config::MapConfig;
+use crate::returns::{chunk_geometry, ChunkGeometry, FrameGeometry, CHUNK, RANGE_BINS};
 use nalgebra::{Isometry2, Point2, Vector2};
 
 /// Cells hit within this long count as in view now (a spinning lidar's returns fall on a
@@ -27,9 +28,6 @@ const NEIGHBOURS: [(i64, i64); 8] = [
     (0, 1),
     (1, 1),
 ];
-
-/// Range bins of the per-frame ray summary.
-const RANGE_BINS: usize = 64;
 
 /// A cell: free when `top_m` is 0.
 #[derive(Clone, Copy, Debug, Default)]
@@ -99,6 +97,8 @@ pub struct LocalMap {
     marks: Vec<(i64, i64, f32)>,
     /// The slots this frame's marks fell in, each once.
     touched: Vec<(u32, i64, i64)>,
+    /// Scratch: one chunk of returns' geometry (boxed: 10 KB).
+    chunk: Box<ChunkGeometry>,
     stats: MapStats,
 }
 
@@ -117,6 +117,7 @@ impl LocalMap {
             slope: vec![f32::INFINITY; sectors * RANGE_BINS],
             marks: Vec::new(),
             touched: Vec::new(),
+            chunk: Box::default(),
             stats: MapStats::default(),
         }
     }
@@ -214,7 +215,8 @@ impl LocalMap {
         self.apply_marks(stamp_s);
     }
 
-    /// Fills the per-sector summary and this frame's marks.
+    /// Fills the per-sector summary and this frame's marks: the returns' geometry a chunk
+    /// at a time ([`chunk_geometry`]), then the scatter into the summary and the marks.
     fn summarise(
         &mut self,
         points_base: &[[f64; 3]],
@@ -223,54 +225,58 @@ impl LocalMap {
     ) {
         let c = &self.config;
         let sectors = self.block.len();
-        let z_min = c.z_min_for(lidar_in_base[2]);
-        let z_max = c.z_max_m;
-        let max_r2 = c.max_range_m * c.max_range_m;
-        let inv_bin = RANGE_BINS as f64 / c.max_range_m;
-        let inv_res = 1.0 / c.resolution_m;
-        let (lx, ly, lz) = (lidar_in_base[0], lidar_in_base[1], lidar_in_base[2]);
-        let (sin, cos) = (
-            odom_from_base.rotation.sin_angle(),
-            odom_from_base.rotation.cos_angle(),
-        );
-        let (tx, ty) = (
-            odom_from_base.translation.vector.x,
-            odom_from_base.translation.vector.y,
-        );
+        let geometry = FrameGeometry {
+            lidar_base: lidar_in_base.map(|v| v as f32),
+            odom_from_base: [
+                odom_from_base.rotation.cos_angle(),
+                odom_from_base.rotation.sin_angle(),
+                odom_from_base.translation.vector.x,
+                odom_from_base.translation.vector.y,
+            ],
+            cells_per_m: 1.0 / c.resolution_m,
+            sectors_per_rad: sectors as f32 / std::f32::consts::TAU,
+            top_sector: sectors as f32 - 0.5,
+            bins_per_m: (RANGE_BINS as f64 / c.max_range_m) as f32,
+            top_bin: RANGE_BINS as f32 - 0.5,
+            max_range2: (c.max_range_m * c.max_range_m) as f32,
+            z_min: c.z_min_for(lidar_in_base[2]) as f32,
+            z_max: c.z_max_m as f32,
+        };
         self.block.fill(f32::INFINITY);
         self.slope.fill(f32::INFINITY);
         self.marks.clear();
         let mut non_finite = 0;
-        for p in points_base {
-            let (dx, dy) = (p[0] - lx, p[1] - ly);
-            let r2 = dx * dx + dy * dy;
-            if !(r2 <= max_r2 && p[2].is_finite()) {
-                non_finite += u64::from(!(r2.is_finite() && p[2].is_finite()));
-                continue;
-            }
-            // Bearings, ranges and slopes in f32: millimetres at these ranges, twice as fast.
-            let range = (r2 as f32).sqrt();
-            if range < 1e-3 {
-                continue;
-            }
-            let s = sector_of(dy as f32, dx as f32, sectors);
-            let bin = ((range * inv_bin as f32) as usize).min(RANGE_BINS - 1);
-            let slope = (p[2] - lz) as f32 / range;
-            let k = s * RANGE_BINS + bin;
-            if slope < self.slope[k] {
-                self.slope[k] = slope;
-            }
-            if p[2] >= z_min && p[2] <= z_max {
-                if range < self.block[s] {
-                    self.block[s] = range;
+        let out = &mut self.chunk;
+        for chunk in points_base.chunks(CHUNK) {
+            chunk_geometry(&geometry, chunk, out);
+            for (i, p) in chunk.iter().enumerate() {
+                let k = out.key[i];
+                if k < 0 {
+                    let finite = (p[0] - p[0]) == 0.0 && (p[1] - p[1]) == 0.0 && p[2] == p[2];
+                    non_finite += u64::from(!finite);
+                    continue;
                 }
-                let (x, y) = (tx + cos * p[0] - sin * p[1], ty + sin * p[0] + cos * p[1]);
-                let (gx, gy) = ((x * inv_res).floor() as i64, (y * inv_res).floor() as i64);
-                let z = p[2] as f32;
-                // Neighbouring returns of a dense lidar fall in the same cell: one mark.
-                match self.marks.last_mut() {
-                    Some(last) if last.0 == gx && last.1 == gy => last.2 = last.2.max(z),
-                    _ => self.marks.push((gx, gy, z)),
+                let k = k as usize;
+                let s = k / RANGE_BINS;
+                // Selects, not branches (whether a return is in the band flips from beam to
+                // beam); plain comparisons, as both sides are numbers (f32::min tests NaN).
+                let (slope, held) = (out.slope[i], self.slope[k]);
+                self.slope[k] = if slope < held { slope } else { held };
+                let near = if out.in_band[i] {
+                    out.range[i]
+                } else {
+                    f32::INFINITY
+                };
+                let held = self.block[s];
+                self.block[s] = if near < held { near } else { held };
+                if out.in_band[i] {
+                    let [gx, gy] = out.cell[i];
+                    let z = p[2] as f32;
+                    // Neighbouring returns of a dense lidar fall in the same cell: one mark.
+                    match self.marks.last_mut() {
+                        Some(last) if last.0 == gx && last.1 == gy => last.2 = last.2.max(z),
+                        _ => self.marks.push((gx, gy, z)),
+                    }
                 }
             }
         }
