@@ -252,7 +252,7 @@ impl LocalMap {
             for (i, p) in chunk.iter().enumerate() {
                 let k = out.key[i];
                 if k < 0 {
-                    let finite = (p[0] - p[0]) == 0.0 && (p[1] - p[1]) == 0.0 && p[2] == p[2];
+                    let finite = p.iter().all(|v| v.is_finite());
                     non_finite += u64::from(!finite);
                     continue;
                 }

@@ -108,6 +108,8 @@ unsafe fn chunk_geometry_avx2(
 }
 
 #[inline(always)]
+// Index loops: the indices are below both lengths, which lets the loops vectorise.
+#[allow(clippy::needless_range_loop)]
 fn chunk_geometry_body(g: &FrameGeometry, chunk: &[[f64; 3]], out: &mut ChunkGeometry) {
     // Settings into locals: the loop body then reads registers only.
     let [lx, ly, lz] = g.lidar_base;
@@ -126,7 +128,7 @@ fn chunk_geometry_body(g: &FrameGeometry, chunk: &[[f64; 3]], out: &mut ChunkGeo
         let sector = floor_small(((fast_atan2(dy, dx) + PI) * per_rad).min(top_sector));
         let bin = floor_small((r * per_m).min(top_bin));
         // NaN fails every comparison: such a return is skipped.
-        let usable = r2 <= max_r2 && r >= 1e-3 && z == z;
+        let usable = r2 <= max_r2 && r >= 1e-3 && !z.is_nan();
         out.key[i] = if usable {
             sector * RANGE_BINS as i32 + bin
         } else {
@@ -210,7 +212,7 @@ mod tests {
                 prop_assert_eq!(out.cell[i], portable.cell[i]);
                 let (dx, dy) = (p[0] - 0.1, p[1] + 0.05);
                 let r = dx.hypot(dy);
-                if r > 5.99 || r < 0.01 {
+                if !(0.01..=5.99).contains(&r) {
                     continue;
                 }
                 usable += 1;
