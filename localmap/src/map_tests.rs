@@ -269,3 +269,114 @@ fn a_person_who_stood_close_and_left_is_freed() {
         .collect();
     assert!(left.is_empty(), "{left:?}");
 }
+
+/// Per sector the nearest return in the band, per (sector, bin) the lowest slope, the marks.
+type Summary = (Vec<f32>, Vec<f32>, Vec<(i64, i64, f32)>);
+
+/// The per-frame summary as a plain loop over the returns in f64, as the map first computed
+/// it: the chunked f32 kernel must give the same marks, and the same summary to f32's
+/// precision (the odd return exactly on a bin or sector edge aside).
+fn reference_summary(
+    map: &LocalMap,
+    points: &[[f64; 3]],
+    odom_from_base: &Isometry2<f64>,
+    lidar: [f64; 3],
+) -> Summary {
+    let c = map.config();
+    let sectors = map.block.len();
+    let mut block = vec![f32::INFINITY; sectors];
+    let mut slope = vec![f32::INFINITY; sectors * RANGE_BINS];
+    let mut marks: Vec<(i64, i64, f32)> = Vec::new();
+    let z_min = c.z_min_for(lidar[2]);
+    for p in points {
+        let (dx, dy) = (p[0] - lidar[0], p[1] - lidar[1]);
+        let r = dx.hypot(dy);
+        if !(r <= c.max_range_m && r >= 1e-3 && p[2].is_finite()) {
+            continue;
+        }
+        let s = sector_of(dy as f32, dx as f32, sectors);
+        let bin = ((r * RANGE_BINS as f64 / c.max_range_m) as usize).min(RANGE_BINS - 1);
+        let k = s * RANGE_BINS + bin;
+        slope[k] = slope[k].min(((p[2] - lidar[2]) / r) as f32);
+        if p[2] >= z_min && p[2] <= c.z_max_m {
+            block[s] = block[s].min(r as f32);
+            // The odometry point as the old loop formed it (a wall face on a cell edge then
+            // falls in the same cell whichever way the point is rounded on the way).
+            let (cos, sin) = (
+                odom_from_base.rotation.cos_angle(),
+                odom_from_base.rotation.sin_angle(),
+            );
+            let t = odom_from_base.translation.vector;
+            let inv = 1.0 / c.resolution_m;
+            let (gx, gy) = (
+                ((t.x + cos * p[0] - sin * p[1]) * inv).floor() as i64,
+                ((t.y + sin * p[0] + cos * p[1]) * inv).floor() as i64,
+            );
+            match marks.last_mut() {
+                Some(last) if last.0 == gx && last.1 == gy => last.2 = last.2.max(p[2] as f32),
+                _ => marks.push((gx, gy, p[2] as f32)),
+            }
+        }
+    }
+    for row in slope.chunks_exact_mut(RANGE_BINS) {
+        for b in (0..RANGE_BINS - 1).rev() {
+            row[b] = row[b].min(row[b + 1]);
+        }
+    }
+    (block, slope, marks)
+}
+
+#[test]
+fn the_chunked_kernel_agrees_with_the_plain_loop() {
+    let lidar = SceneLidar::humanoid();
+    let boxes = [
+        BoxObstacle {
+            x: [1.0, 6.0],
+            y: [0.5, 0.7],
+            height_m: 2.0,
+        },
+        BoxObstacle {
+            x: [1.0, 6.0],
+            y: [-0.7, -0.5],
+            height_m: 2.0,
+        },
+        BoxObstacle {
+            x: [2.0, 2.3],
+            y: [-0.1, 0.2],
+            height_m: 0.3,
+        },
+    ];
+    let mut points = Vec::new();
+    let (mut cells, mut marks, mut differ) = (0, 0, 0);
+    for i in 0..40 {
+        let pose = pose(
+            0.1 * f64::from(i),
+            0.02 * f64::from(i % 5),
+            0.03 * f64::from(i),
+        );
+        points.clear();
+        lidar.scan(&boxes, &pose, &mut points);
+        let mut map = LocalMap::new(MapConfig::default());
+        let mount = [0.05, 0.0, lidar.height_m];
+        map.summarise(&points, &pose, mount);
+        let (block, slope, reference_marks) = reference_summary(&map, &points, &pose, mount);
+        for (a, b) in map
+            .block
+            .iter()
+            .zip(&block)
+            .chain(map.slope.iter().zip(&slope))
+        {
+            cells += 1;
+            let same = a == b || (a - b).abs() <= 1e-4 * (1.0 + b.abs());
+            differ += usize::from(!same);
+        }
+        marks += reference_marks.len();
+        assert_eq!(map.marks, reference_marks, "frame {i}");
+    }
+    assert!(marks > 1000, "{marks}");
+    // Bins or sectors that differ: a return on an edge went to the neighbour.
+    assert!(
+        differ * 1000 <= cells,
+        "{differ} of {cells} summary entries differ"
+    );
+}

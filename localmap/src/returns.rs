@@ -146,21 +146,28 @@ fn chunk_geometry_body(g: &FrameGeometry, chunk: &[[f64; 3]], out: &mut ChunkGeo
     }
 }
 
-/// The floor of `x` in [0, 2^22), branch-free so that loops of it vectorise (Rust's
-/// saturating casts do not): rounds `x - 0.5` to nearest by the float's own rounding. At
-/// an exact integer `x` it may give `x - 1`, a neighbour's index, never one past `x`.
+/// The floor of `x` for |x| < 2^22, branch-free so that loops of it vectorise (Rust's
+/// saturating casts do not): the float's own rounding to nearest, then one down where that
+/// went up. Exact: a wall face on a cell edge (walls at round coordinates) lands in the
+/// cell above the edge, as `floor` puts it.
 #[inline(always)]
 pub(crate) fn floor_small(x: f32) -> i32 {
     const SHIFT: f32 = 12_582_912.0; // 1.5 * 2^23: the mantissa then holds the integer.
-    ((x - 0.5) + SHIFT).to_bits().wrapping_sub(SHIFT.to_bits()) as i32
+    let shifted = x + SHIFT;
+    let rounded = shifted - SHIFT;
+    let n = shifted.to_bits().wrapping_sub(SHIFT.to_bits()) as i32;
+    n - i32::from(rounded > x)
 }
 
-/// A cell index: the floor of `x` for |x| < 2^50, branch-free like [`floor_small`] (the
-/// same rounding, so a point exactly on a cell's edge may go to the cell below it).
+/// A cell index: the floor of `x` for |x| < 2^50, exact and branch-free like
+/// [`floor_small`].
 #[inline(always)]
 pub(crate) fn floor_cell(x: f64) -> i64 {
     const SHIFT: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
-    ((x - 0.5) + SHIFT).to_bits().wrapping_sub(SHIFT.to_bits()) as i64
+    let shifted = x + SHIFT;
+    let rounded = shifted - SHIFT;
+    let n = shifted.to_bits().wrapping_sub(SHIFT.to_bits()) as i64;
+    n - i64::from(rounded > x)
 }
 
 #[cfg(test)]
@@ -185,12 +192,17 @@ mod tests {
 
     proptest! {
         #[test]
-        fn floors_are_the_floor_or_the_index_below_at_an_edge(x in 0.0f32..4_000_000.0) {
-            let f = floor_small(x);
-            prop_assert!(f == x.floor() as i32 || (x.fract() == 0.0 && f == x as i32 - 1));
-            let y = f64::from(x) - 2_000_000.0;
-            let g = floor_cell(y);
-            prop_assert!(g == y.floor() as i64 || (y.fract() == 0.0 && g == y as i64 - 1));
+        fn floors_are_exact(x in -4_000_000.0f32..4_000_000.0, k in -5000i32..5000) {
+            prop_assert_eq!(floor_small(x), x.floor() as i32);
+            let y = f64::from(x) * 1.37;
+            prop_assert_eq!(floor_cell(y), y.floor() as i64);
+            // Integers and the values either side of them.
+            let e = k as f32;
+            for v in [e, e.next_down(), e.next_up(), e + 0.5] {
+                prop_assert_eq!(floor_small(v), v.floor() as i32, "{}", v);
+                let w = f64::from(v);
+                prop_assert_eq!(floor_cell(w), w.floor() as i64, "{}", w);
+            }
         }
 
         #[test]

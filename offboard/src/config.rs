@@ -138,6 +138,73 @@ pub struct ControllerConfig {
     pub carrot_m: f64,
 }
 
+impl ControllerConfig {
+    /// Checks ranges; returns the offending field (as `controller.<name>`) and what it
+    /// must be. A NaN or infinite setting is refused: it would leave the robot standing
+    /// (or worse) with no error.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let checks: [(&'static str, bool, &str); 11] = [
+            (
+                "controller.clf_gains",
+                self.clf_gains.iter().all(|v| pos(*v)),
+                "two finite numbers > 0",
+            ),
+            (
+                "controller.pid_gains",
+                self.pid_gains.iter().all(|v| nonneg(*v)),
+                "three finite numbers >= 0",
+            ),
+            (
+                "controller.heading_gains",
+                self.heading_gains.iter().all(|v| nonneg(*v)),
+                "three finite numbers >= 0",
+            ),
+            ("controller.alpha", pos(self.alpha), "a finite number > 0"),
+            (
+                "controller.safety_margin_m",
+                nonneg(self.safety_margin_m),
+                "a finite number >= 0",
+            ),
+            (
+                "controller.goal_tolerance_m",
+                pos(self.goal_tolerance_m),
+                "a finite number > 0",
+            ),
+            (
+                "controller.frontal_gain",
+                pos(self.frontal_gain),
+                "a finite number > 0",
+            ),
+            (
+                "controller.head_on_band_m",
+                nonneg(self.head_on_band_m),
+                "a finite number >= 0 (0: off)",
+            ),
+            (
+                "controller.no_progress_s",
+                nonneg(self.no_progress_s),
+                "a finite number >= 0 (0: never)",
+            ),
+            (
+                "controller.progress_m",
+                pos(self.progress_m),
+                "a finite number > 0",
+            ),
+            (
+                "controller.carrot_m",
+                pos(self.carrot_m),
+                "a finite number > 0",
+            ),
+        ];
+        match checks.into_iter().find(|c| !c.1) {
+            Some((field, _, must)) => Err((field, format!("must be {must}"))),
+            None => Ok(()),
+        }
+    }
+}
+
 impl Default for ControllerConfig {
     fn default() -> Self {
         Self {
@@ -198,6 +265,44 @@ pub struct FleetConfig {
     /// this many metres are that peer's body and are removed before perception, so the
     /// peer's odometry (pose and velocity) stands for it. Anything outside stays an obstacle.
     pub peer_mask_m: f64,
+}
+
+impl FleetConfig {
+    /// Checks ranges; returns the offending field (as `fleet.<name>`) and what it must be.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let checks: [(&'static str, bool, &str); 5] = [
+            (
+                "fleet.world_from_odom",
+                self.world_from_odom.iter().all(|v| v.is_finite()),
+                "three finite numbers",
+            ),
+            (
+                "fleet.peer_timeout_s",
+                nonneg(self.peer_timeout_s) && self.peer_timeout_s > 0.0,
+                "a finite number > 0",
+            ),
+            (
+                "fleet.right_hand_deg",
+                nonneg(self.right_hand_deg) && self.right_hand_deg <= 180.0,
+                "in [0, 180]",
+            ),
+            (
+                "fleet.right_hand_range_m",
+                nonneg(self.right_hand_range_m),
+                "a finite number >= 0",
+            ),
+            (
+                "fleet.peer_mask_m",
+                nonneg(self.peer_mask_m),
+                "a finite number >= 0",
+            ),
+        ];
+        match checks.into_iter().find(|c| !c.1) {
+            Some((field, _, must)) => Err((field, format!("must be {must}"))),
+            None => Ok(()),
+        }
+    }
 }
 
 impl Default for FleetConfig {
@@ -269,7 +374,7 @@ impl PlannerConfig {
     /// Checks ranges; returns the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool); 9] = [
+        let checks: [(&'static str, bool); 6] = [
             ("robot.radius_m", pos(self.robot.radius_m)),
             (
                 "robot.max_speed_mps",
@@ -282,16 +387,6 @@ impl PlannerConfig {
                 "robot.max_steer_deg",
                 pos(self.robot.max_steer_deg) && self.robot.max_steer_deg < 89.0,
             ),
-            (
-                "controller.clf_gains",
-                self.controller.clf_gains.iter().all(|v| pos(*v)),
-            ),
-            ("controller.alpha", pos(self.controller.alpha)),
-            (
-                "controller.safety_margin_m",
-                self.controller.safety_margin_m.is_finite()
-                    && self.controller.safety_margin_m >= 0.0,
-            ),
         ];
         for (field, ok) in checks {
             if !ok {
@@ -301,6 +396,8 @@ impl PlannerConfig {
                 ));
             }
         }
+        self.controller.validate()?;
+        self.fleet.validate()?;
         self.map.validate().map_err(|e| ("map", e.to_string()))?;
         self.perception.validate()
     }

@@ -576,7 +576,7 @@ impl Agent {
             }
             _ => {
                 shared.counters.ticks_without_command += 1;
-                if self.mode.ever_nominal() {
+                if self.mode.guard_in_charge(now_ns) {
                     shared.counters.fallback_ticks += 1;
                 }
                 let velocity = match self.guard.as_mut() {

@@ -54,6 +54,8 @@ pub struct ModeMachine {
     mode: DriveMode,
     fresh_since_ns: Option<u64>,
     ever_nominal: bool,
+    /// The first step's time: the start-up, before any command, lasts at most a budget.
+    first_step_ns: Option<u64>,
 }
 
 impl ModeMachine {
@@ -64,6 +66,7 @@ impl ModeMachine {
             mode: DriveMode::Fallback,
             fresh_since_ns: None,
             ever_nominal: false,
+            first_step_ns: None,
         }
     }
 
@@ -77,6 +80,18 @@ impl ModeMachine {
         self.ever_nominal
     }
 
+    /// Whether the guard is in charge for a reason (counted as fallback time): FALLBACK
+    /// after the robot has been NOMINAL, or once the start-up has lasted longer than the
+    /// budget without a fresh command (a planner that never answers leaves the guard to
+    /// drive from the start). The start-up wait for the first command is not counted.
+    pub fn guard_in_charge(&self, now_ns: u64) -> bool {
+        self.mode == DriveMode::Fallback
+            && (self.ever_nominal
+                || self
+                    .first_step_ns
+                    .is_some_and(|t| now_ns.saturating_sub(t) > self.rule.budget_ns))
+    }
+
     /// The rule.
     pub fn rule(&self) -> FallbackRule {
         self.rule
@@ -85,6 +100,7 @@ impl ModeMachine {
     /// One control tick at robot time `now_ns`, with the echoed sensor stamp of the newest
     /// valid command (None before the first).
     pub fn step(&mut self, now_ns: u64, newest_command_stamp_ns: Option<u64>) -> Step {
+        self.first_step_ns.get_or_insert(now_ns);
         let fresh = newest_command_stamp_ns
             .is_some_and(|stamp| now_ns.saturating_sub(stamp) <= self.rule.budget_ns);
         if fresh {
@@ -150,6 +166,22 @@ mod tests {
             );
         }
         assert!(!m.ever_nominal());
+    }
+
+    #[test]
+    fn the_start_up_counts_as_fallback_only_past_the_budget() {
+        let mut m = ModeMachine::new(RULE);
+        m.step(1000 * MS, None);
+        assert!(!m.guard_in_charge(1000 * MS));
+        m.step(1250 * MS, None);
+        assert!(!m.guard_in_charge(1250 * MS));
+        m.step(1260 * MS, None);
+        assert!(m.guard_in_charge(1260 * MS));
+        // A command hands over; a later loss counts at once.
+        m.step(1280 * MS, Some(1270 * MS));
+        assert!(!m.guard_in_charge(1280 * MS));
+        m.step(1600 * MS, Some(1270 * MS));
+        assert!(m.guard_in_charge(1600 * MS));
     }
 
     #[test]

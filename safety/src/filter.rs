@@ -1,26 +1,26 @@
 //! The CBF-QP safety filter: min (u - u_nom)' W (u - u_nom) subject to every barrier
 //! half-plane and the input box, by the exact two-input solver (default) or clarabel.
 //!
+//! Both backends are history-free: an answer depends on that call's data only (clarabel gets
+//! a fresh solver per call; a kept one carries the first problem's scaling into the next).
+//!
 //! Infeasible policy: when no input satisfies every constraint and the box, the filter
 //! returns the input in the box that maximises the smallest normalised margin
-//! (n_i . u - b_i) / |n_i| (an LP, solved with clarabel): the input that violates the worst
-//! constraint least, i.e. that pushes hardest back toward safety. If that LP fails too, it
-//! brakes (u = 0 clipped into the box): zero velocity keeps every static h constant. The
-//! result says which happened; the input is never NaN.
+//! (n_i . u - b_i) / |n_i| (an LP in two inputs, solved exactly: [`crate::margin`]): the
+//! input that violates the worst constraint least, i.e. that pushes hardest back toward
+//! safety. If the robot's own hard constraints leave no input, it brakes (u = 0 clipped into
+//! the box): zero velocity keeps every static h constant. The result says which happened;
+//! the input is never NaN.
 
 use crate::barrier::InputConstraint;
 use crate::exact::{self, ExactSolution};
+use crate::margin;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
     SolverStatus,
 };
 use nalgebra::Vector2;
-use std::cell::RefCell;
-use std::collections::HashMap;
-
-/// Solvers kept for distinct constraint counts before the cache is cleared.
-const CACHED_SOLVERS: usize = 32;
 
 /// Per-input bounds, in the input's units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -75,7 +75,8 @@ pub struct FilterSettings {
     pub backend: QpBackend,
     /// A constraint counts as satisfied down to this slack (scaled by 1 + |offset|).
     pub feasibility_tol: f64,
-    /// clarabel's gap and feasibility tolerances (its defaults are 1e-8).
+    /// clarabel's gap and feasibility tolerances (1e-9 here; clarabel's own defaults are
+    /// 1e-8, which leaves answers up to 4e-4 off the optimum on the look-ahead weights).
     pub clarabel_tol: f64,
     /// clarabel iteration limit.
     pub max_iterations: u32,
@@ -88,7 +89,7 @@ impl Default for FilterSettings {
             weights: Vector2::new(1.0, 1.0),
             backend: QpBackend::Exact,
             feasibility_tol: 1e-7,
-            clarabel_tol: 1e-8,
+            clarabel_tol: 1e-9,
             max_iterations: 100,
         }
     }
@@ -164,24 +165,10 @@ impl FilterResult {
 }
 
 /// The CBF-QP safety filter for two inputs.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct SafetyFilter {
     settings: FilterSettings,
     hard: Vec<InputConstraint>,
-    clarabel: RefCell<HashMap<usize, ClarabelCache>>,
-}
-
-/// A clarabel solver kept between calls, one per constraint count (the KKT structure depends
-/// on it; at most `CACHED_SOLVERS` kept): each call only updates q, A's values and b.
-struct ClarabelCache {
-    capacity: usize,
-    solver: DefaultSolver<f64>,
-}
-
-impl std::fmt::Debug for ClarabelCache {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "ClarabelCache {{ capacity: {} }}", self.capacity)
-    }
 }
 
 enum Solved {
@@ -190,20 +177,12 @@ enum Solved {
     Failed(String, u32),
 }
 
-impl Clone for SafetyFilter {
-    /// A copy with the same settings and constraints; the clarabel cache is not shared.
-    fn clone(&self) -> Self {
-        Self::new(self.settings).with_hard_constraints(self.hard.clone())
-    }
-}
-
 impl SafetyFilter {
     /// A filter with these settings.
     pub fn new(settings: FilterSettings) -> Self {
         Self {
             settings,
             hard: Vec::new(),
-            clarabel: RefCell::new(HashMap::new()),
         }
     }
 
@@ -269,6 +248,14 @@ impl SafetyFilter {
                 iterations: 0,
             };
         }
+        // A constraint that no input can meet (a zero normal with a positive offset: the robot
+        // exactly on an obstacle's centre) makes the problem infeasible whatever the solver.
+        if constraints
+            .iter()
+            .any(|c| c.normal.norm() < 1e-12 && c.offset > self.settings.feasibility_tol)
+        {
+            return self.max_margin(u_nom, constraints, 0);
+        }
         let solved = match self.settings.backend {
             QpBackend::Exact => {
                 match exact::solve(u_nom, &self.hard, constraints, &bx.lower, &bx.upper, w) {
@@ -286,7 +273,7 @@ impl SafetyFilter {
                     .chain(&self.hard)
                     .all(|c| self.satisfied(c, &u))
                 {
-                    return self.max_margin(constraints, iterations);
+                    return self.max_margin(u_nom, constraints, iterations);
                 }
                 let active = constraints
                     .iter()
@@ -300,7 +287,7 @@ impl SafetyFilter {
                     iterations,
                 }
             }
-            Solved::Infeasible(iterations) => self.max_margin(constraints, iterations),
+            Solved::Infeasible(iterations) => self.max_margin(u_nom, constraints, iterations),
             Solved::Failed(status, iterations) => self.brake(status, iterations),
         }
     }
@@ -322,38 +309,10 @@ impl SafetyFilter {
             b.push(-bx.lower[j]);
         }
         let q = vec![-2.0 * w.x * u_nom.x, -2.0 * w.y * u_nom.y];
-        let mut caches = self.clarabel.borrow_mut();
-        if let Some(cache) = caches.get_mut(&count) {
-            let solver = &mut cache.solver;
-            let updated = solver
-                .update_A(&nz)
-                .and_then(|_| solver.update_b(&b))
-                .and_then(|_| solver.update_q(&q));
-            if let Err(e) = updated {
-                return Solved::Failed(format!("clarabel data update: {e:?}"), 0);
-            }
-        } else {
-            if caches.len() >= CACHED_SOLVERS {
-                caches.clear();
-            }
-            // Built from this call's data, so that its equilibration fits real problems.
-            match self.build_clarabel(count, nz, &b, &q) {
-                Ok(solver) => {
-                    caches.insert(
-                        count,
-                        ClarabelCache {
-                            capacity: count,
-                            solver,
-                        },
-                    );
-                }
-                Err(e) => return Solved::Failed(e, 0),
-            }
-        }
-        let Some(cache) = caches.get_mut(&count) else {
-            return Solved::Failed("no clarabel solver".into(), 0);
+        let mut solver = match self.build_clarabel(count, nz, &b, &q) {
+            Ok(solver) => solver,
+            Err(e) => return Solved::Failed(e, 0),
         };
-        let solver = &mut cache.solver;
         solver.solve();
         let it = solver.info.iterations;
         match solver.solution.status {
@@ -393,96 +352,35 @@ impl SafetyFilter {
     }
 
     /// The infeasible policy: max t s.t. (n_i . u - b_i) / |n_i| >= t for the barrier
-    /// constraints, the hard constraints as they are, and u in the box.
-    fn max_margin(&self, constraints: &[InputConstraint], iterations: u32) -> FilterResult {
+    /// constraints, the hard constraints as they are, and u in the box ([`crate::margin`]).
+    fn max_margin(
+        &self,
+        u_nom: &Vector2<f64>,
+        constraints: &[InputConstraint],
+        iterations: u32,
+    ) -> FilterResult {
         let bx = &self.settings.input_box;
-        let soft = constraints.len();
-        let all: Vec<InputConstraint> = constraints.iter().chain(&self.hard).copied().collect();
-        let norms: Vec<f64> = all.iter().map(|c| c.normal.norm().max(1e-12)).collect();
-        // Variables (u1, u2, t); minimise -t. Row i: -(n_i/|n_i|) . u + t <= -b_i/|n_i|
-        // (no t on the hard rows).
-        let rows = all.len() + 4;
-        let (a, b) = constraint_matrix(&all, bx, 3, |i, j| match j {
-            2 => Some(if i < soft { 1.0 } else { 0.0 }),
-            _ => Some(-all[i].normal[j] / norms[i]),
-        });
-        let b: Vec<f64> = b
-            .iter()
-            .enumerate()
-            .map(|(i, v)| if i < all.len() { v / norms[i] } else { *v })
-            .collect();
-        let p = CscMatrix::zeros((3, 3));
-        let q = [0.0, 0.0, -1.0];
-        let settings = match self.clarabel_settings() {
-            Ok(s) => s,
-            Err(e) => return self.brake(e, iterations),
-        };
-        let mut solver =
-            match DefaultSolver::new(&p, &q, &a, &b, &[NonnegativeConeT(rows)], settings) {
-                Ok(s) => s,
-                Err(e) => return self.brake(format!("max-margin LP: {e:?}"), iterations),
-            };
-        solver.solve();
-        let it = iterations + solver.info.iterations;
-        match solver.solution.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                let u = bx.clamp(&Vector2::new(solver.solution.x[0], solver.solution.x[1]));
-                if !u.iter().all(|v| v.is_finite()) {
-                    return self.brake("max-margin LP gave non-finite input".into(), it);
-                }
-                let worst_margin = constraints
-                    .iter()
-                    .zip(&norms)
-                    .map(|(c, n)| c.slack(&u) / n)
-                    .fold(f64::INFINITY, f64::min);
-                FilterResult {
-                    u,
-                    outcome: FilterOutcome::InfeasibleMaxMargin { worst_margin },
-                    iterations: it,
-                }
-            }
-            other => self.brake(format!("max-margin LP: {other:?}"), it),
+        match margin::max_margin(
+            u_nom,
+            constraints,
+            &self.hard,
+            &bx.lower,
+            &bx.upper,
+            &self.settings.weights,
+        ) {
+            Some(m) => FilterResult {
+                u: bx.clamp(&m.u),
+                outcome: FilterOutcome::InfeasibleMaxMargin {
+                    worst_margin: m.worst_margin,
+                },
+                iterations,
+            },
+            None => self.brake(
+                "the hard constraints leave no input in the box".into(),
+                iterations,
+            ),
         }
     }
-}
-
-/// The constraint matrix in clarabel's `A x + s = b, s >= 0` form: one row per half-plane
-/// (`-n . u <= -b`, or `entry(i, j)` when given), then the box rows on u1 and u2. `cols` is the
-/// number of variables; columns past the second only get entries from `entry`.
-fn constraint_matrix(
-    constraints: &[InputConstraint],
-    bx: &InputBox,
-    cols: usize,
-    entry: impl Fn(usize, usize) -> Option<f64>,
-) -> (CscMatrix<f64>, Vec<f64>) {
-    let rows = constraints.len() + 4;
-    let mut colptr = Vec::with_capacity(cols + 1);
-    let mut rowval = Vec::with_capacity(cols * rows);
-    let mut nzval = Vec::with_capacity(cols * rows);
-    colptr.push(0);
-    for j in 0..cols {
-        for (i, c) in constraints.iter().enumerate() {
-            let v = entry(i, j).unwrap_or_else(|| if j < 2 { -c.normal[j] } else { 0.0 });
-            if v != 0.0 {
-                rowval.push(i);
-                nzval.push(v);
-            }
-        }
-        if j < 2 {
-            let base = constraints.len();
-            rowval.push(base + 2 * j);
-            nzval.push(1.0);
-            rowval.push(base + 2 * j + 1);
-            nzval.push(-1.0);
-        }
-        colptr.push(rowval.len());
-    }
-    let mut b: Vec<f64> = constraints.iter().map(|c| -c.offset).collect();
-    for j in 0..2 {
-        b.push(bx.upper[j]);
-        b.push(-bx.lower[j]);
-    }
-    (CscMatrix::new(rows, cols, colptr, rowval, nzval), b)
 }
 
 #[cfg(test)]

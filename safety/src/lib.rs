@@ -7,6 +7,7 @@ pub mod clf;
 pub mod dynamics;
 pub mod exact;
 pub mod filter;
+pub mod margin;
 pub mod pid;
 
 pub use barrier::{CircleBarrier, FrontalPriority, InputConstraint, LookAhead, PolygonBarrier};

@@ -2,21 +2,19 @@
 //! A trial is a pure function of (scenario, seed), so `run SCENARIO --randomize --seed S`
 //! replays any trial alone.
 //!
-//! Randomization ranges (uniform; each trial draws from its own seed):
-//! - every obstacle's centre (and every waypoint) moves by up to +-0.15 m in x and y, and its
-//!   radius or box size scales by 0.85-1.15;
-//! - every robot's start and goal move by up to +-0.1 m (draws that put a start or goal
-//!   inside an obstacle are redrawn, up to 20 times, then the trial keeps the file's);
-//! - the seed drives the lidar's range noise and the humanoid's sway (a new noise draw), and
-//!   every robot's lidar range noise is drawn from 0.005-0.02 m (the presets have 0.01 m);
-//! - every robot's odometry drifts: a scale error of -1% to +1% on distance and turning,
-//!   and a heading bias of -0.2 to +0.2 deg/s (the goal stays in the odometry frame, which
-//!   starts on the world frame, so the robot ends where its odometry says the goal is);
-//! - with probability 0.5, one extra link fault (outage, delay, jitter, loss or delay ramp,
-//!   0.5-3 s long, starting in the first half of the run) is added to the scenario's own; such
-//!   a trial is judged on safety and its goal (`min_planner_share`, `min_recoveries` and
-//!   `end_mode` are not checked).
+//! What a trial randomizes, and within which bounds, is a [`Randomization`]: by default
+//! (`sim-bridge batch FILES`) every obstacle moves by up to +-0.15 m and scales by
+//! 0.85-1.15, starts and goals move by up to +-0.1 m (draws that put a start or goal inside
+//! an obstacle are redrawn, up to 20 times), lidar noise is drawn from 0.005-0.02 m,
+//! odometry drifts (+-1% scale, +-0.2 deg/s heading), and with probability 0.5 one extra
+//! link fault is added; a campaign file (`--campaign`, see `campaigns/README.md`) sets its
+//! own bounds, keeps walls in place, adds pedestrians and planner crashes. A trial whose
+//! robots start overlapping an obstacle or each other is drawn again (from another stream
+//! of the same seed), never counted as a collision. A trial with a fault or pedestrians of
+//! its own is judged on safety and its goal (`min_planner_share`, `min_recoveries` and
+//! `end_mode` are not checked).
 
+pub use crate::campaign::{FaultChoice, Randomization};
 use crate::scenario::{ObstacleSpec, Scenario};
 use crate::world::World;
 use crate::{run, RunOptions};
@@ -39,41 +37,159 @@ impl Draws {
     }
 }
 
-fn jitter_obstacle(o: &ObstacleSpec, d: &mut Draws) -> ObstacleSpec {
+fn jitter_obstacle(o: &ObstacleSpec, r: &Randomization, d: &mut Draws) -> ObstacleSpec {
     let mut o = o.clone();
-    let (dx, dy) = (d.range(-0.15, 0.15), d.range(-0.15, 0.15));
+    let shift = r.obstacle_shift_m;
+    let (dx, dy) = (d.range(-shift, shift), d.range(-shift, shift));
+    let scale = d.range(r.obstacle_scale[0], r.obstacle_scale[1]);
+    // A wall keeps its place and size: moved, it could close the corridor or the gap
+    // the scenario is about (the trial would test nothing but an unreachable goal).
+    let wall = o.size.is_some_and(|[l, w]| l.max(w) >= r.wall_length_m);
+    if r.walls_fixed && wall {
+        return o;
+    }
     o.centre = [o.centre[0] + dx, o.centre[1] + dy];
     for w in &mut o.waypoints {
         w[1] += dx;
         w[2] += dy;
     }
-    let scale = d.range(0.85, 1.15);
     o.radius = o.radius.map(|r| r * scale);
     o.size = o.size.map(|[l, w]| [l * scale, w * scale]);
     o
 }
 
-/// The scenario of trial `seed`, and the extra link faults it adds.
+/// Pedestrians crossing robot `robot`'s straight way to its goal: each walks 3 m either side
+/// of a point 30-80% of the way, across it (within 30 degrees of square), at a speed drawn
+/// up to the bound, reaching the crossing point at a random time in the run's first half.
+fn pedestrians(s: &Scenario, r: &Randomization, d: &mut Draws) -> Vec<ObstacleSpec> {
+    let n = d.range(
+        f64::from(r.pedestrians[0]),
+        f64::from(r.pedestrians[1]) + 1.0,
+    ) as u32;
+    let n = n.min(r.pedestrians[1]);
+    let mut out = Vec::new();
+    for k in 0..n {
+        let robot = &s.robots[(d.unit() * s.robots.len() as f64) as usize % s.robots.len()];
+        let (sx, sy) = (robot.start[0], robot.start[1]);
+        let (gx, gy) = (robot.goal[0], robot.goal[1]);
+        let f = d.range(0.3, 0.8);
+        let p = [sx + f * (gx - sx), sy + f * (gy - sy)];
+        let way = (gy - sy).atan2(gx - sx);
+        let side = if d.unit() < 0.5 { 1.0 } else { -1.0 };
+        let heading = way + side * std::f64::consts::FRAC_PI_2 + d.range(-0.52, 0.52);
+        let speed = d.range(r.pedestrian_speed_mps[0], r.pedestrian_speed_mps[1]);
+        let half = 3.0;
+        let t_cross = d.range(1.0, (s.duration_s / 2.0).max(1.5));
+        let (ux, uy) = (heading.cos(), heading.sin());
+        let t0 = (t_cross - half / speed).max(0.0);
+        let t1 = t_cross + half / speed;
+        let from = [p[0] - ux * half, p[1] - uy * half];
+        let to = [p[0] + ux * half, p[1] + uy * half];
+        out.push(ObstacleSpec {
+            name: format!("pedestrian{k}"),
+            shape: crate::scenario::ShapeKind::Circle,
+            centre: from,
+            radius: Some(0.2),
+            size: None,
+            yaw_deg: 0.0,
+            waypoints: vec![[t0, from[0], from[1]], [t1, to[0], to[1]]],
+            height: 1.7,
+        });
+    }
+    out
+}
+
+/// One extra link fault within the settings' bounds (`budget_ms`: the scenario's).
+fn link_fault(r: &Randomization, budget_ms: f64, duration_s: f64, d: &mut Draws) -> LinkFault {
+    let kinds = &r.fault_kinds;
+    let pick = kinds[((d.unit() * kinds.len() as f64) as usize).min(kinds.len() - 1)];
+    let max_delay = r.max_delay_budgets * budget_ms;
+    let kind = match pick {
+        FaultChoice::Outage => FaultKind::Outage,
+        FaultChoice::Delay => FaultKind::Delay {
+            delay_ms: d.range(r.min_delay_ms.min(max_delay), max_delay),
+        },
+        FaultChoice::Jitter => FaultKind::Jitter {
+            min_ms: d.range(0.0, 0.25 * max_delay),
+            max_ms: d.range(0.25 * max_delay, max_delay),
+        },
+        FaultChoice::Loss => FaultKind::Loss {
+            probability: d.range(r.loss[0], r.loss[1]),
+            min_ms: 0.0,
+            max_ms: d.range(0.0, 0.25 * max_delay),
+        },
+        FaultChoice::Ramp => FaultKind::DelayRamp {
+            from_ms: 0.0,
+            to_ms: d.range(0.25 * max_delay, max_delay),
+        },
+        FaultChoice::Crash => FaultKind::PlannerCrash,
+    };
+    LinkFault {
+        kind,
+        start_s: d.range(0.0, duration_s / 2.0),
+        duration_s: d.range(r.fault_s[0], r.fault_s[1]),
+        direction: Direction::Both,
+    }
+}
+
+/// Draws of a trial: attempts whose robots start overlapping an obstacle (a pedestrian
+/// included) or each other are redrawn.
+const DRAW_ATTEMPTS: u64 = 20;
+
+/// The scenario of trial `seed` under the default randomization, and the extra link
+/// faults it adds.
 pub fn randomize(scenario: &Scenario, seed: u64) -> (Scenario, Vec<LinkFault>) {
-    let mut d = Draws(ChaCha8Rng::seed_from_u64(seed));
+    randomize_with(scenario, seed, &Randomization::default())
+        .unwrap_or_else(|| (scenario.clone(), Vec::new()))
+}
+
+/// The scenario of trial `seed` under `r`, and the extra link faults it adds; `None` when
+/// every attempt started a robot in an obstacle.
+pub fn randomize_with(
+    scenario: &Scenario,
+    seed: u64,
+    r: &Randomization,
+) -> Option<(Scenario, Vec<LinkFault>)> {
+    (0..DRAW_ATTEMPTS).find_map(|attempt| {
+        let stream = seed ^ attempt.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let drawn = draw(scenario, seed, stream, r);
+        crate::world::start_overlap(&drawn.0)
+            .is_none()
+            .then_some(drawn)
+    })
+}
+
+/// The first attempt's draw (to tell whether a trial was redrawn).
+fn draw_first(scenario: &Scenario, seed: u64, r: &Randomization) -> Scenario {
+    draw(scenario, seed, seed, r).0
+}
+
+fn draw(
+    scenario: &Scenario,
+    seed: u64,
+    stream: u64,
+    r: &Randomization,
+) -> (Scenario, Vec<LinkFault>) {
+    let mut d = Draws(ChaCha8Rng::seed_from_u64(stream));
     let mut s = scenario.clone();
     s.seed = seed;
     s.world.obstacles = scenario
         .world
         .obstacles
         .iter()
-        .map(|o| jitter_obstacle(o, &mut d))
+        .map(|o| jitter_obstacle(o, r, &mut d))
         .collect();
     let world = World::from_specs(&s.world.obstacles);
+    let shift = r.start_goal_shift_m;
     for (robot, original) in s.robots.iter_mut().zip(&scenario.robots) {
         for _ in 0..20 {
             let start = [
-                original.start[0] + d.range(-0.1, 0.1),
-                original.start[1] + d.range(-0.1, 0.1),
+                original.start[0] + d.range(-shift, shift),
+                original.start[1] + d.range(-shift, shift),
             ];
             let goal = [
-                original.goal[0] + d.range(-0.1, 0.1),
-                original.goal[1] + d.range(-0.1, 0.1),
+                original.goal[0] + d.range(-shift, shift),
+                original.goal[1] + d.range(-shift, shift),
             ];
             if world.clearance(start, robot.radius_m) > 0.05
                 && world.clearance(goal, robot.radius_m) > 0.05
@@ -85,43 +201,36 @@ pub fn randomize(scenario: &Scenario, seed: u64) -> (Scenario, Vec<LinkFault>) {
         }
     }
     for robot in &mut s.robots {
-        robot.lidar_range_noise_m = Some(d.range(0.005, 0.02));
-        robot.odom_scale_error = d.range(-0.01, 0.01);
-        robot.odom_yaw_drift_degps = d.range(-0.2, 0.2);
+        robot.lidar_range_noise_m = Some(d.range(r.lidar_noise_m[0], r.lidar_noise_m[1]));
+        robot.odom_scale_error = d.range(-r.odom_scale_error, r.odom_scale_error);
+        robot.odom_yaw_drift_degps = d.range(-r.odom_yaw_drift_degps, r.odom_yaw_drift_degps);
     }
     let mut faults = Vec::new();
-    if d.unit() < 0.5 {
-        let kind = match (d.unit() * 5.0) as u32 {
-            0 => FaultKind::Outage,
-            1 => FaultKind::Delay {
-                delay_ms: d.range(50.0, 600.0),
-            },
-            2 => FaultKind::Jitter {
-                min_ms: d.range(0.0, 100.0),
-                max_ms: d.range(100.0, 400.0),
-            },
-            3 => FaultKind::Loss {
-                probability: d.range(0.1, 0.8),
-                min_ms: 0.0,
-                max_ms: d.range(0.0, 100.0),
-            },
-            _ => FaultKind::DelayRamp {
-                from_ms: 0.0,
-                to_ms: d.range(100.0, 800.0),
-            },
-        };
-        faults.push(LinkFault {
-            kind,
-            start_s: d.range(0.0, scenario.duration_s / 2.0),
-            duration_s: d.range(0.5, 3.0),
-            direction: Direction::Both,
-        });
+    if d.unit() < r.fault_probability && !r.fault_kinds.is_empty() {
+        let crash_ok = s.planners.is_empty();
+        let mut fault = link_fault(r, s.link.budget_ms, scenario.duration_s, &mut d);
+        // A crash needs the in-process planner (the `[[planners]]` files script their own).
+        if fault.kind == FaultKind::PlannerCrash && !crash_ok {
+            fault.kind = FaultKind::Outage;
+        }
+        faults.push(fault);
         // A trial with a fault of its own judges safety and the goal, not who drove, how often
         // the robot came back, or the mode it ended in (a fault at the end may hold it in
         // FALLBACK on the goal).
         s.expect.min_planner_share = None;
         s.expect.min_recoveries = None;
         s.expect.end_mode = None;
+    }
+    if r.pedestrian_probability > 0.0 && d.unit() < r.pedestrian_probability {
+        let walkers = pedestrians(&s, r, &mut d);
+        if !walkers.is_empty() {
+            // Someone walking across the way may hold the robot up, or run into it: the
+            // trial is judged on safety and the goal.
+            s.expect.min_planner_share = None;
+            s.expect.min_recoveries = None;
+            s.expect.end_mode = None;
+            s.world.obstacles.extend(walkers);
+        }
     }
     (s, faults)
 }
@@ -133,8 +242,44 @@ pub struct FailedTrial {
     pub scenario: String,
     /// Its seed: `sim-bridge run SCENARIO --randomize --seed SEED` replays it.
     pub seed: u64,
+    /// The one command that replays it alone.
+    pub command: String,
     /// Why.
     pub failures: Vec<String>,
+}
+
+/// One trial's figures, for the campaign report's histograms.
+#[derive(Clone, Debug)]
+pub struct TrialFigures {
+    /// Scenario file.
+    pub scenario: String,
+    /// Smallest clearance of its robots, metres (None: it could not run, or no obstacle).
+    pub min_clearance_m: Option<f64>,
+    /// Latest time to goal of its robots, seconds (None: some robot did not get there).
+    pub time_to_goal_s: Option<f64>,
+    /// Longest time a robot's guard drove, seconds.
+    pub fallback_time_s: f64,
+    /// Why it failed, in short (None: it passed).
+    pub cause: Option<String>,
+}
+
+/// The short cause of a failure: the first failure's kind.
+fn cause_of(failures: &[String]) -> String {
+    let first = failures.first().map_or("unknown", String::as_str);
+    for (needle, cause) in [
+        ("at fault", "collision at fault"),
+        ("collision", "collision"),
+        ("clearance", "clearance"),
+        ("goal", "goal"),
+        ("planner drove", "planner share"),
+        ("stuck", "stuck"),
+        ("could not", "could not run"),
+    ] {
+        if first.contains(needle) {
+            return cause.into();
+        }
+    }
+    "other".into()
 }
 
 /// The aggregate of a campaign.
@@ -150,6 +295,18 @@ pub struct BatchReport {
     pub collisions: usize,
     /// Trials with a collision tick in which the robot's own motion closed on the obstacle.
     pub collisions_approaching: usize,
+    /// Trials in which some robot had a collision at fault (see the summary's
+    /// `collisions_at_fault`): the campaign's safety figure.
+    pub collisions_at_fault: usize,
+    /// Trials whose scenario asks for the goal (`reach_goal_within_s`) and whose goal was
+    /// reachable: not refused, not expected stuck.
+    pub goal_expected: usize,
+    /// Of those, trials in which every robot held to its goal reached it.
+    pub goal_reached: usize,
+    /// goal_reached / goal_expected (1 when none was expected).
+    pub reach_rate: f64,
+    /// Trials redrawn because a robot started in an obstacle, then drawn again.
+    pub redrawn: usize,
     /// Trials that could not run (the error is in `failed_trials`).
     pub errors: usize,
     /// Smallest clearance of any robot in any trial, metres.
@@ -164,6 +321,9 @@ pub struct BatchReport {
     pub min_clearance_in_fallback_m: f64,
     /// The trials that did not pass, with their seeds.
     pub failed_trials: Vec<FailedTrial>,
+    /// Every trial's figures (for `--report`; not in the JSON).
+    #[serde(skip)]
+    pub trial_figures: Vec<TrialFigures>,
     /// Wall time, seconds.
     pub wall_time_s: f64,
 }
@@ -172,7 +332,8 @@ impl BatchReport {
     /// A few lines for people.
     pub fn human(&self) -> String {
         let mut s = format!(
-            "{} trials: {} passed, {} failed ({} with collisions, {} of them with the robot closing in; {} could not run); worst clearance {:.3} m\n\
+            "{} trials: {} passed, {} failed ({} with collisions, {} of them with the robot closing in, {} at fault; {} could not run); worst clearance {:.3} m\n\
+             goal reached in {} of {} trials that ask for it ({:.1}%)\n\
              fallback: {} engagements in {} trials, latest engagement {:.0} ms, clearance in fallback >= {:.3} m\n\
              {:.1} s wall\n",
             self.trials,
@@ -180,8 +341,12 @@ impl BatchReport {
             self.failed,
             self.collisions,
             self.collisions_approaching,
+            self.collisions_at_fault,
             self.errors,
             self.worst_clearance_m,
+            self.goal_reached,
+            self.goal_expected,
+            100.0 * self.reach_rate,
             self.fallback_engagements,
             self.trials_with_fallback,
             self.max_engage_delay_ms,
@@ -189,14 +354,30 @@ impl BatchReport {
             self.wall_time_s
         );
         for f in &self.failed_trials {
-            s += &format!(
-                "  failed: sim-bridge run {} --randomize --seed {}   ({})\n",
-                f.scenario,
-                f.seed,
-                f.failures.join("; ")
-            );
+            s += &format!("  failed: {}   ({})\n", f.command, f.failures.join("; "));
         }
         s
+    }
+}
+
+/// How a batch draws its trials.
+#[derive(Clone, Debug, Default)]
+pub struct BatchPlan {
+    /// What each trial randomizes.
+    pub randomize: Randomization,
+    /// The campaign file it comes from (named in each failing trial's replay command).
+    pub campaign: Option<String>,
+}
+
+impl BatchPlan {
+    /// The command that replays trial `seed` of `scenario` alone.
+    pub fn replay_command(&self, scenario: &str, seed: u64) -> String {
+        match &self.campaign {
+            Some(c) => {
+                format!("sim-bridge run {scenario} --randomize --seed {seed} --campaign {c}")
+            }
+            None => format!("sim-bridge run {scenario} --randomize --seed {seed}"),
+        }
     }
 }
 
@@ -207,6 +388,7 @@ pub fn run_batch(
     trials: usize,
     seed: u64,
     jobs: usize,
+    plan: &BatchPlan,
     tick: &(dyn Fn() + Sync),
 ) -> BatchReport {
     let start = std::time::Instant::now();
@@ -228,16 +410,52 @@ pub fn run_batch(
                 }
                 let (file, base) = &scenarios[k % scenarios.len()];
                 let trial_seed = seed.wrapping_add(k as u64);
-                let (scenario, faults) = randomize(base, trial_seed);
-                let options = RunOptions {
-                    faults,
-                    ..RunOptions::default()
+                let command = plan.replay_command(file, trial_seed);
+                let outcome = match randomize_with(base, trial_seed, &plan.randomize) {
+                    Some((scenario, faults)) => {
+                        let redrawn = crate::world::start_overlap(&draw_first(
+                            base,
+                            trial_seed,
+                            &plan.randomize,
+                        ))
+                        .is_some();
+                        let options = RunOptions {
+                            faults,
+                            ..RunOptions::default()
+                        };
+                        let expects_goal = scenario.expect.reach_goal_within_s.is_some()
+                            && scenario.expect.stuck != Some(true);
+                        (
+                            redrawn,
+                            expects_goal,
+                            run(&scenario, &options).map_err(|e| e.to_string()),
+                        )
+                    }
+                    None => (
+                        true,
+                        false,
+                        Err(format!(
+                            "every one of {DRAW_ATTEMPTS} draws started a robot in an obstacle"
+                        )),
+                    ),
                 };
-                let outcome = run(&scenario, &options);
+                let (redrawn, expects_goal, outcome) = outcome;
                 let mut r = report.lock().unwrap_or_else(|p| p.into_inner());
                 r.trials += 1;
+                r.redrawn += usize::from(redrawn);
                 match outcome {
                     Ok(summary) => {
+                        r.collisions_at_fault +=
+                            usize::from(summary.robots.iter().any(|x| x.collisions_at_fault > 0));
+                        if expects_goal {
+                            r.goal_expected += 1;
+                            // A robot that leaves early is not held to its goal.
+                            let reached = summary
+                                .robots
+                                .iter()
+                                .all(|x| x.reached_goal || x.left_s.is_some());
+                            r.goal_reached += usize::from(reached);
+                        }
                         let collided = summary.robots.iter().any(|x| x.collision_ticks > 0);
                         r.collisions += usize::from(collided);
                         r.collisions_approaching += usize::from(
@@ -258,6 +476,33 @@ pub fn run_batch(
                                 .min(x.min_clearance_in_fallback_m);
                         }
                         r.trials_with_fallback += usize::from(fell_back);
+                        let at_fault = summary.robots.iter().any(|x| x.collisions_at_fault > 0);
+                        r.trial_figures.push(TrialFigures {
+                            scenario: file.clone(),
+                            min_clearance_m: summary
+                                .robots
+                                .iter()
+                                .map(|x| x.min_clearance_m)
+                                .fold(None, |m: Option<f64>, c| Some(m.map_or(c, |m| m.min(c))))
+                                .filter(|c| *c < 1e9),
+                            time_to_goal_s: summary
+                                .robots
+                                .iter()
+                                .map(|x| x.time_to_goal_s)
+                                .try_fold(0.0f64, |m, t| t.map(|t| m.max(t))),
+                            fallback_time_s: summary
+                                .robots
+                                .iter()
+                                .map(|x| x.fallback_time_s)
+                                .fold(0.0, f64::max),
+                            cause: (!summary.passed).then(|| {
+                                if at_fault {
+                                    "collision at fault".into()
+                                } else {
+                                    cause_of(&summary.failures)
+                                }
+                            }),
+                        });
                         if summary.passed {
                             r.passed += 1;
                         } else {
@@ -265,6 +510,7 @@ pub fn run_batch(
                             r.failed_trials.push(FailedTrial {
                                 scenario: file.clone(),
                                 seed: trial_seed,
+                                command: command.clone(),
                                 failures: summary.failures.clone(),
                             });
                         }
@@ -272,9 +518,17 @@ pub fn run_batch(
                     Err(e) => {
                         r.failed += 1;
                         r.errors += 1;
+                        r.trial_figures.push(TrialFigures {
+                            scenario: file.clone(),
+                            min_clearance_m: None,
+                            time_to_goal_s: None,
+                            fallback_time_s: 0.0,
+                            cause: Some("could not run".into()),
+                        });
                         r.failed_trials.push(FailedTrial {
                             scenario: file.clone(),
                             seed: trial_seed,
+                            command: command.clone(),
                             failures: vec![format!("could not run: {e}")],
                         });
                     }
@@ -286,6 +540,11 @@ pub fn run_batch(
     });
     let mut r = report.into_inner().unwrap_or_else(|p| p.into_inner());
     r.failed_trials.sort_by_key(|t| t.seed);
+    r.reach_rate = if r.goal_expected == 0 {
+        1.0
+    } else {
+        r.goal_reached as f64 / r.goal_expected as f64
+    };
     r.wall_time_s = start.elapsed().as_secs_f64();
     r
 }

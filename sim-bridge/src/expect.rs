@@ -217,7 +217,7 @@ mod tests {
     fn good() -> RobotSummary {
         serde_json::from_value(serde_json::json!({
             "id": "g1", "reached_goal": true, "time_to_goal_s": 10.0, "min_clearance_m": 0.3,
-            "collision_ticks": 0, "collision_ticks_approaching": 0, "commands_applied": 100,
+            "collision_ticks": 0, "collision_ticks_approaching": 0, "collisions_at_fault": 0, "commands_applied": 100,
             "fallback_engagements": 1, "fallback_time_s": 1.0,
             "latency_ms": {"p50": 0.4, "p99": 1.0, "max": 2.0}, "rejected_messages": 0,
             "rejected": {"decode": 0, "wrong_robot": 0, "out_of_order": 0, "out_of_limits": 0},

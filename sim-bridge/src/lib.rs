@@ -3,6 +3,8 @@
 #![warn(missing_docs)]
 
 pub mod batch;
+pub mod campaign;
+pub mod campaign_report;
 pub mod clock;
 pub mod expect;
 mod fields;

@@ -2,6 +2,8 @@
 //! code is 0 exactly when the scenario's `[expect]` holds. `sim-bridge batch`: campaigns.
 
 use clap::{Parser, Subcommand};
+use sim_bridge::batch::BatchPlan;
+use sim_bridge::campaign::Campaign;
 use sim_bridge::{run, ClockMode, Roles, RunOptions, Scenario};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -60,6 +62,9 @@ struct RunArgs {
     /// Randomize the scenario from --seed as `batch` does (replays a batch trial).
     #[arg(long, requires = "seed")]
     randomize: bool,
+    /// With --randomize: draw as this campaign file does (replays a campaign trial).
+    #[arg(long, value_name = "FILE.toml", requires = "randomize")]
+    campaign: Option<PathBuf>,
     /// Record every topic and the ground truth to an MCAP file (opens in Foxglove).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
@@ -90,15 +95,22 @@ struct ReplayArgs {
 
 #[derive(clap::Args)]
 struct BatchArgs {
-    /// Scenario files (trial k uses file k mod n).
-    #[arg(required = true)]
+    /// Scenario files (trial k uses file k mod n); with --campaign, the campaign's.
+    #[arg(required_unless_present = "campaign")]
     scenarios: Vec<PathBuf>,
-    /// Number of trials.
-    #[arg(long, default_value_t = 100)]
-    trials: usize,
-    /// Seed of trial 0 (trial k uses seed + k).
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// A campaign file (TOML): scenario files, trials, seed and what each trial
+    /// randomizes (see campaigns/README.md).
+    #[arg(long, value_name = "FILE.toml")]
+    campaign: Option<PathBuf>,
+    /// Number of trials, at least 1 (default: the campaign's, or 100).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    trials: Option<u64>,
+    /// Seed of trial 0; trial k uses seed + k (default: the campaign's, or 1).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Write SVG figures of the campaign and its JSON aggregate to this directory.
+    #[arg(long, value_name = "DIR")]
+    report: Option<PathBuf>,
     /// Trials at a time (default: two per core).
     #[arg(long)]
     jobs: Option<usize>,
@@ -124,8 +136,33 @@ fn print_json(value: &impl serde::Serialize) -> Result<(), ExitCode> {
 /// `sim-bridge batch`: exit code 0 exactly when every trial passed.
 fn batch(args: BatchArgs) -> ExitCode {
     use std::io::IsTerminal;
+    let (mut files, mut plan, mut trials, mut seed) =
+        (args.scenarios.clone(), BatchPlan::default(), 100, 1);
+    if let Some(path) = &args.campaign {
+        let campaign = match Campaign::from_file(path) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        };
+        match campaign.scenario_files(path) {
+            Ok(listed) => files.extend(listed),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        }
+        (trials, seed) = (campaign.trials, campaign.seed);
+        plan = BatchPlan {
+            randomize: campaign.randomize,
+            campaign: Some(path.display().to_string()),
+        };
+    }
+    let trials = args.trials.unwrap_or(trials);
+    let seed = args.seed.unwrap_or(seed);
     let mut loaded = Vec::new();
-    for path in &args.scenarios {
+    for path in &files {
         match Scenario::from_file(path) {
             Ok(s) => loaded.push((path.display().to_string(), s)),
             Err(e) => {
@@ -139,7 +176,7 @@ fn batch(args: BatchArgs) -> ExitCode {
         .jobs
         .unwrap_or_else(|| 2 * std::thread::available_parallelism().map_or(1, |n| n.get()));
     let bar = std::io::stdout().is_terminal().then(|| {
-        let bar = indicatif::ProgressBar::new(args.trials as u64);
+        let bar = indicatif::ProgressBar::new(trials);
         if let Ok(style) = indicatif::ProgressStyle::with_template(
             "{bar:40} {pos}/{len} trials, {elapsed} elapsed, {eta} left",
         ) {
@@ -152,7 +189,7 @@ fn batch(args: BatchArgs) -> ExitCode {
             b.inc(1);
         }
     };
-    let report = sim_bridge::batch::run_batch(&loaded, args.trials, args.seed, jobs, &tick);
+    let report = sim_bridge::batch::run_batch(&loaded, trials as usize, seed, jobs, &plan, &tick);
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
@@ -162,6 +199,15 @@ fn batch(args: BatchArgs) -> ExitCode {
         }
     } else {
         print!("{}", report.human());
+    }
+    if let Some(dir) = &args.report {
+        match sim_bridge::campaign_report::write_campaign_report(&report, dir) {
+            Ok(files) => eprintln!("report: {} files in {}", files.len(), dir.display()),
+            Err(e) => {
+                eprintln!("error: --report: {e}");
+                return ExitCode::from(3);
+            }
+        }
     }
     if report.failed == 0 {
         ExitCode::SUCCESS
@@ -199,9 +245,26 @@ fn run_one(args: Box<RunArgs>) -> ExitCode {
     };
     let mut faults = args.fault;
     if let (true, Some(seed)) = (args.randomize, args.seed) {
-        let (randomized, extra) = sim_bridge::batch::randomize(&scenario, seed);
-        scenario = randomized;
-        faults.extend(extra);
+        let randomization = match &args.campaign {
+            Some(path) => match Campaign::from_file(path) {
+                Ok(c) => c.randomize,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            },
+            None => sim_bridge::batch::Randomization::default(),
+        };
+        match sim_bridge::batch::randomize_with(&scenario, seed, &randomization) {
+            Some((randomized, extra)) => {
+                scenario = randomized;
+                faults.extend(extra);
+            }
+            None => {
+                eprintln!("error: every draw of trial {seed} starts a robot in an obstacle");
+                return ExitCode::from(2);
+            }
+        }
     }
     let keys = match protocol::KeyScheme::new(&args.prefix) {
         Ok(k) => k,

@@ -448,7 +448,7 @@ fn time_panel(
     Ok(())
 }
 
-fn svg_figure(
+pub(crate) fn svg_figure(
     path: &Path,
     size: (u32, u32),
     figure: &'static str,

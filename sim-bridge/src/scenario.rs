@@ -7,6 +7,13 @@ use offboard::{ControllerConfig, PerceptionConfig};
 use serde::Deserialize;
 use std::path::Path;
 
+/// Longest run the simulator takes, simulated seconds (an hour: 180,000 ticks at 50 Hz).
+pub const MAX_DURATION_S: f64 = 3600.0;
+/// Highest control rate, Hz.
+pub const MAX_CONTROL_RATE_HZ: f64 = 1000.0;
+/// Highest lidar rate, Hz.
+pub const MAX_LIDAR_RATE_HZ: f64 = 100.0;
+
 /// A whole scenario.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -447,6 +454,57 @@ impl Scenario {
                 "at least one [[robots]] entry is needed".into(),
             ));
         }
+        let bounds = [
+            ("duration_s", self.duration_s, MAX_DURATION_S, "s"),
+            (
+                "control_rate_hz",
+                self.control_rate_hz,
+                MAX_CONTROL_RATE_HZ,
+                "Hz",
+            ),
+            ("lidar_rate_hz", self.lidar_rate_hz, MAX_LIDAR_RATE_HZ, "Hz"),
+        ];
+        for (field, value, max, unit) in bounds {
+            if value > max {
+                return Err(malformed(
+                    path,
+                    text,
+                    at(field, 0),
+                    Some(field.into()),
+                    format!(
+                        "{value} {unit} is more than the simulator runs ({max} {unit} at most)"
+                    ),
+                ));
+            }
+        }
+        if 1.0 / self.control_rate_hz > self.duration_s {
+            return Err(malformed(
+                path,
+                text,
+                at("duration_s", 0),
+                Some("duration_s".into()),
+                format!(
+                    "the run ({} s) is shorter than one control period ({} s)",
+                    self.duration_s,
+                    1.0 / self.control_rate_hz
+                ),
+            ));
+        }
+        let planner_checks = [
+            self.planner.controller.validate(),
+            self.planner.perception.validate(),
+            self.planner.fleet.validate(),
+        ];
+        if let Some((field, message)) = planner_checks.into_iter().find_map(Result::err) {
+            let section = field.split('.').next().unwrap_or(field);
+            return Err(malformed(
+                path,
+                text,
+                at(&format!("[planner.{section}]"), 0),
+                Some(format!("planner.{field}")),
+                message,
+            ));
+        }
         if self.lidar_rate_hz > self.control_rate_hz {
             return Err(malformed(
                 path,
@@ -522,6 +580,15 @@ impl Scenario {
                     "must be later than join_s".into(),
                 ));
             }
+        }
+        if let Some((i, message)) = crate::world::start_overlap(self) {
+            return Err(malformed(
+                path,
+                text,
+                at("[[robots]]", i),
+                Some(format!("robots[{i}].start")),
+                message,
+            ));
         }
         for (i, p) in self.planners.iter().enumerate() {
             let chunk_ok = !p.robots.is_empty()

@@ -53,11 +53,18 @@ pub struct RobotSummary {
     /// 0.05 m/s): it drove into it. The others are an obstacle running into a robot at rest
     /// or moving away (passive safety held).
     pub collision_ticks_approaching: u64,
+    /// Collision ticks that are the robot's fault: its own motion closed on the obstacle it
+    /// touched in that tick or in the tick before (a robot that drove in and then stopped
+    /// inside is still at fault; an obstacle running into a robot at rest or moving away
+    /// is not).
+    #[serde(default)]
+    pub collisions_at_fault: u64,
     /// Distinct valid commands the agent applied.
     pub commands_applied: u64,
     /// Transitions into FALLBACK.
     pub fallback_engagements: u64,
-    /// Time in FALLBACK after the first command, seconds.
+    /// Time the onboard guard drove, seconds: in FALLBACK after the first command, or from
+    /// the start once a budget has passed without one.
     pub fallback_time_s: f64,
     /// Sensor data published -> its command received, wall clock.
     pub latency_ms: LatencyMs,
@@ -175,11 +182,12 @@ impl Summary {
                 format!("min clearance {:.3} m", r.min_clearance_m)
             };
             s += &format!(
-                "  robot {}{presence}: {goal}; {clearance}; collision ticks {} ({} closing in); commands applied {}; rejected {}; \
+                "  robot {}{presence}: {goal}; {clearance}; collision ticks {} ({} closing in, {} at fault); commands applied {}; rejected {}; \
                  latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; fallback {} ({:.2} s); planner sessions {}\n",
                 r.id,
                 r.collision_ticks,
                 r.collision_ticks_approaching,
+                r.collisions_at_fault,
                 r.commands_applied,
                 r.rejected_messages,
                 r.latency_ms.p50,

@@ -241,6 +241,47 @@ impl World {
     }
 }
 
+/// The first robot whose footprint, where and when it starts, overlaps an obstacle or a
+/// robot starting at the same time: its index and what it overlaps.
+pub fn start_overlap(scenario: &crate::scenario::Scenario) -> Option<(usize, String)> {
+    let mut world = World::from_specs(&scenario.world.obstacles);
+    for (i, r) in scenario.robots.iter().enumerate() {
+        world.set_time(r.join_s);
+        for o in &world.obstacles {
+            let gap = o.signed_distance(r.start) - r.radius_m;
+            if gap < 0.0 {
+                let name = if o.name.is_empty() {
+                    "an obstacle"
+                } else {
+                    &o.name
+                };
+                return Some((
+                    i,
+                    format!(
+                        "robot {} starts inside {name} (its footprint overlaps it by {:.3} m)",
+                        r.id, -gap
+                    ),
+                ));
+            }
+        }
+        let peer = scenario.robots[..i].iter().find(|q| {
+            q.join_s == r.join_s
+                && (q.start[0] - r.start[0]).hypot(q.start[1] - r.start[1])
+                    < q.radius_m + r.radius_m
+        });
+        if let Some(q) = peer {
+            return Some((
+                i,
+                format!(
+                    "robot {} starts on robot {} (their footprints overlap)",
+                    r.id, q.id
+                ),
+            ));
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,6 @@
-//! Contract: a collision tick counts as the robot's fault (`collision_ticks_approaching`)
-//! exactly when the robot's own motion closed on the obstacle; an obstacle running into a
+//! Contract: a collision tick counts as the robot's fault (`collisions_at_fault`) when the
+//! robot's own motion closed on the obstacle in that tick or the one before
+//! (`collision_ticks_approaching`: in that tick); an obstacle running into a
 //! robot at rest is a collision but not the robot's fault. Both in closed loop.
 
 use sim_bridge::{run, RunOptions, Scenario};
@@ -37,6 +38,7 @@ max_collision_ticks = 1000
     );
     assert!(robot.collision_ticks > 10, "{robot:?}");
     assert_eq!(robot.collision_ticks_approaching, 0, "{robot:?}");
+    assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
 }
 
 #[test]
@@ -65,6 +67,12 @@ max_collision_ticks = 1000
     assert!(
         robot.collision_ticks_approaching > 0
             && robot.collision_ticks_approaching < robot.collision_ticks,
+        "{robot:?}"
+    );
+    // At fault: every tick it closed in, and the ones just after (it stopped inside).
+    assert!(
+        robot.collisions_at_fault >= robot.collision_ticks_approaching
+            && robot.collisions_at_fault <= robot.collision_ticks,
         "{robot:?}"
     );
 }

@@ -49,6 +49,18 @@ fn a_scenario_passes_only_if_the_planner_drove_it() {
         );
         // The guard alone kept it clear here.
         assert!(r.min_clearance_m >= 0.0, "{}", cut_off.human());
+        // The summary says the guard drove: all but the start-up wait of one budget (0.25 s)
+        // is fallback time, and the clearance it kept is the clearance in fallback.
+        let driven_s = cut_off.sim_time_s - 0.25;
+        assert!(
+            (r.fallback_time_s - driven_s).abs() <= 0.05,
+            "{name}: fallback {} s of {} s",
+            r.fallback_time_s,
+            cut_off.sim_time_s
+        );
+        assert_eq!(r.min_clearance_in_fallback_m, r.min_clearance_m, "{name}");
+        // The normal run waited for its first command well within the budget.
+        assert_eq!(normal.robots[0].fallback_time_s, 0.0, "{name}");
     }
 }
 

@@ -228,7 +228,9 @@ fn simulate(
         } else {
             None
         };
-        robots.push(SimRobot::new(spec, robot_seed(seed, i), link));
+        let mut robot = SimRobot::new(spec, robot_seed(seed, i), link);
+        robot.budget_s = scenario.link.budget_ms * 1e-3;
+        robots.push(robot);
     }
 
     let dt_ns = (1e9 / scenario.control_rate_hz).round() as u64;

@@ -41,11 +41,17 @@ pub(super) struct SimRobot {
     pub(super) clearance_m: f64,
     pub(super) collision_ticks: u64,
     pub(super) collision_ticks_approaching: u64,
+    pub(super) collisions_at_fault: u64,
+    /// The robot's motion in the last tick closed on the nearest obstacle.
+    pub(super) closed_in_last_tick: bool,
     pub(super) time_to_goal_s: Option<f64>,
     pub(super) missing_actuations: u64,
     pub(super) recent_positions: VecDeque<[f64; 2]>,
     pub(super) mode: DriveMode,
     pub(super) ever_nominal: bool,
+    /// The latency budget, seconds: a robot never handed to its planner counts as in
+    /// FALLBACK once it has waited this long (the agent's rule, `guard_in_charge`).
+    pub(super) budget_s: f64,
     pub(super) min_clearance_fallback_m: f64,
     /// (seq, stamp) of recent lidar frames, to age the commands that answer them.
     pub(super) lidar_stamps: VecDeque<(u64, u64)>,
@@ -99,11 +105,14 @@ impl SimRobot {
             clearance_m: f64::INFINITY,
             collision_ticks: 0,
             collision_ticks_approaching: 0,
+            collisions_at_fault: 0,
+            closed_in_last_tick: false,
             time_to_goal_s: None,
             missing_actuations: 0,
             recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
             mode: DriveMode::Fallback,
             ever_nominal: false,
+            budget_s: 0.25,
             min_clearance_fallback_m: f64::INFINITY,
             lidar_stamps: VecDeque::new(),
             command_age_ms: None,
@@ -186,25 +195,27 @@ impl SimRobot {
         self.clearance_m = c;
         self.min_clearance_m = self.min_clearance_m.min(c);
         // The mode of the tick that led here.
-        if self.mode == DriveMode::Fallback && self.ever_nominal {
+        let waited_s = t_s - self.joined_s.unwrap_or(0.0);
+        if self.mode == DriveMode::Fallback && (self.ever_nominal || waited_s > self.budget_s) {
             self.min_clearance_fallback_m = self.min_clearance_fallback_m.min(c);
         }
+        // The robot's own motion over the next 20 ms, the world held still: does it close on
+        // (or, in a collision, dig deeper into) the nearest obstacle?
+        let v = self.velocity_base;
+        let v_world = UnitComplex::new(self.yaw_rad) * Vector2::new(v.vx_mps, v.vy_mps);
+        let step = 0.02;
+        let ahead = [
+            self.position[0] + v_world.x * step,
+            self.position[1] + v_world.y * step,
+        ];
+        let closing = c.is_finite()
+            && clearance_among(world, others, ahead, self.spec.radius_m) - c < -APPROACH_MPS * step;
         if c < 0.0 {
             self.collision_ticks += 1;
-            // The robot's own motion over the next 20 ms, the world held still: does it
-            // dig deeper into the obstacle?
-            let v = self.velocity_base;
-            let v_world = UnitComplex::new(self.yaw_rad) * Vector2::new(v.vx_mps, v.vy_mps);
-            let step = 0.02;
-            let ahead = [
-                self.position[0] + v_world.x * step,
-                self.position[1] + v_world.y * step,
-            ];
-            let closing = clearance_among(world, others, ahead, self.spec.radius_m) - c;
-            if closing < -APPROACH_MPS * step {
-                self.collision_ticks_approaching += 1;
-            }
+            self.collision_ticks_approaching += u64::from(closing);
+            self.collisions_at_fault += u64::from(closing || self.closed_in_last_tick);
         }
+        self.closed_in_last_tick = closing;
         if self.time_to_goal_s.is_none() && self.distance_to_goal() <= self.spec.goal_tolerance_m {
             self.time_to_goal_s = Some(t_s - self.joined_s.unwrap_or(0.0));
         }
@@ -353,6 +364,7 @@ impl SimRobot {
             },
             collision_ticks: self.collision_ticks,
             collision_ticks_approaching: self.collision_ticks_approaching,
+            collisions_at_fault: self.collisions_at_fault,
             commands_applied: c.commands_applied,
             fallback_engagements: c.fallback_engagements,
             fallback_time_s: c.fallback_ticks as f64 * dt_s,
