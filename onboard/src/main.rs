@@ -69,6 +69,10 @@ struct RunArgs {
     /// Do not vet NOMINAL commands with the guard.
     #[arg(long)]
     no_vet: bool,
+    /// Passive safety in FALLBACK: what appears in space seen free is taken to come at the
+    /// robot this fast, m/s (0: everything static).
+    #[arg(long, default_value_t = 1.5, value_parser = non_negative_mps)]
+    guard_mover_speed_mps: f64,
     /// Scripted link fault, e.g. outage@5+3, delay@0+30:400, loss@0+20:0.3:5-80 (repeatable).
     #[arg(long, value_parser = LinkFault::parse)]
     fault: Vec<LinkFault>,
@@ -87,6 +91,14 @@ struct RunArgs {
 enum Command {
     /// Run the agent for one robot.
     Run(Box<RunArgs>),
+}
+
+/// A speed flag: a finite number >= 0.
+fn non_negative_mps(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("{s:?} is not a speed >= 0 (m/s)")),
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -122,6 +134,7 @@ fn main() -> anyhow::Result<()> {
             FallbackNominal::DecayLast => GuardNominal::DecayLast,
             FallbackNominal::Goal => GuardNominal::Goal,
         },
+        mover_speed_mps: a.guard_mover_speed_mps,
         ..GuardConfig::for_robot(&description)
     });
     config.description = Some(description);

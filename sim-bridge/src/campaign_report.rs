@@ -211,7 +211,7 @@ mod tests {
         assert_eq!(b.len(), BINS);
         assert_eq!(b.iter().map(|x| x.2).sum::<u32>(), 5);
         assert_eq!(b[0].2, 1);
-        assert_eq!(b[BINS - 1].2, 2);
+        assert_eq!((b[BINS - 2].2, b[BINS - 1].2), (1, 1));
         assert!(bins(&[]).is_empty());
     }
 }

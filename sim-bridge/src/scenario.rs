@@ -98,6 +98,10 @@ pub struct LinkSpec {
     /// The guard also vets NOMINAL commands against the newest local scan.
     #[serde(default = "yes")]
     pub vet_nominal: bool,
+    /// Passive safety of the guard in charge: what appears in space seen free is taken to
+    /// come at the robot this fast, m/s (0: everything static).
+    #[serde(default = "default_mover_speed", deserialize_with = "non_negative")]
+    pub guard_mover_speed_mps: f64,
     /// Scripted faults, each `{ kind, start_s, duration_s, direction, ... }`.
     #[serde(default)]
     pub faults: Vec<onboard::link::LinkFault>,
@@ -110,11 +114,15 @@ impl Default for LinkSpec {
             recovery_ms: default_recovery(),
             fallback: default_fallback(),
             vet_nominal: true,
+            guard_mover_speed_mps: default_mover_speed(),
             faults: Vec::new(),
         }
     }
 }
 
+fn default_mover_speed() -> f64 {
+    1.5
+}
 fn default_budget() -> f64 {
     250.0
 }

@@ -60,6 +60,7 @@ pub fn agent_config_for(
         alpha: scenario.planner.controller.alpha,
         nominal: link.fallback,
         map: scenario.planner.map,
+        mover_speed_mps: link.guard_mover_speed_mps,
         ..GuardConfig::for_robot(&description)
     });
     c.description = Some(description);
