@@ -76,3 +76,50 @@ max_collision_ticks = 1000
         "{robot:?}"
     );
 }
+
+/// A run of `scenario` with the guard's passive safety at `mover_speed_mps` (0: off).
+fn with_mover_speed(
+    scenario: &Scenario,
+    mover_speed_mps: f64,
+) -> sim_bridge::summary::RobotSummary {
+    let mut s = scenario.clone();
+    s.link.guard_mover_speed_mps = mover_speed_mps;
+    run(&s, &RunOptions::default()).unwrap().robots[0].clone()
+}
+
+/// Contract (issue: never at fault): in FALLBACK the guard takes what appears in free space
+/// to come at the robot, so a person running at it is backed away from; with that estimate
+/// off (every return static) the same trial ends in contact.
+#[test]
+fn a_runner_during_an_outage_is_backed_away_from() {
+    let head_on =
+        Scenario::from_file(&tests::scenario_path("link/runner_during_outage.toml")).unwrap();
+    let off = with_mover_speed(&head_on, 0.0);
+    let on = with_mover_speed(&head_on, 1.5);
+    println!("head-on runner: off {off:?}\n on {on:?}");
+    assert!(off.collision_ticks > 0, "{off:?}");
+    assert_eq!(on.collision_ticks, 0, "{on:?}");
+    assert!(on.reached_goal, "{on:?}");
+    // Crossing at a slant: with the estimate off the guard walks into the runner.
+    let slant = Scenario::from_toml(
+        "slant.toml",
+        &std::fs::read_to_string(tests::scenario_path("link/runner_during_outage.toml"))
+            .unwrap()
+            .replace("centre = [5.0, 0.15]", "centre = [5.0, 1.5]")
+            .replace(
+                "waypoints = [[1.0, 5.0, 0.15], [7.667, -3.0, 0.15]]",
+                "waypoints = [[1.0, 5.0, 1.5], [6.590, -1.0, -1.5]]",
+            )
+            .replace(
+                "max_collision_ticks = 0",
+                "max_collision_ticks = 1000\nmin_clearance_m = -1.0",
+            )
+            .replace("min_clearance_m = 0.0\n", ""),
+    )
+    .unwrap();
+    let off = with_mover_speed(&slant, 0.0);
+    let on = with_mover_speed(&slant, 1.5);
+    println!("slanting runner: off {off:?}\n on {on:?}");
+    assert!(off.collisions_at_fault > 0, "{off:?}");
+    assert_eq!(on.collisions_at_fault, 0, "{on:?}");
+}
