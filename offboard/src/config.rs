@@ -34,12 +34,23 @@ pub struct RobotModel {
     pub wheelbase_m: f64,
     /// Steering limit, degrees (bicycle).
     pub max_steer_deg: f64,
+    /// Backward speed limit, m/s (unicycle, bicycle); absent: the kinematics' own (a
+    /// unicycle backs up as fast as it drives, a car not at all).
+    pub reverse_mps: Option<f64>,
 }
 
 impl RobotModel {
     /// The speed limits, typed by the dynamics.
     pub fn speed_limits(&self) -> SpeedLimits {
-        SpeedLimits::of(self.dynamics, self.max_speed_mps, self.max_omega_radps)
+        let reverse = self
+            .reverse_mps
+            .unwrap_or_else(|| SpeedLimits::default_reverse_mps(self.dynamics, self.max_speed_mps));
+        SpeedLimits::of(
+            self.dynamics,
+            self.max_speed_mps,
+            self.max_omega_radps,
+            reverse,
+        )
     }
 }
 
@@ -54,6 +65,7 @@ impl From<&RobotDescription> for RobotModel {
             lookahead_m: d.lookahead_m,
             wheelbase_m: d.wheelbase_m,
             max_steer_deg: d.max_steer_deg,
+            reverse_mps: Some(d.reverse_mps),
         }
     }
 }
@@ -68,6 +80,7 @@ impl Default for RobotModel {
             lookahead_m: 0.15,
             wheelbase_m: 0.33,
             max_steer_deg: 23.0,
+            reverse_mps: None,
         }
     }
 }
@@ -374,7 +387,7 @@ impl PlannerConfig {
     /// Checks ranges; returns the offending field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(&'static str, bool); 6] = [
+        let checks: [(&'static str, bool); 7] = [
             ("robot.radius_m", pos(self.robot.radius_m)),
             (
                 "robot.max_speed_mps",
@@ -382,6 +395,12 @@ impl PlannerConfig {
             ),
             ("robot.max_omega_radps", pos(self.robot.max_omega_radps)),
             ("robot.lookahead_m", pos(self.robot.lookahead_m)),
+            (
+                "robot.reverse_mps",
+                self.robot
+                    .reverse_mps
+                    .is_none_or(|v| v.is_finite() && v >= 0.0),
+            ),
             ("robot.wheelbase_m", pos(self.robot.wheelbase_m)),
             (
                 "robot.max_steer_deg",

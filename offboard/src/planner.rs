@@ -12,6 +12,8 @@ use nalgebra::{Point2, Vector2};
 use protocol::{
     CommandDiagnostics, FilterReport, Goal, LidarFrame, Pose2, Twist2, VelocityCommand,
 };
+use safety::back_out::BackOut;
+use safety::contact::{holonomic_without_closing, steered_closes, Touching};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, FrontalPriority, HeadingDistancePid,
     InputBox, InputConstraint, KinematicBicycle, LookAhead, Pid, PositionPid, SafetyFilter,
@@ -148,6 +150,8 @@ pub struct RobotPlanner {
     head_on: HeadOnLatch,
     progress: Progress,
     path: localmap::PathFinder,
+    /// A car with reverse backs out when its barriers hold it facing an obstacle.
+    back_out: Option<(BackOut, SafetyFilter)>,
     /// Time the last frame's way through the map took, microseconds (world model, not QP).
     guidance_us: f64,
 }
@@ -173,13 +177,12 @@ impl RobotPlanner {
             .weights(),
             _ => Vector2::new(1.0, 1.0),
         };
+        let car = KinematicBicycle {
+            wheelbase_m: r.wheelbase_m,
+            max_steer_rad: r.max_steer_deg.to_radians(),
+        };
         let hard = if r.dynamics == Dynamics::Bicycle {
-            KinematicBicycle {
-                wheelbase_m: r.wheelbase_m,
-                max_steer_rad: r.max_steer_deg.to_radians(),
-            }
-            .steering_constraints()
-            .to_vec()
+            car.steering_constraints().to_vec()
         } else {
             Vec::new()
         };
@@ -189,6 +192,15 @@ impl RobotPlanner {
                 .with_weights(weights),
         )
         .with_hard_constraints(hard);
+        // A car with reverse backs out of a stall, steering within a second cone backwards
+        // (only then: backing away from what comes at it, it can end up chased).
+        let reversing_car = r.dynamics == Dynamics::Bicycle && r.speed_limits().can_reverse();
+        let back_out = reversing_car.then(|| {
+            let filter = filter
+                .clone()
+                .with_alternative_hard_constraints(car.reverse_steering_constraints().to_vec());
+            (BackOut::default(), filter)
+        });
         let speed = r.speed_limits().planar_mps();
         Self {
             robot_id: robot_id.to_owned(),
@@ -215,6 +227,7 @@ impl RobotPlanner {
             head_on: HeadOnLatch::default(),
             progress: Progress::default(),
             path: localmap::PathFinder::default(),
+            back_out,
             guidance_us: 0.0,
             config,
         }
@@ -616,6 +629,12 @@ impl RobotPlanner {
                     }
                     Nominal::Pid => self.heading_pid.command(&p, theta, &nominal_goal, dt_s),
                 };
+                // Backing out of a stall overrides the nominal (the barriers still filter it).
+                let backing = self.back_out.as_mut().and_then(|(b, _)| {
+                    let (lower, upper) = robot.speed_limits().input_bounds();
+                    b.command(t_s, &p, -lower[1], upper[0])
+                });
+                let u_nom = backing.unwrap_or(u_nom);
                 for (disc, v_o) in &discs {
                     match ctl.unicycle_barrier {
                         UnicycleBarrier::Lookahead => {
@@ -636,7 +655,24 @@ impl RobotPlanner {
                 u_nom
             }
         };
-        let result = self.filter.filter(&u_nom, &constraints);
+        let result = match &self.back_out {
+            Some((b, backing_filter)) if b.backing() => backing_filter.filter(&u_nom, &constraints),
+            _ => self.filter.filter(&u_nom, &constraints),
+        };
+        if let Some((b, _)) = self.back_out.as_mut() {
+            let ahead = discs
+                .iter()
+                .min_by(|a, b| a.0.h(&p).total_cmp(&b.0.h(&p)))
+                .map(|(d, _)| d.centre_odom);
+            b.observe(
+                t_s,
+                (u_nom.y, result.u.y),
+                &p,
+                theta,
+                ahead.as_ref(),
+                &nominal_goal,
+            );
+        }
         let report = match result.outcome {
             FilterOutcome::Unconstrained => FilterReport::Unconstrained,
             FilterOutcome::Filtered { .. } => FilterReport::Filtered,
@@ -662,8 +698,25 @@ impl RobotPlanner {
                 omega_radps: u.x,
             },
         };
+        // Whatever the filter chose, no motion into what the footprint touches.
+        let touching: Vec<Touching> = discs
+            .iter()
+            .map(|(d, _)| Touching {
+                centre: d.centre_odom,
+                contact_distance_m: d.radius_m - ctl.safety_margin_m,
+            })
+            .collect();
+        let u = match robot.dynamics {
+            Dynamics::SingleIntegrator => holonomic_without_closing(&result.u, &p, &touching),
+            Dynamics::Unicycle | Dynamics::Bicycle
+                if steered_closes(result.u.y, theta, &p, &touching) =>
+            {
+                Vector2::new(result.u.x, 0.0)
+            }
+            _ => result.u,
+        };
         Control {
-            velocity: to_base(&result.u),
+            velocity: to_base(&u),
             nominal: to_base(&u_nom),
             report,
             infeasible: result.fell_back(),

@@ -9,6 +9,8 @@
 use localmap::{LocalMap, MapConfig, MapDisc};
 use nalgebra::{Isometry2, Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
+use safety::back_out::BackOut;
+use safety::contact::{holonomic_without_closing, steered_closes, Touching};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
     KinematicBicycle, LookAhead, SafetyFilter,
@@ -120,6 +122,11 @@ pub struct Guard {
     /// The carrot of the newest scan: (scan stamp, goal, carrot).
     carrot: Option<(f64, [f64; 2], Point2<f64>)>,
     constraints: Vec<InputConstraint>,
+    /// A car with reverse, the guard in charge, backs out when its barriers hold it facing
+    /// an obstacle.
+    back_out: Option<(BackOut, SafetyFilter)>,
+    /// Where the goal nominal last aimed (the side a back-out turns the nose to).
+    last_aim: Option<Point2<f64>>,
 }
 
 /// What the guard decided.
@@ -151,13 +158,12 @@ impl Guard {
             }
             .weights(),
         };
+        let car = KinematicBicycle {
+            wheelbase_m: config.wheelbase_m,
+            max_steer_rad: config.max_steer_deg.to_radians(),
+        };
         let hard = match config.kinematics {
-            Kinematics::Bicycle => KinematicBicycle {
-                wheelbase_m: config.wheelbase_m,
-                max_steer_rad: config.max_steer_deg.to_radians(),
-            }
-            .steering_constraints()
-            .to_vec(),
+            Kinematics::Bicycle => car.steering_constraints().to_vec(),
             _ => Vec::new(),
         };
         let filter = SafetyFilter::new(
@@ -166,6 +172,14 @@ impl Guard {
                 .with_weights(weights),
         )
         .with_hard_constraints(hard);
+        // A car with reverse backs out of a stall (only then), within a second cone.
+        let reversing_car = config.kinematics == Kinematics::Bicycle && config.speed.can_reverse();
+        let back_out = reversing_car.then(|| {
+            let filter = filter
+                .clone()
+                .with_alternative_hard_constraints(car.reverse_steering_constraints().to_vec());
+            (BackOut::default(), filter)
+        });
         Self {
             config,
             filter,
@@ -176,6 +190,8 @@ impl Guard {
             path: localmap::PathFinder::default(),
             carrot: None,
             constraints: Vec::new(),
+            back_out,
+            last_aim: None,
         }
     }
 
@@ -275,6 +291,7 @@ impl Guard {
             (GuardNominal::Goal, Some(g), _) => {
                 let p = Point2::new(pose.x_m, pose.y_m);
                 let goal = self.aim(&p, g);
+                self.last_aim = Some(goal);
                 let speed = Vector2::from(self.config.speed.planar_mps());
                 let clf = ClfNominal {
                     gains: Vector2::repeat(self.config.clf_gain),
@@ -329,12 +346,8 @@ impl Guard {
             .nearest_per_sector(&p, self.scan_s, |_| false, &mut self.discs);
         // Passive safety: what just appeared in free space may be someone walking in; it is
         // taken to come straight at the robot at the configured speed. Only for a robot that
-        // can back away: a car without reverse that brakes for it is run into where it stands
-        // (issue 20: reverse for cars).
-        let can_back_away = match self.config.speed {
-            SpeedLimits::Holonomic { .. } => true,
-            SpeedLimits::Steered { reverse, .. } => reverse,
-        };
+        // can back away: a car without reverse that brakes for it is run into where it stands.
+        let can_back_away = self.config.speed.can_reverse();
         let (map, speed, window, scan_s) = (
             &self.map,
             if can_back_away && passive {
@@ -385,12 +398,60 @@ impl Guard {
                         self.config.alpha,
                     ));
                 }
-                Vector2::new(nominal.omega_radps, nominal.vx_mps)
+                let u_nom = Vector2::new(nominal.omega_radps, nominal.vx_mps);
+                // In charge, a car backs out of a stall (the barriers still filter it).
+                let (lower, upper) = self.config.speed.input_bounds();
+                let backing = self
+                    .back_out
+                    .as_mut()
+                    .filter(|_| passive)
+                    .and_then(|(b, _)| b.command(self.scan_s, &p, -lower[1], upper[0]));
+                backing.unwrap_or(u_nom)
             }
         };
-        let result = self.filter.filter(&u_nom, &self.constraints);
-        let changed = !matches!(result.outcome, FilterOutcome::Unconstrained);
-        let u = result.u;
+        let result = match &self.back_out {
+            Some((b, backing_filter)) if passive && b.backing() => {
+                backing_filter.filter(&u_nom, &self.constraints)
+            }
+            _ => self.filter.filter(&u_nom, &self.constraints),
+        };
+        if let (true, Some((b, _))) = (passive, self.back_out.as_mut()) {
+            let ahead = self
+                .discs
+                .iter()
+                .min_by(|a, c| {
+                    (a.centre_odom - p)
+                        .norm()
+                        .total_cmp(&(c.centre_odom - p).norm())
+                })
+                .map(|d| d.centre_odom);
+            let toward = self
+                .last_aim
+                .unwrap_or(p + Vector2::new(theta.cos(), theta.sin()));
+            b.observe(
+                self.scan_s,
+                (u_nom.y, result.u.y),
+                &p,
+                theta,
+                ahead.as_ref(),
+                &toward,
+            );
+        }
+        // Whatever the filter chose, no motion into what the footprint touches.
+        let touching: Vec<Touching> = self
+            .discs
+            .iter()
+            .map(|o| Touching {
+                centre: o.centre_odom,
+                contact_distance_m: o.radius_m + self.config.robot_radius_m,
+            })
+            .collect();
+        let u = match self.config.kinematics {
+            Kinematics::SingleIntegrator => holonomic_without_closing(&result.u, &p, &touching),
+            _ if steered_closes(result.u.y, theta, &p, &touching) => Vector2::new(result.u.x, 0.0),
+            _ => result.u,
+        };
+        let changed = !matches!(result.outcome, FilterOutcome::Unconstrained) || u != result.u;
         let velocity_base = match self.config.kinematics {
             Kinematics::SingleIntegrator => {
                 let v =

@@ -66,6 +66,10 @@ struct RunArgs {
     /// The guard's nominal in FALLBACK.
     #[arg(long, value_enum, default_value = "goal")]
     fallback: FallbackNominal,
+    /// Backward speed limit, m/s (unicycle, bicycle); default: a unicycle as fast as
+    /// forward, a car (bicycle) none.
+    #[arg(long, value_parser = non_negative_mps)]
+    reverse_mps: Option<f64>,
     /// Do not vet NOMINAL commands with the guard.
     #[arg(long)]
     no_vet: bool,
@@ -119,6 +123,9 @@ fn main() -> anyhow::Result<()> {
         wheelbase_m: a.wheelbase_m,
         max_steer_deg: a.max_steer_deg,
         lookahead_m: a.lookahead_m,
+        reverse_mps: a.reverse_mps.unwrap_or_else(|| {
+            protocol::SpeedLimits::default_reverse_mps(a.dynamics, [a.max_vx, a.max_vy])
+        }),
         base_from_lidar: None,
         latency_budget_ms: a.budget_ms as f64,
     };

@@ -371,6 +371,9 @@ pub struct RobotDescription {
     pub max_steer_deg: f64,
     /// Look-ahead distance the guard uses, metres (unicycle, bicycle).
     pub lookahead_m: f64,
+    /// Backward speed limit, m/s (0: the robot does not drive backwards; a car without
+    /// reverse). A holonomic robot's `max_speed_mps` bounds it backwards too.
+    pub reverse_mps: f64,
     /// Lidar mount in the base frame, if known.
     pub base_from_lidar: Option<Pose3>,
     /// The agent's latency budget, milliseconds.

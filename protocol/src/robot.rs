@@ -17,21 +17,35 @@ pub enum SpeedLimits {
         /// |vy| limit, m/s.
         vy_mps: f64,
     },
-    /// Unicycle or car: |v| limit, m/s (backwards too when `reverse`), and |omega| limit,
-    /// rad/s.
+    /// Unicycle or car: forward and backward speed limits, m/s, and |omega| limit, rad/s.
     Steered {
-        /// |v| limit, m/s.
+        /// Forward speed limit, m/s.
         v_mps: f64,
         /// |omega| limit, rad/s.
         omega_radps: f64,
-        /// Whether it may drive backwards (the unicycle; the car may not).
-        reverse: bool,
+        /// Backward speed limit, m/s (0: no reverse, the car's default).
+        reverse_mps: f64,
     },
 }
 
 impl SpeedLimits {
-    /// The limits that `max_speed_mps` and `max_omega_radps` give a robot of `kinematics`.
-    pub fn of(kinematics: Kinematics, max_speed_mps: [f64; 2], max_omega_radps: f64) -> Self {
+    /// The backward speed a robot of `kinematics` has unless its description says otherwise:
+    /// a unicycle backs up as fast as it drives, a car does not back up at all.
+    pub fn default_reverse_mps(kinematics: Kinematics, max_speed_mps: [f64; 2]) -> f64 {
+        match kinematics {
+            Kinematics::Bicycle => 0.0,
+            Kinematics::SingleIntegrator | Kinematics::Unicycle => max_speed_mps[0],
+        }
+    }
+
+    /// The limits that `max_speed_mps`, `max_omega_radps` and `reverse_mps` (the backward
+    /// limit of a steered robot) give a robot of `kinematics`.
+    pub fn of(
+        kinematics: Kinematics,
+        max_speed_mps: [f64; 2],
+        max_omega_radps: f64,
+        reverse_mps: f64,
+    ) -> Self {
         match kinematics {
             Kinematics::SingleIntegrator => Self::Holonomic {
                 vx_mps: max_speed_mps[0],
@@ -40,7 +54,7 @@ impl SpeedLimits {
             Kinematics::Unicycle | Kinematics::Bicycle => Self::Steered {
                 v_mps: max_speed_mps[0],
                 omega_radps: max_omega_radps,
-                reverse: kinematics == Kinematics::Unicycle,
+                reverse_mps: reverse_mps.clamp(0.0, max_speed_mps[0]),
             },
         }
     }
@@ -53,11 +67,16 @@ impl SpeedLimits {
             Self::Steered {
                 v_mps,
                 omega_radps,
-                reverse,
-            } => (
-                [-omega_radps, if reverse { -v_mps } else { 0.0 }],
-                [omega_radps, v_mps],
-            ),
+                reverse_mps,
+            } => ([-omega_radps, -reverse_mps], [omega_radps, v_mps]),
+        }
+    }
+
+    /// Whether the robot can drive backwards (away from what comes at it).
+    pub fn can_reverse(&self) -> bool {
+        match *self {
+            Self::Holonomic { .. } => true,
+            Self::Steered { reverse_mps, .. } => reverse_mps > 0.0,
         }
     }
 
@@ -74,7 +93,12 @@ impl SpeedLimits {
 impl RobotDescription {
     /// The robot's speed limits.
     pub fn speed_limits(&self) -> SpeedLimits {
-        SpeedLimits::of(self.kinematics, self.max_speed_mps, self.max_omega_radps)
+        SpeedLimits::of(
+            self.kinematics,
+            self.max_speed_mps,
+            self.max_omega_radps,
+            self.reverse_mps,
+        )
     }
 }
 
@@ -100,15 +124,30 @@ mod tests {
 
     #[test]
     fn limits_follow_the_kinematics() {
-        let holonomic = SpeedLimits::of(Kinematics::SingleIntegrator, [0.5, 0.3], 1.0);
+        let holonomic = SpeedLimits::of(Kinematics::SingleIntegrator, [0.5, 0.3], 1.0, 0.5);
         assert_eq!(holonomic.input_bounds(), ([-0.5, -0.3], [0.5, 0.3]));
         assert_eq!(holonomic.planar_mps(), [0.5, 0.3]);
-        let unicycle = SpeedLimits::of(Kinematics::Unicycle, [0.6, 0.1], 1.5);
+        let unicycle = SpeedLimits::of(Kinematics::Unicycle, [0.6, 0.1], 1.5, 0.6);
         assert_eq!(unicycle.input_bounds(), ([-1.5, -0.6], [1.5, 0.6]));
         // The second speed is unused for a steered robot.
         assert_eq!(unicycle.planar_mps(), [0.6, 0.6]);
-        let car = SpeedLimits::of(Kinematics::Bicycle, [0.6, 0.1], 1.5);
+        let car = SpeedLimits::of(Kinematics::Bicycle, [0.6, 0.1], 1.5, 0.0);
         assert_eq!(car.input_bounds(), ([-1.5, 0.0], [1.5, 0.6]));
+        assert!(!car.can_reverse());
+        // A car with reverse backs up at most as fast as it drives.
+        let reversing = SpeedLimits::of(Kinematics::Bicycle, [0.6, 0.1], 1.5, 0.3);
+        assert_eq!(reversing.input_bounds(), ([-1.5, -0.3], [1.5, 0.6]));
+        assert!(reversing.can_reverse());
+        let fast = SpeedLimits::of(Kinematics::Bicycle, [0.6, 0.1], 1.5, 2.0);
+        assert_eq!(fast.input_bounds().0[1], -0.6);
+        assert_eq!(
+            SpeedLimits::default_reverse_mps(Kinematics::Bicycle, [0.6, 0.6]),
+            0.0
+        );
+        assert_eq!(
+            SpeedLimits::default_reverse_mps(Kinematics::Unicycle, [0.6, 0.6]),
+            0.6
+        );
     }
 
     #[test]

@@ -99,6 +99,23 @@ impl KinematicBicycle {
         ]
     }
 
+    /// The steering limit backwards (v <= 0), as half-planes on u = [omega, v]:
+    /// -k v - omega >= 0, -k v + omega >= 0. With [`Self::steering_constraints`] the two cones
+    /// make the inputs of a car that reverses (a union: the filter solves each).
+    pub fn reverse_steering_constraints(&self) -> [crate::barrier::InputConstraint; 2] {
+        let k = self.max_steer_rad.tan() / self.wheelbase_m;
+        [
+            crate::barrier::InputConstraint {
+                normal: Vector2::new(-1.0, -k),
+                offset: 0.0,
+            },
+            crate::barrier::InputConstraint {
+                normal: Vector2::new(1.0, -k),
+                offset: 0.0,
+            },
+        ]
+    }
+
     /// The steering angle that realises yaw rate `omega` at speed `v`, clipped to the limit.
     pub fn steering_for(&self, omega: f64, v: f64) -> f64 {
         if v.abs() < 1e-9 {

@@ -169,6 +169,9 @@ impl FilterResult {
 pub struct SafetyFilter {
     settings: FilterSettings,
     hard: Vec<InputConstraint>,
+    /// Other sets the hard constraints may hold instead (the input set is their union: a car
+    /// with reverse steers within one cone forward and another backward).
+    alternatives: Vec<Vec<InputConstraint>>,
 }
 
 enum Solved {
@@ -183,6 +186,7 @@ impl SafetyFilter {
         Self {
             settings,
             hard: Vec::new(),
+            alternatives: Vec::new(),
         }
     }
 
@@ -190,6 +194,14 @@ impl SafetyFilter {
     /// and never traded away by the infeasible policy.
     pub fn with_hard_constraints(mut self, hard: Vec<InputConstraint>) -> Self {
         self.hard = hard;
+        self
+    }
+
+    /// Adds another set of hard constraints the input may satisfy instead of the first (the
+    /// allowed inputs are the union; each set is solved and the input nearest the nominal
+    /// kept, a verified solution before the infeasible policy's).
+    pub fn with_alternative_hard_constraints(mut self, hard: Vec<InputConstraint>) -> Self {
+        self.alternatives.push(hard);
         self
     }
 
@@ -226,20 +238,62 @@ impl SafetyFilter {
 
     /// Filters `u_nom` against `constraints` (each `normal . u >= offset`) and the hard ones.
     pub fn filter(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> FilterResult {
+        let mut best = self.filter_within(u_nom, constraints, &self.hard);
+        for hard in &self.alternatives {
+            let other = self.filter_within(u_nom, constraints, hard);
+            if self.better(&other, &best, u_nom) {
+                best = other;
+            }
+        }
+        best
+    }
+
+    /// Whether `a` is a better answer than `b`: a verified one before the infeasible
+    /// policy's, then the nearer the nominal (or the larger margin), ties to `b`.
+    fn better(&self, a: &FilterResult, b: &FilterResult, u_nom: &Vector2<f64>) -> bool {
+        let w = &self.settings.weights;
+        let cost = |r: &FilterResult| {
+            let d = r.u - u_nom;
+            w.x * d.x * d.x + w.y * d.y * d.y
+        };
+        let rank = |r: &FilterResult| match r.outcome {
+            FilterOutcome::Unconstrained | FilterOutcome::Filtered { .. } => 0,
+            FilterOutcome::InfeasibleMaxMargin { .. } => 1,
+            FilterOutcome::SolverFailedBraked { .. } => 2,
+        };
+        match (rank(a), rank(b)) {
+            (x, y) if x != y => x < y,
+            (1, 1) => match (&a.outcome, &b.outcome) {
+                (
+                    FilterOutcome::InfeasibleMaxMargin { worst_margin: ma },
+                    FilterOutcome::InfeasibleMaxMargin { worst_margin: mb },
+                ) => ma > mb,
+                _ => false,
+            },
+            _ => cost(a) < cost(b) - 1e-12,
+        }
+    }
+
+    fn filter_within(
+        &self,
+        u_nom: &Vector2<f64>,
+        constraints: &[InputConstraint],
+        hard: &[InputConstraint],
+    ) -> FilterResult {
         let bx = &self.settings.input_box;
         let w = &self.settings.weights;
         let finite =
             |c: &InputConstraint| c.offset.is_finite() && c.normal.iter().all(|v| v.is_finite());
         if !u_nom.iter().all(|v| v.is_finite())
             || !w.iter().all(|v| v.is_finite() && *v > 0.0)
-            || !constraints.iter().chain(&self.hard).all(finite)
+            || !constraints.iter().chain(hard).all(finite)
         {
             return self.brake("non-finite input or weights".into(), 0);
         }
         if bx.contains(u_nom, 0.0)
             && constraints
                 .iter()
-                .chain(&self.hard)
+                .chain(hard)
                 .all(|c| c.slack(u_nom) >= 0.0)
         {
             return FilterResult {
@@ -254,26 +308,26 @@ impl SafetyFilter {
             .iter()
             .any(|c| c.normal.norm() < 1e-12 && c.offset > self.settings.feasibility_tol)
         {
-            return self.max_margin(u_nom, constraints, 0);
+            return self.max_margin(u_nom, constraints, hard, 0);
         }
         let solved = match self.settings.backend {
             QpBackend::Exact => {
-                match exact::solve(u_nom, &self.hard, constraints, &bx.lower, &bx.upper, w) {
+                match exact::solve(u_nom, hard, constraints, &bx.lower, &bx.upper, w) {
                     ExactSolution::Optimal(u) => Solved::Optimal(u, 0),
                     ExactSolution::Infeasible => Solved::Infeasible(0),
                 }
             }
-            QpBackend::Clarabel => self.solve_clarabel(u_nom, constraints),
+            QpBackend::Clarabel => self.solve_clarabel(u_nom, constraints, hard),
         };
         match solved {
             Solved::Optimal(u, iterations) => {
                 let u = bx.clamp(&u);
                 if !constraints
                     .iter()
-                    .chain(&self.hard)
+                    .chain(hard)
                     .all(|c| self.satisfied(c, &u))
                 {
-                    return self.max_margin(u_nom, constraints, iterations);
+                    return self.max_margin(u_nom, constraints, hard, iterations);
                 }
                 let active = constraints
                     .iter()
@@ -287,17 +341,22 @@ impl SafetyFilter {
                     iterations,
                 }
             }
-            Solved::Infeasible(iterations) => self.max_margin(u_nom, constraints, iterations),
+            Solved::Infeasible(iterations) => self.max_margin(u_nom, constraints, hard, iterations),
             Solved::Failed(status, iterations) => self.brake(status, iterations),
         }
     }
 
-    fn solve_clarabel(&self, u_nom: &Vector2<f64>, constraints: &[InputConstraint]) -> Solved {
+    fn solve_clarabel(
+        &self,
+        u_nom: &Vector2<f64>,
+        constraints: &[InputConstraint],
+        hard: &[InputConstraint],
+    ) -> Solved {
         let bx = &self.settings.input_box;
         let w = &self.settings.weights;
-        let count = constraints.len() + self.hard.len();
+        let count = constraints.len() + hard.len();
         // A column by column: the half-plane rows (-n . u <= -b), then the box rows.
-        let rows = constraints.iter().chain(&self.hard);
+        let rows = constraints.iter().chain(hard);
         let mut nz = Vec::with_capacity(2 * (count + 2));
         for j in 0..2 {
             nz.extend(rows.clone().map(|c| -c.normal[j]));
@@ -357,13 +416,14 @@ impl SafetyFilter {
         &self,
         u_nom: &Vector2<f64>,
         constraints: &[InputConstraint],
+        hard: &[InputConstraint],
         iterations: u32,
     ) -> FilterResult {
         let bx = &self.settings.input_box;
         match margin::max_margin(
             u_nom,
             constraints,
-            &self.hard,
+            hard,
             &bx.lower,
             &bx.upper,
             &self.settings.weights,
@@ -537,5 +597,36 @@ mod tests {
         assert!(r.fell_back() && r.u.iter().all(|v| v.is_finite()));
         let r = filter(1.0).filter(&Vector2::new(0.1, 0.0), &[half_plane(f64::NAN, 0.0, 0.0)]);
         assert!(r.fell_back() && r.u.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn a_car_with_reverse_steers_within_either_cone() {
+        let car = crate::KinematicBicycle {
+            wheelbase_m: 0.33,
+            max_steer_rad: 23f64.to_radians(),
+        };
+        let settings = FilterSettings::default().with_input_box(InputBox {
+            lower: Vector2::new(-1.0, -0.3),
+            upper: Vector2::new(1.0, 0.6),
+        });
+        let forward =
+            SafetyFilter::new(settings).with_hard_constraints(car.steering_constraints().to_vec());
+        let both = forward
+            .clone()
+            .with_alternative_hard_constraints(car.reverse_steering_constraints().to_vec());
+        // Backing straight: only the filter with the backward cone lets it through.
+        let back = Vector2::new(0.0, -0.3);
+        assert_eq!(forward.filter(&back, &[]).u, Vector2::zeros());
+        assert_eq!(both.filter(&back, &[]).u, back);
+        // Backing while turning: the yaw rate is held to the steering limit at that speed.
+        let k = 23f64.to_radians().tan() / 0.33;
+        let u = both.filter(&Vector2::new(0.9, -0.3), &[]).u;
+        assert!(
+            (u.y + 0.3).abs() < 1e-9 && (u.x - 0.3 * k).abs() < 1e-9,
+            "{u:?}"
+        );
+        // Forward commands are as before.
+        let ahead = Vector2::new(0.1, 0.5);
+        assert_eq!(both.filter(&ahead, &[]).u, forward.filter(&ahead, &[]).u);
     }
 }

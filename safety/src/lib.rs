@@ -2,8 +2,10 @@
 //! functions, nominal controllers and the CBF-QP safety filter. Pure and synchronous.
 #![warn(missing_docs)]
 
+pub mod back_out;
 pub mod barrier;
 pub mod clf;
+pub mod contact;
 pub mod dynamics;
 pub mod exact;
 pub mod filter;

@@ -58,45 +58,63 @@ fn jitter_obstacle(o: &ObstacleSpec, r: &Randomization, d: &mut Draws) -> Obstac
     o
 }
 
-/// Pedestrians crossing robot `robot`'s straight way to its goal: each walks 3 m either side
-/// of a point 30-80% of the way, across it (within 30 degrees of square), at a speed drawn
-/// up to the bound, reaching the crossing point at a random time in the run's first half.
+/// Pedestrians crossing a robot's straight way to its goal: each walks 3 m either side of a
+/// point 30-80% of the way, across it (within 30 degrees of square), at a speed drawn up to
+/// the bound, reaching the crossing point at a random time in the run's first half, on a path
+/// clear of the scene's obstacles (drawn again up to 10 times, else left out: people walk
+/// where there is room, not through walls).
 fn pedestrians(s: &Scenario, r: &Randomization, d: &mut Draws) -> Vec<ObstacleSpec> {
     let n = d.range(
         f64::from(r.pedestrians[0]),
         f64::from(r.pedestrians[1]) + 1.0,
     ) as u32;
     let n = n.min(r.pedestrians[1]);
-    let mut out = Vec::new();
-    for k in 0..n {
-        let robot = &s.robots[(d.unit() * s.robots.len() as f64) as usize % s.robots.len()];
-        let (sx, sy) = (robot.start[0], robot.start[1]);
-        let (gx, gy) = (robot.goal[0], robot.goal[1]);
-        let f = d.range(0.3, 0.8);
-        let p = [sx + f * (gx - sx), sy + f * (gy - sy)];
-        let way = (gy - sy).atan2(gx - sx);
-        let side = if d.unit() < 0.5 { 1.0 } else { -1.0 };
-        let heading = way + side * std::f64::consts::FRAC_PI_2 + d.range(-0.52, 0.52);
-        let speed = d.range(r.pedestrian_speed_mps[0], r.pedestrian_speed_mps[1]);
-        let half = 3.0;
-        let t_cross = d.range(1.0, (s.duration_s / 2.0).max(1.5));
-        let (ux, uy) = (heading.cos(), heading.sin());
-        let t0 = (t_cross - half / speed).max(0.0);
-        let t1 = t_cross + half / speed;
-        let from = [p[0] - ux * half, p[1] - uy * half];
-        let to = [p[0] + ux * half, p[1] + uy * half];
-        out.push(ObstacleSpec {
-            name: format!("pedestrian{k}"),
-            shape: crate::scenario::ShapeKind::Circle,
-            centre: from,
-            radius: Some(0.2),
-            size: None,
-            yaw_deg: 0.0,
-            waypoints: vec![[t0, from[0], from[1]], [t1, to[0], to[1]]],
-            height: 1.7,
-        });
+    let world = World::from_specs(&s.world.obstacles);
+    let walkable = |w: &ObstacleSpec| {
+        let (a, b) = (w.waypoints[0], w.waypoints[1]);
+        (0..=30).all(|i| {
+            let f = f64::from(i) / 30.0;
+            let q = [a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2])];
+            world.clearance(q, 0.2) > 0.0
+        })
+    };
+    (0..n)
+        .filter_map(|k| {
+            (0..10)
+                .map(|_| pedestrian(s, r, d, k))
+                .find(|w| walkable(w))
+        })
+        .collect()
+}
+
+/// One pedestrian's draw (see [`pedestrians`]).
+fn pedestrian(s: &Scenario, r: &Randomization, d: &mut Draws, k: u32) -> ObstacleSpec {
+    let robot = &s.robots[(d.unit() * s.robots.len() as f64) as usize % s.robots.len()];
+    let (sx, sy) = (robot.start[0], robot.start[1]);
+    let (gx, gy) = (robot.goal[0], robot.goal[1]);
+    let f = d.range(0.3, 0.8);
+    let p = [sx + f * (gx - sx), sy + f * (gy - sy)];
+    let way = (gy - sy).atan2(gx - sx);
+    let side = if d.unit() < 0.5 { 1.0 } else { -1.0 };
+    let heading = way + side * std::f64::consts::FRAC_PI_2 + d.range(-0.52, 0.52);
+    let speed = d.range(r.pedestrian_speed_mps[0], r.pedestrian_speed_mps[1]);
+    let half = 3.0;
+    let t_cross = d.range(1.0, (s.duration_s / 2.0).max(1.5));
+    let (ux, uy) = (heading.cos(), heading.sin());
+    let t0 = (t_cross - half / speed).max(0.0);
+    let t1 = t_cross + half / speed;
+    let from = [p[0] - ux * half, p[1] - uy * half];
+    let to = [p[0] + ux * half, p[1] + uy * half];
+    ObstacleSpec {
+        name: format!("pedestrian{k}"),
+        shape: crate::scenario::ShapeKind::Circle,
+        centre: from,
+        radius: Some(0.2),
+        size: None,
+        yaw_deg: 0.0,
+        waypoints: vec![[t0, from[0], from[1]], [t1, to[0], to[1]]],
+        height: 1.7,
     }
-    out
 }
 
 /// One extra link fault within the settings' bounds (`budget_ms`: the scenario's).
@@ -244,6 +262,13 @@ pub struct FailedTrial {
     pub seed: u64,
     /// The one command that replays it alone.
     pub command: String,
+    /// Pedestrians the draw added.
+    pub pedestrians: usize,
+    /// The link fault the draw added, if any (`Debug` form).
+    pub extra_fault: Option<String>,
+    /// Its cause in short: `collision at fault`, `collision` (something ran into the robot),
+    /// `goal`, `clearance`, `planner share`, `stuck`, `could not run` or `other`.
+    pub cause: String,
     /// Why.
     pub failures: Vec<String>,
 }
@@ -298,8 +323,9 @@ pub struct BatchReport {
     /// Trials in which some robot had a collision at fault (see the summary's
     /// `collisions_at_fault`): the campaign's safety figure.
     pub collisions_at_fault: usize,
-    /// Trials whose scenario asks for the goal (`reach_goal_within_s`) and whose goal was
-    /// reachable: not refused, not expected stuck.
+    /// Trials whose scenario asks for the goal (`reach_goal_within_s`, not `stuck = true`)
+    /// and whose drawn world leaves every robot a way to it among the static obstacles
+    /// (footprint plus the planner's margin, a 5 cm grid).
     pub goal_expected: usize,
     /// Of those, trials in which every robot held to its goal reached it.
     pub goal_reached: usize,
@@ -411,8 +437,13 @@ pub fn run_batch(
                 let (file, base) = &scenarios[k % scenarios.len()];
                 let trial_seed = seed.wrapping_add(k as u64);
                 let command = plan.replay_command(file, trial_seed);
+                let mut drawn = (0, None);
                 let outcome = match randomize_with(base, trial_seed, &plan.randomize) {
                     Some((scenario, faults)) => {
+                        drawn = (
+                            scenario.world.obstacles.len() - base.world.obstacles.len(),
+                            faults.first().map(|f| format!("{f:?}")),
+                        );
                         let redrawn = crate::world::start_overlap(&draw_first(
                             base,
                             trial_seed,
@@ -423,8 +454,20 @@ pub fn run_batch(
                             faults,
                             ..RunOptions::default()
                         };
+                        // Whose goal the drawn world leaves a way to (footprint plus the
+                        // planner's margin).
+                        let world = World::from_specs(&scenario.world.obstacles);
+                        let margin = scenario.planner.controller.safety_margin_m;
                         let expects_goal = scenario.expect.reach_goal_within_s.is_some()
-                            && scenario.expect.stuck != Some(true);
+                            && scenario.expect.stuck != Some(true)
+                            && scenario.robots.iter().all(|r| {
+                                crate::world::reachable(
+                                    &world,
+                                    r.start,
+                                    r.goal,
+                                    r.radius_m + margin,
+                                )
+                            });
                         (
                             redrawn,
                             expects_goal,
@@ -477,6 +520,11 @@ pub fn run_batch(
                         }
                         r.trials_with_fallback += usize::from(fell_back);
                         let at_fault = summary.robots.iter().any(|x| x.collisions_at_fault > 0);
+                        let cause = if at_fault {
+                            "collision at fault".to_owned()
+                        } else {
+                            cause_of(&summary.failures)
+                        };
                         r.trial_figures.push(TrialFigures {
                             scenario: file.clone(),
                             min_clearance_m: summary
@@ -495,13 +543,7 @@ pub fn run_batch(
                                 .iter()
                                 .map(|x| x.fallback_time_s)
                                 .fold(0.0, f64::max),
-                            cause: (!summary.passed).then(|| {
-                                if at_fault {
-                                    "collision at fault".into()
-                                } else {
-                                    cause_of(&summary.failures)
-                                }
-                            }),
+                            cause: (!summary.passed).then(|| cause.clone()),
                         });
                         if summary.passed {
                             r.passed += 1;
@@ -511,6 +553,9 @@ pub fn run_batch(
                                 scenario: file.clone(),
                                 seed: trial_seed,
                                 command: command.clone(),
+                                pedestrians: drawn.0,
+                                extra_fault: drawn.1.clone(),
+                                cause,
                                 failures: summary.failures.clone(),
                             });
                         }
@@ -529,6 +574,9 @@ pub fn run_batch(
                             scenario: file.clone(),
                             seed: trial_seed,
                             command: command.clone(),
+                            pedestrians: drawn.0,
+                            extra_fault: drawn.1.clone(),
+                            cause: "could not run".into(),
                             failures: vec![format!("could not run: {e}")],
                         });
                     }

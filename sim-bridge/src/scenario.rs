@@ -282,6 +282,10 @@ pub struct RobotSpec {
     /// The planner's look-ahead distance, metres (unicycle, bicycle).
     #[serde(default = "default_lookahead", deserialize_with = "positive")]
     pub lookahead_m: f64,
+    /// Backward speed limit, m/s (unicycle, bicycle; at most the forward one). Absent: a
+    /// unicycle backs up as fast as it drives, a car (bicycle) does not back up.
+    #[serde(default, deserialize_with = "non_negative_opt")]
+    pub reverse_mps: Option<f64>,
     /// Lidar range noise (standard deviation), metres; the preset's 0.01 m if absent.
     #[serde(default, deserialize_with = "positive_opt")]
     pub lidar_range_noise_m: Option<f64>,

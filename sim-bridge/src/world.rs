@@ -241,6 +241,74 @@ impl World {
     }
 }
 
+/// Whether a disc footprint of `radius_m` can get from `start` to `goal` among the static
+/// obstacles of `world` (moving ones are left out: they pass), by a breadth-first wave over a
+/// 5 cm grid spanning both points and every static obstacle with 2 m to spare.
+pub fn reachable(world: &World, start: [f64; 2], goal: [f64; 2], radius_m: f64) -> bool {
+    const CELL_M: f64 = 0.05;
+    let statics: Vec<&Obstacle> = world
+        .obstacles
+        .iter()
+        .filter(|o| o.waypoints.is_empty())
+        .collect();
+    let (mut lo, mut hi) = (
+        [start[0].min(goal[0]), start[1].min(goal[1])],
+        [start[0].max(goal[0]), start[1].max(goal[1])],
+    );
+    for o in &statics {
+        for k in 0..2 {
+            lo[k] = lo[k].min(o.centre[k] - o.bounding_radius_m);
+            hi[k] = hi[k].max(o.centre[k] + o.bounding_radius_m);
+        }
+    }
+    let (x0, y0) = (lo[0] - 2.0, lo[1] - 2.0);
+    let nx = (((hi[0] + 2.0 - x0) / CELL_M).ceil() as usize).min(2000);
+    let ny = (((hi[1] + 2.0 - y0) / CELL_M).ceil() as usize).min(2000);
+    let centre = |i: usize, j: usize| {
+        [
+            x0 + (i as f64 + 0.5) * CELL_M,
+            y0 + (j as f64 + 0.5) * CELL_M,
+        ]
+    };
+    // Free: the footprint at the cell centre, less half a cell, clears every static obstacle.
+    let free = |i: usize, j: usize| {
+        let c = centre(i, j);
+        statics
+            .iter()
+            .all(|o| o.signed_distance(c) >= radius_m - 0.5 * CELL_M)
+    };
+    let cell_of = |p: [f64; 2]| {
+        (
+            (((p[0] - x0) / CELL_M) as usize).min(nx - 1),
+            (((p[1] - y0) / CELL_M) as usize).min(ny - 1),
+        )
+    };
+    let (s, g) = (cell_of(start), cell_of(goal));
+    let mut seen = vec![false; nx * ny];
+    let mut queue = std::collections::VecDeque::from([s]);
+    seen[s.1 * nx + s.0] = true;
+    while let Some((i, j)) = queue.pop_front() {
+        if (i, j) == g {
+            return true;
+        }
+        let next = [
+            (i.wrapping_sub(1), j),
+            (i + 1, j),
+            (i, j.wrapping_sub(1)),
+            (i, j + 1),
+        ];
+        for (a, b) in next {
+            if a < nx && b < ny && !seen[b * nx + a] {
+                seen[b * nx + a] = true;
+                if free(a, b) || (a, b) == g {
+                    queue.push_back((a, b));
+                }
+            }
+        }
+    }
+    false
+}
+
 /// The first robot whose footprint, where and when it starts, overlaps an obstacle or a
 /// robot starting at the same time: its index and what it overlaps.
 pub fn start_overlap(scenario: &crate::scenario::Scenario) -> Option<(usize, String)> {
@@ -280,6 +348,62 @@ pub fn start_overlap(scenario: &crate::scenario::Scenario) -> Option<(usize, Str
         }
     }
     None
+}
+
+#[cfg(test)]
+mod reach_tests {
+    use super::*;
+    use crate::scenario::{ObstacleSpec, ShapeKind};
+
+    fn wall(cx: f64, cy: f64, lx: f64, ly: f64) -> ObstacleSpec {
+        ObstacleSpec {
+            name: String::new(),
+            shape: ShapeKind::Box,
+            centre: [cx, cy],
+            radius: None,
+            size: Some([lx, ly]),
+            yaw_deg: 0.0,
+            waypoints: Vec::new(),
+            height: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_way_exists_only_where_the_footprint_fits() {
+        // Two boxes leave a 0.6 m gap at x = 2.
+        let world = World::from_specs(&[wall(2.0, 1.3, 0.4, 2.0), wall(2.0, -1.3, 0.4, 2.0)]);
+        assert!(reachable(&world, [0.0, 0.0], [4.0, 0.0], 0.25));
+        // A goal inside a closed room cannot be reached; with a door it can.
+        let room = [
+            wall(4.0, 1.0, 2.2, 0.2),
+            wall(4.0, -1.0, 2.2, 0.2),
+            wall(5.0, 0.0, 0.2, 2.2),
+        ];
+        let mut closed = room.to_vec();
+        closed.push(wall(3.0, 0.0, 0.2, 2.2));
+        assert!(!reachable(
+            &World::from_specs(&closed),
+            [0.0, 0.0],
+            [4.0, 0.0],
+            0.25
+        ));
+        let mut door = room.to_vec();
+        door.push(wall(3.0, 0.7, 0.2, 0.6));
+        door.push(wall(3.0, -0.7, 0.2, 0.6));
+        assert!(reachable(
+            &World::from_specs(&door),
+            [0.0, 0.0],
+            [4.0, 0.0],
+            0.25
+        ));
+        // The 0.8 m door is too narrow for a 0.9 m footprint.
+        assert!(!reachable(
+            &World::from_specs(&door),
+            [0.0, 0.0],
+            [4.0, 0.0],
+            0.45
+        ));
+    }
 }
 
 #[cfg(test)]

@@ -15,6 +15,9 @@ pub fn description_for(scenario: &Scenario, robot: &RobotSpec) -> protocol::Robo
         wheelbase_m: robot.wheelbase_m,
         max_steer_deg: robot.max_steer_deg,
         lookahead_m: robot.lookahead_m,
+        reverse_mps: robot.reverse_mps.unwrap_or_else(|| {
+            protocol::SpeedLimits::default_reverse_mps(robot.dynamics, robot.max_speed_mps)
+        }),
         base_from_lidar: Some(match robot.lidar {
             LidarPreset::Humanoid => LidarModel::humanoid().base_from_lidar,
             LidarPreset::Car => LidarModel::car().base_from_lidar,

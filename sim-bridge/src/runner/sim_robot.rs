@@ -238,8 +238,11 @@ impl SimRobot {
                 vy_mps: 0.0,
                 omega_radps: v.omega_radps.clamp(-w, w),
             },
+            // A car backs up only if its description gives it reverse.
             (true, Dynamics::Bicycle) => Twist2 {
-                vx_mps: v.vx_mps.clamp(0.0, lx),
+                vx_mps: v
+                    .vx_mps
+                    .clamp(-self.spec.reverse_mps.unwrap_or(0.0).min(lx), lx),
                 vy_mps: 0.0,
                 omega_radps: v.omega_radps.clamp(-w, w),
             },

@@ -1,0 +1,111 @@
+//! The last word on a command: while the footprint touches something (or nearly), no motion
+//! toward it. The barrier filter's infeasible policy maximises a linearised margin, which for
+//! a steered robot's look-ahead point can still drive the body deeper into what it touches.
+
+use nalgebra::{Point2, Vector2};
+
+/// A footprint this near an obstacle's surface counts as touching it, metres.
+pub const CONTACT_M: f64 = 0.03;
+
+/// An obstacle as the contact check sees it: its centre, and the centre distance at which
+/// the footprint touches it (obstacle radius plus footprint radius), metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Touching {
+    /// Centre, odometry frame.
+    pub centre: Point2<f64>,
+    /// Centre distance of contact, metres.
+    pub contact_distance_m: f64,
+}
+
+fn touching<'a>(
+    p: &'a Point2<f64>,
+    obstacles: &'a [Touching],
+) -> impl Iterator<Item = Vector2<f64>> + 'a {
+    obstacles.iter().filter_map(move |o| {
+        let away = p - o.centre;
+        (away.norm() - o.contact_distance_m < CONTACT_M && away.norm() > 1e-9).then_some(away)
+    })
+}
+
+/// A holonomic robot's odometry-frame velocity `u` at `p` with every part toward an obstacle
+/// it touches taken out (zero if that leaves nothing consistent).
+pub fn holonomic_without_closing(
+    u: &Vector2<f64>,
+    p: &Point2<f64>,
+    obstacles: &[Touching],
+) -> Vector2<f64> {
+    let mut u = *u;
+    for _ in 0..3 {
+        let mut changed = false;
+        for away in touching(p, obstacles) {
+            let along = away.dot(&u);
+            if along < 0.0 {
+                u -= away * (along / away.norm_squared());
+                changed = true;
+            }
+        }
+        if !changed {
+            return u;
+        }
+    }
+    if touching(p, obstacles).any(|away| away.dot(&u) < -1e-12) {
+        Vector2::zeros()
+    } else {
+        u
+    }
+}
+
+/// Whether a steered robot at `p` heading `theta` driving at `v_mps` (negative: backwards)
+/// moves its body toward an obstacle it touches.
+pub fn steered_closes(v_mps: f64, theta: f64, p: &Point2<f64>, obstacles: &[Touching]) -> bool {
+    let velocity = Vector2::new(theta.cos(), theta.sin()) * v_mps;
+    touching(p, obstacles).any(|away| away.dot(&velocity) < 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pole(x: f64, y: f64) -> Touching {
+        Touching {
+            centre: Point2::new(x, y),
+            contact_distance_m: 0.5,
+        }
+    }
+
+    #[test]
+    fn motion_into_a_touched_obstacle_is_taken_out_and_the_rest_kept() {
+        let p = Point2::origin();
+        // Touching a pole ahead: forward goes, sideways stays.
+        let u = holonomic_without_closing(&Vector2::new(0.4, 0.3), &p, &[pole(0.51, 0.0)]);
+        assert!(u.x.abs() < 1e-12 && (u.y - 0.3).abs() < 1e-12, "{u:?}");
+        // Away from it is untouched; a pole far off changes nothing.
+        let back = Vector2::new(-0.4, 0.1);
+        assert_eq!(
+            holonomic_without_closing(&back, &p, &[pole(0.51, 0.0)]),
+            back
+        );
+        let ahead = Vector2::new(0.4, 0.0);
+        assert_eq!(
+            holonomic_without_closing(&ahead, &p, &[pole(2.0, 0.0)]),
+            ahead
+        );
+        // Wedged between two: nothing toward either survives.
+        let u = holonomic_without_closing(
+            &Vector2::new(0.4, 0.0),
+            &p,
+            &[pole(0.4, 0.4), pole(0.4, -0.4)],
+        );
+        assert!(u.x <= 1e-12, "{u:?}");
+    }
+
+    #[test]
+    fn a_car_touching_ahead_may_not_drive_on_but_may_back() {
+        let p = Point2::origin();
+        let ahead = [pole(0.5, 0.1)];
+        assert!(steered_closes(0.3, 0.0, &p, &ahead));
+        assert!(!steered_closes(-0.3, 0.0, &p, &ahead));
+        assert!(!steered_closes(0.3, std::f64::consts::PI, &p, &ahead));
+        assert!(!steered_closes(0.3, 0.0, &p, &[pole(3.0, 0.0)]));
+    }
+}
