@@ -437,7 +437,7 @@ impl Guard {
                 &toward,
             );
         }
-        // Whatever the filter chose, no motion into what the footprint touches.
+        // The infeasible policy's input moves nothing into what the footprint touches.
         let touching: Vec<Touching> = self
             .discs
             .iter()
@@ -447,6 +447,8 @@ impl Guard {
             })
             .collect();
         let u = match self.config.kinematics {
+            // In charge only: vetting, the planner's tracks know what moves.
+            _ if !result.fell_back() || !passive => result.u,
             Kinematics::SingleIntegrator => holonomic_without_closing(&result.u, &p, &touching),
             _ if steered_closes(result.u.y, theta, &p, &touching) => Vector2::new(result.u.x, 0.0),
             _ => result.u,

@@ -1,5 +1,6 @@
 //! QP solve per control tick: the exact two-input path at 10 and 100 obstacle constraints,
-//! and clarabel at 10. Run: `cargo bench -p safety --bench filter`.
+//! clarabel (a fresh solver per call) at 10, and the infeasible case's max-margin input.
+//! Run: `cargo bench -p safety --bench filter`.
 
 use nalgebra::Vector2;
 use safety::{FilterSettings, InputBox, InputConstraint, QpBackend, SafetyFilter};
@@ -44,5 +45,36 @@ fn exact(bencher: divan::Bencher, n: usize) {
 fn clarabel(bencher: divan::Bencher, n: usize) {
     let (u, cs) = instance(n);
     let f = filter(QpBackend::Clarabel);
+    bencher.bench_local(|| f.filter(divan::black_box(&u), divan::black_box(&cs)));
+}
+
+/// The infeasible case: the robot boxed in (every constraint asks it away from a ring of
+/// obstacles closer than it can back off), so the filter returns the max-margin input.
+fn infeasible(n: usize) -> (Vector2<f64>, Vec<InputConstraint>) {
+    let constraints = (0..n)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / n as f64;
+            InputConstraint {
+                normal: -Vector2::new(a.cos(), a.sin()),
+                offset: 0.2 + 0.01 * (i % 5) as f64,
+            }
+        })
+        .collect();
+    (Vector2::new(0.5, 0.1), constraints)
+}
+
+#[divan::bench(args = [10, 100])]
+fn max_margin_exact(bencher: divan::Bencher, n: usize) {
+    let (u, cs) = infeasible(n);
+    let f = filter(QpBackend::Exact);
+    assert!(f.filter(&u, &cs).fell_back());
+    bencher.bench_local(|| f.filter(divan::black_box(&u), divan::black_box(&cs)));
+}
+
+#[divan::bench(args = [10, 100])]
+fn max_margin_clarabel(bencher: divan::Bencher, n: usize) {
+    let (u, cs) = infeasible(n);
+    let f = filter(QpBackend::Clarabel);
+    assert!(f.filter(&u, &cs).fell_back());
     bencher.bench_local(|| f.filter(divan::black_box(&u), divan::black_box(&cs)));
 }

@@ -1,6 +1,8 @@
-//! The last word on a command: while the footprint touches something (or nearly), no motion
-//! toward it. The barrier filter's infeasible policy maximises a linearised margin, which for
-//! a steered robot's look-ahead point can still drive the body deeper into what it touches.
+//! The last word on the infeasible policy's command: while the footprint touches something
+//! (or nearly), no motion toward it. That policy maximises a linearised margin, which for a
+//! steered robot's look-ahead point can still drive the body deeper into what it touches.
+//! (A verified filter solution keeps every barrier, so it needs no such check; and moving
+//! away from something that comes at the robot may mean moving toward where it is now.)
 
 use nalgebra::{Point2, Vector2};
 
@@ -94,7 +96,7 @@ mod tests {
         let u = holonomic_without_closing(
             &Vector2::new(0.4, 0.0),
             &p,
-            &[pole(0.4, 0.4), pole(0.4, -0.4)],
+            &[pole(0.35, 0.35), pole(0.35, -0.35)],
         );
         assert!(u.x <= 1e-12, "{u:?}");
     }
