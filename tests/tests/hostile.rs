@@ -42,8 +42,12 @@ fn command(robot: &str, vx: f64, answers: u64) -> Vec<u8> {
 fn garbage_and_nan_commands_are_counted_and_dropped() {
     let scenario = Scenario::from_file(&scenario_path("humanoid/single_obstacle.toml")).unwrap();
     let agent_ep = zconfig::free_local_endpoint().unwrap();
+    // On the robot's clock: the run lasts its 7 s of wall time, so the flood (which connects
+    // and waits for the agent first) reaches it however loaded the machine is; a simulated
+    // run can end in a fraction of a second, before the flooder is there.
     let options = RunOptions {
         agent_listen: vec![agent_ep.clone()],
+        clock: sim_bridge::ClockMode::Realtime,
         ..RunOptions::default()
     };
 
@@ -119,6 +123,9 @@ fn garbage_and_nan_commands_are_counted_and_dropped() {
             + r.rejected.out_of_limits
             + r.rejected.out_of_order
     );
-    // The planner kept driving: every tick ran on a genuine command.
-    assert_eq!(r.ticks_driven_by_planner, r.ticks, "{}", summary.human());
+    // The planner kept driving: never a fallback, every tick after the start-up wait for the
+    // first command on a genuine one.
+    assert_eq!(r.fallback_engagements, 0, "{}", summary.human());
+    assert_eq!(r.fallback_time_s, 0.0, "{}", summary.human());
+    assert!(r.planner_share >= 0.95, "{}", summary.human());
 }
