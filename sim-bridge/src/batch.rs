@@ -171,10 +171,18 @@ pub fn randomize_with(
     (0..DRAW_ATTEMPTS).find_map(|attempt| {
         let stream = seed ^ attempt.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let drawn = draw(scenario, seed, stream, r);
-        crate::world::start_overlap(&drawn.0)
-            .is_none()
-            .then_some(drawn)
+        start_overlap_of(&drawn.0).is_none().then_some(drawn)
     })
+}
+
+/// Whether (and which) robot of `s` starts overlapping an obstacle or another robot.
+fn start_overlap_of(s: &Scenario) -> Option<(usize, String)> {
+    let robots: Vec<(&str, [f64; 2], f64, f64)> = s
+        .robots
+        .iter()
+        .map(|r| (r.id.as_str(), r.start, r.radius_m, r.join_s))
+        .collect();
+    crate::world::start_overlap(&s.world.obstacles, &robots)
 }
 
 /// The first attempt's draw (to tell whether a trial was redrawn).
@@ -444,12 +452,9 @@ pub fn run_batch(
                             scenario.world.obstacles.len() - base.world.obstacles.len(),
                             faults.first().map(|f| format!("{f:?}")),
                         );
-                        let redrawn = crate::world::start_overlap(&draw_first(
-                            base,
-                            trial_seed,
-                            &plan.randomize,
-                        ))
-                        .is_some();
+                        let redrawn =
+                            start_overlap_of(&draw_first(base, trial_seed, &plan.randomize))
+                                .is_some();
                         let options = RunOptions {
                             faults,
                             ..RunOptions::default()

@@ -183,49 +183,8 @@ impl Default for World {
     }
 }
 
-/// An obstacle: a vertical prism over a circle or a rectangle.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ObstacleSpec {
-    /// Name for reports.
-    #[serde(default)]
-    pub name: String,
-    /// Footprint.
-    pub shape: ShapeKind,
-    /// Centre in the world frame, metres.
-    #[serde(deserialize_with = "finite_pair")]
-    pub centre: [f64; 2],
-    /// Circle radius, metres (circles).
-    #[serde(default, deserialize_with = "positive_opt")]
-    pub radius: Option<f64>,
-    /// Box size along its own x and y, metres (boxes).
-    #[serde(default, deserialize_with = "positive_pair_opt")]
-    pub size: Option<[f64; 2]>,
-    /// Box rotation, degrees.
-    #[serde(default, deserialize_with = "finite")]
-    pub yaw_deg: f64,
-    /// A moving obstacle: `[[t_s, x, y], ...]`, times increasing; the centre moves linearly
-    /// between them and holds the first and last positions before and after.
-    #[serde(default, deserialize_with = "waypoints")]
-    pub waypoints: Vec<[f64; 3]>,
-    /// Height, metres.
-    #[serde(default = "default_height", deserialize_with = "positive")]
-    pub height: f64,
-}
-
-fn default_height() -> f64 {
-    1.0
-}
-
-/// Obstacle footprint kinds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ShapeKind {
-    /// A disc of `radius`.
-    Circle,
-    /// A rectangle of `size`, rotated by `yaw_deg`.
-    Box,
-}
+/// Obstacles of the world (the world's own types, named here as the format's).
+pub use crate::world::{ObstacleSpec, ShapeKind};
 
 /// Robot dynamics the simulator integrates.
 pub use offboard::Dynamics as DynamicsKind;
@@ -593,7 +552,12 @@ impl Scenario {
                 ));
             }
         }
-        if let Some((i, message)) = crate::world::start_overlap(self) {
+        let robots: Vec<(&str, [f64; 2], f64, f64)> = self
+            .robots
+            .iter()
+            .map(|r| (r.id.as_str(), r.start, r.radius_m, r.join_s))
+            .collect();
+        if let Some((i, message)) = crate::world::start_overlap(&self.world.obstacles, &robots) {
             return Err(malformed(
                 path,
                 text,

@@ -1,10 +1,55 @@
 //! The 2-D world: obstacles as parry2d shapes extruded to a height, ground-truth clearance
 //! from a robot footprint, and 3-D ray casting for the simulated lidar.
 
-use crate::scenario::{ObstacleSpec, ShapeKind};
+use crate::fields::*;
 use parry2d::math::{Pose, Vector};
 use parry2d::query::Ray;
 use parry2d::shape::{Ball, Cuboid, SharedShape};
+use serde::Deserialize;
+
+/// An obstacle: a vertical prism over a circle or a rectangle.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Name for reports.
+    #[serde(default)]
+    pub name: String,
+    /// Footprint.
+    pub shape: ShapeKind,
+    /// Centre in the world frame, metres.
+    #[serde(deserialize_with = "finite_pair")]
+    pub centre: [f64; 2],
+    /// Circle radius, metres (circles).
+    #[serde(default, deserialize_with = "positive_opt")]
+    pub radius: Option<f64>,
+    /// Box size along its own x and y, metres (boxes).
+    #[serde(default, deserialize_with = "positive_pair_opt")]
+    pub size: Option<[f64; 2]>,
+    /// Box rotation, degrees.
+    #[serde(default, deserialize_with = "finite")]
+    pub yaw_deg: f64,
+    /// A moving obstacle: `[[t_s, x, y], ...]`, times increasing; the centre moves linearly
+    /// between them and holds the first and last positions before and after.
+    #[serde(default, deserialize_with = "waypoints")]
+    pub waypoints: Vec<[f64; 3]>,
+    /// Height, metres.
+    #[serde(default = "default_height", deserialize_with = "positive")]
+    pub height: f64,
+}
+
+fn default_height() -> f64 {
+    1.0
+}
+
+/// Obstacle footprint kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeKind {
+    /// A disc of `radius`.
+    Circle,
+    /// A rectangle of `size`, rotated by `yaw_deg`.
+    Box,
+}
 
 /// One obstacle: a vertical prism over a parry2d shape, world frame.
 #[derive(Clone)]
@@ -309,14 +354,18 @@ pub fn reachable(world: &World, start: [f64; 2], goal: [f64; 2], radius_m: f64) 
     false
 }
 
-/// The first robot whose footprint, where and when it starts, overlaps an obstacle or a
-/// robot starting at the same time: its index and what it overlaps.
-pub fn start_overlap(scenario: &crate::scenario::Scenario) -> Option<(usize, String)> {
-    let mut world = World::from_specs(&scenario.world.obstacles);
-    for (i, r) in scenario.robots.iter().enumerate() {
-        world.set_time(r.join_s);
+/// The first robot (of `robots`: id, start, footprint radius, join time) whose footprint,
+/// where and when it starts, overlaps an obstacle or a robot starting at the same time: its
+/// index and what it overlaps.
+pub fn start_overlap(
+    obstacles: &[ObstacleSpec],
+    robots: &[(&str, [f64; 2], f64, f64)],
+) -> Option<(usize, String)> {
+    let mut world = World::from_specs(obstacles);
+    for (i, &(id, start, radius_m, join_s)) in robots.iter().enumerate() {
+        world.set_time(join_s);
         for o in &world.obstacles {
-            let gap = o.signed_distance(r.start) - r.radius_m;
+            let gap = o.signed_distance(start) - radius_m;
             if gap < 0.0 {
                 let name = if o.name.is_empty() {
                     "an obstacle"
@@ -326,23 +375,21 @@ pub fn start_overlap(scenario: &crate::scenario::Scenario) -> Option<(usize, Str
                 return Some((
                     i,
                     format!(
-                        "robot {} starts inside {name} (its footprint overlaps it by {:.3} m)",
-                        r.id, -gap
+                        "robot {id} starts inside {name} (its footprint overlaps it by {:.3} m)",
+                        -gap
                     ),
                 ));
             }
         }
-        let peer = scenario.robots[..i].iter().find(|q| {
-            q.join_s == r.join_s
-                && (q.start[0] - r.start[0]).hypot(q.start[1] - r.start[1])
-                    < q.radius_m + r.radius_m
+        let peer = robots[..i].iter().find(|q| {
+            q.3 == join_s && (q.1[0] - start[0]).hypot(q.1[1] - start[1]) < q.2 + radius_m
         });
         if let Some(q) = peer {
             return Some((
                 i,
                 format!(
-                    "robot {} starts on robot {} (their footprints overlap)",
-                    r.id, q.id
+                    "robot {id} starts on robot {} (their footprints overlap)",
+                    q.0
                 ),
             ));
         }
@@ -353,7 +400,6 @@ pub fn start_overlap(scenario: &crate::scenario::Scenario) -> Option<(usize, Str
 #[cfg(test)]
 mod reach_tests {
     use super::*;
-    use crate::scenario::{ObstacleSpec, ShapeKind};
 
     fn wall(cx: f64, cy: f64, lx: f64, ly: f64) -> ObstacleSpec {
         ObstacleSpec {
