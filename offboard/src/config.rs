@@ -151,6 +151,15 @@ pub struct ControllerConfig {
     pub carrot_m: f64,
 }
 
+/// The first check that failed, as (field, what it must be); checks are (field, holds,
+/// what it must be).
+fn first_out_of_range(checks: &[(&'static str, bool, &str)]) -> Result<(), (&'static str, String)> {
+    match checks.iter().find(|c| !c.1) {
+        Some((field, _, must)) => Err((field, format!("must be {must}"))),
+        None => Ok(()),
+    }
+}
+
 impl ControllerConfig {
     /// Checks ranges; returns the offending field (as `controller.<name>`) and what it
     /// must be. A NaN or infinite setting is refused: it would leave the robot standing
@@ -211,10 +220,7 @@ impl ControllerConfig {
                 "a finite number > 0",
             ),
         ];
-        match checks.into_iter().find(|c| !c.1) {
-            Some((field, _, must)) => Err((field, format!("must be {must}"))),
-            None => Ok(()),
-        }
+        first_out_of_range(&checks)
     }
 }
 
@@ -311,10 +317,7 @@ impl FleetConfig {
                 "a finite number >= 0",
             ),
         ];
-        match checks.into_iter().find(|c| !c.1) {
-            Some((field, _, must)) => Err((field, format!("must be {must}"))),
-            None => Ok(()),
-        }
+        first_out_of_range(&checks)
     }
 }
 

@@ -13,7 +13,7 @@ use protocol::{
     CommandDiagnostics, FilterReport, Goal, LidarFrame, Pose2, Twist2, VelocityCommand,
 };
 use safety::back_out::BackOut;
-use safety::contact::{holonomic_without_closing, steered_closes, Touching, CONTACT_M};
+use safety::contact::{without_closing, Touching, CONTACT_M};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, FrontalPriority, HeadingDistancePid,
     InputBox, InputConstraint, KinematicBicycle, LookAhead, Pid, PositionPid, SafetyFilter,
@@ -701,24 +701,20 @@ impl RobotPlanner {
         // The infeasible policy's input moves nothing into what the footprint touches.
         // Something moving counts only once actually touched: moving away from what comes at
         // the robot can mean moving toward where it is now.
-        let touching: Vec<Touching> = discs
-            .iter()
-            .map(|(d, v_o)| Touching {
-                centre: d.centre_odom,
-                contact_distance_m: d.radius_m
-                    - ctl.safety_margin_m
-                    - if v_o.norm() < 0.1 { 0.0 } else { CONTACT_M },
-            })
-            .collect();
-        let u = match robot.dynamics {
-            _ if !result.fell_back() => result.u,
-            Dynamics::SingleIntegrator => holonomic_without_closing(&result.u, &p, &touching),
-            Dynamics::Unicycle | Dynamics::Bicycle
-                if steered_closes(result.u.y, theta, &p, &touching) =>
-            {
-                Vector2::new(result.u.x, 0.0)
-            }
-            _ => result.u,
+        let u = if result.fell_back() {
+            let touching: Vec<Touching> = discs
+                .iter()
+                .map(|(d, v_o)| Touching {
+                    centre: d.centre_odom,
+                    contact_distance_m: d.radius_m
+                        - ctl.safety_margin_m
+                        - if v_o.norm() < 0.1 { 0.0 } else { CONTACT_M },
+                })
+                .collect();
+            let holonomic = robot.dynamics == Dynamics::SingleIntegrator;
+            without_closing(holonomic, &result.u, theta, &p, &touching)
+        } else {
+            result.u
         };
         Control {
             velocity: to_base(&u),

@@ -10,7 +10,7 @@ use localmap::{LocalMap, MapConfig, MapDisc};
 use nalgebra::{Isometry2, Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
 use safety::back_out::BackOut;
-use safety::contact::{holonomic_without_closing, steered_closes, Touching};
+use safety::contact::{without_closing, Touching};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
     KinematicBicycle, LookAhead, SafetyFilter,
@@ -438,20 +438,20 @@ impl Guard {
             );
         }
         // The infeasible policy's input moves nothing into what the footprint touches.
-        let touching: Vec<Touching> = self
-            .discs
-            .iter()
-            .map(|o| Touching {
-                centre: o.centre_odom,
-                contact_distance_m: o.radius_m + self.config.robot_radius_m,
-            })
-            .collect();
-        let u = match self.config.kinematics {
-            // In charge only: vetting, the planner's tracks know what moves.
-            _ if !result.fell_back() || !passive => result.u,
-            Kinematics::SingleIntegrator => holonomic_without_closing(&result.u, &p, &touching),
-            _ if steered_closes(result.u.y, theta, &p, &touching) => Vector2::new(result.u.x, 0.0),
-            _ => result.u,
+        // In charge only: vetting, the planner's tracks know what moves.
+        let u = if result.fell_back() && passive {
+            let touching: Vec<Touching> = self
+                .discs
+                .iter()
+                .map(|o| Touching {
+                    centre: o.centre_odom,
+                    contact_distance_m: o.radius_m + self.config.robot_radius_m,
+                })
+                .collect();
+            let holonomic = self.config.kinematics == Kinematics::SingleIntegrator;
+            without_closing(holonomic, &result.u, theta, &p, &touching)
+        } else {
+            result.u
         };
         let changed = !matches!(result.outcome, FilterOutcome::Unconstrained) || u != result.u;
         let velocity_base = match self.config.kinematics {

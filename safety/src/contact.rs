@@ -64,6 +64,26 @@ pub fn steered_closes(v_mps: f64, theta: f64, p: &Point2<f64>, obstacles: &[Touc
     touching(p, obstacles).any(|away| away.dot(&velocity) < 0.0)
 }
 
+/// The command `u` of a robot at `p` heading `theta` with nothing toward what it touches:
+/// a holonomic robot's odometry-frame velocity loses its closing part
+/// ([`holonomic_without_closing`]); a steered robot's (omega, v) keeps its turn and stops if
+/// v would close ([`steered_closes`]).
+pub fn without_closing(
+    holonomic: bool,
+    u: &Vector2<f64>,
+    theta: f64,
+    p: &Point2<f64>,
+    obstacles: &[Touching],
+) -> Vector2<f64> {
+    if holonomic {
+        holonomic_without_closing(u, p, obstacles)
+    } else if steered_closes(u.y, theta, p, obstacles) {
+        Vector2::new(u.x, 0.0)
+    } else {
+        *u
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -385,8 +385,8 @@ impl SafetyFilter {
         }
     }
 
-    /// A solver for `count` half-plane rows plus the box, with every entry of A stored
-    /// (zeros included) so that later values always fit its sparsity pattern.
+    /// A solver for `count` half-plane rows plus the box (every entry of A stored, zeros
+    /// included: the layout does not depend on the values).
     fn build_clarabel(
         &self,
         count: usize,

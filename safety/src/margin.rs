@@ -59,14 +59,12 @@ pub fn max_margin(
             })
             .fold(f64::INFINITY, f64::min)
     };
-    let feasible_at = |t: f64, target: &Vector2<f64>| {
-        let shifted: Vec<InputConstraint> = unit
-            .iter()
-            .map(|c| InputConstraint {
-                normal: c.normal,
-                offset: c.offset + t,
-            })
-            .collect();
+    // One buffer for the shifted constraints of every bisection step.
+    let mut shifted = unit.clone();
+    let mut feasible_at = |t: f64, target: &Vector2<f64>| {
+        for (s, c) in shifted.iter_mut().zip(&unit) {
+            s.offset = c.offset + t;
+        }
         match exact::solve(target, hard, &shifted, lower, upper, weights) {
             ExactSolution::Optimal(u) => Some(u),
             ExactSolution::Infeasible => None,

@@ -168,26 +168,20 @@ pub fn randomize_with(
     seed: u64,
     r: &Randomization,
 ) -> Option<(Scenario, Vec<LinkFault>)> {
+    drawn_trial(scenario, seed, r).map(|(_, s, faults)| (s, faults))
+}
+
+/// [`randomize_with`], with the attempt that was kept (0: the first draw was good).
+fn drawn_trial(
+    scenario: &Scenario,
+    seed: u64,
+    r: &Randomization,
+) -> Option<(u64, Scenario, Vec<LinkFault>)> {
     (0..DRAW_ATTEMPTS).find_map(|attempt| {
         let stream = seed ^ attempt.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let drawn = draw(scenario, seed, stream, r);
-        start_overlap_of(&drawn.0).is_none().then_some(drawn)
+        let (s, faults) = draw(scenario, seed, stream, r);
+        s.start_overlap().is_none().then_some((attempt, s, faults))
     })
-}
-
-/// Whether (and which) robot of `s` starts overlapping an obstacle or another robot.
-fn start_overlap_of(s: &Scenario) -> Option<(usize, String)> {
-    let robots: Vec<(&str, [f64; 2], f64, f64)> = s
-        .robots
-        .iter()
-        .map(|r| (r.id.as_str(), r.start, r.radius_m, r.join_s))
-        .collect();
-    crate::world::start_overlap(&s.world.obstacles, &robots)
-}
-
-/// The first attempt's draw (to tell whether a trial was redrawn).
-fn draw_first(scenario: &Scenario, seed: u64, r: &Randomization) -> Scenario {
-    draw(scenario, seed, seed, r).0
 }
 
 fn draw(
@@ -296,11 +290,11 @@ pub struct TrialFigures {
     pub cause: Option<String>,
 }
 
-/// The short cause of a failure: the first failure's kind.
+/// The short cause of a failure: the first failure's kind (a collision at fault is told by
+/// the summary's `collisions_at_fault`, not by a failure's words).
 fn cause_of(failures: &[String]) -> String {
     let first = failures.first().map_or("unknown", String::as_str);
     for (needle, cause) in [
-        ("at fault", "collision at fault"),
         ("collision", "collision"),
         ("clearance", "clearance"),
         ("goal", "goal"),
@@ -446,15 +440,13 @@ pub fn run_batch(
                 let trial_seed = seed.wrapping_add(k as u64);
                 let command = plan.replay_command(file, trial_seed);
                 let mut drawn = (0, None);
-                let outcome = match randomize_with(base, trial_seed, &plan.randomize) {
-                    Some((scenario, faults)) => {
+                let outcome = match drawn_trial(base, trial_seed, &plan.randomize) {
+                    Some((attempt, scenario, faults)) => {
                         drawn = (
                             scenario.world.obstacles.len() - base.world.obstacles.len(),
                             faults.first().map(|f| format!("{f:?}")),
                         );
-                        let redrawn =
-                            start_overlap_of(&draw_first(base, trial_seed, &plan.randomize))
-                                .is_some();
+                        let redrawn = attempt > 0;
                         let options = RunOptions {
                             faults,
                             ..RunOptions::default()
@@ -493,8 +485,8 @@ pub fn run_batch(
                 r.redrawn += usize::from(redrawn);
                 match outcome {
                     Ok(summary) => {
-                        r.collisions_at_fault +=
-                            usize::from(summary.robots.iter().any(|x| x.collisions_at_fault > 0));
+                        let at_fault = summary.robots.iter().any(|x| x.collisions_at_fault > 0);
+                        r.collisions_at_fault += usize::from(at_fault);
                         if expects_goal {
                             r.goal_expected += 1;
                             // A robot that leaves early is not held to its goal.
@@ -524,7 +516,6 @@ pub fn run_batch(
                                 .min(x.min_clearance_in_fallback_m);
                         }
                         r.trials_with_fallback += usize::from(fell_back);
-                        let at_fault = summary.robots.iter().any(|x| x.collisions_at_fault > 0);
                         let cause = if at_fault {
                             "collision at fault".to_owned()
                         } else {

@@ -412,6 +412,17 @@ impl Scenario {
         Ok(scenario)
     }
 
+    /// The first robot whose footprint starts overlapping an obstacle or another robot
+    /// starting at the same time: its index and what it overlaps.
+    pub fn start_overlap(&self) -> Option<(usize, String)> {
+        let robots: Vec<(&str, [f64; 2], f64, f64)> = self
+            .robots
+            .iter()
+            .map(|r| (r.id.as_str(), r.start, r.radius_m, r.join_s))
+            .collect();
+        crate::world::start_overlap(&self.world.obstacles, &robots)
+    }
+
     /// Cross-field checks, located at the first line that mentions the offending table.
     fn check(&self, path: &str, text: &str) -> Result<(), ScenarioError> {
         let at =
@@ -552,12 +563,7 @@ impl Scenario {
                 ));
             }
         }
-        let robots: Vec<(&str, [f64; 2], f64, f64)> = self
-            .robots
-            .iter()
-            .map(|r| (r.id.as_str(), r.start, r.radius_m, r.join_s))
-            .collect();
-        if let Some((i, message)) = crate::world::start_overlap(&self.world.obstacles, &robots) {
+        if let Some((i, message)) = self.start_overlap() {
             return Err(malformed(
                 path,
                 text,
