@@ -347,6 +347,28 @@ impl LocalMap {
         self.stats.cleared += cleared;
     }
 
+    /// Frees what the map holds deep under the robot's own footprint (cells whose centres
+    /// lie within `radius_m` of `robot`) and no return marked within the last instant: the
+    /// robot stands there, so it is only what ran into it and went on (the lidar cannot see
+    /// inside the body to free it). Returns how many cells were freed.
+    pub fn forget_under(&mut self, robot: &Point2<f64>, radius_m: f64, now_s: f64) -> usize {
+        let res = self.config.resolution_m;
+        let cells = &mut self.cells;
+        let before = self.occupied.len();
+        self.occupied.retain(|o| {
+            let centre = Point2::new((f64::from(o.gx) + 0.5) * res, (f64::from(o.gy) + 0.5) * res);
+            let cell = &mut cells[o.slot as usize];
+            let under = (centre - robot).norm() < radius_m && now_s - cell.seen_s > RECENT_S;
+            if under {
+                *cell = Cell::default();
+            }
+            !under
+        });
+        let freed = before - self.occupied.len();
+        self.stats.cleared += freed as u64;
+        freed
+    }
+
     fn apply_marks(&mut self, stamp_s: f64) {
         let frame = self.stats.frames;
         let marks = std::mem::take(&mut self.marks);

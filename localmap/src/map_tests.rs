@@ -380,3 +380,35 @@ fn the_chunked_kernel_agrees_with_the_plain_loop() {
         "{differ} of {cells} summary entries differ"
     );
 }
+
+#[test]
+fn what_ran_over_the_robot_is_forgotten_under_its_body_only() {
+    // A box seen from 2 m, then the robot stands where the box was (it ran over the robot)
+    // with the box gone: the blind zone keeps its cells, so only forgetting frees them.
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let cart = BoxObstacle {
+        x: [1.9, 2.1],
+        y: [-0.1, 0.1],
+        height_m: 0.3,
+    };
+    let beside = BoxObstacle {
+        x: [2.6, 2.8],
+        y: [-0.1, 0.1],
+        height_m: 0.3,
+    };
+    drive(&mut map, &lidar, &[cart, beside], 5, 0.0, |_| {
+        pose(0.0, 0.0, 0.0)
+    });
+    let t = drive(&mut map, &lidar, &[beside], 1, 0.3, |_| pose(2.0, 0.0, 0.0));
+    assert!(occupied_inside(&map, &cart) > 0, "the blind zone keeps it");
+    let held_beside = occupied_inside(&map, &beside);
+    // Just marked: kept, whatever is under the body (a return in this instant is real).
+    assert_eq!(map.forget_under(&Point2::new(2.0, 0.0), 0.25, t), 0);
+    let freed = map.forget_under(&Point2::new(2.0, 0.0), 0.25, t + 0.5);
+    assert!(freed > 0);
+    assert_eq!(occupied_inside(&map, &cart), 0);
+    // What lies beyond the body stays.
+    assert_eq!(occupied_inside(&map, &beside), held_beside);
+    assert!(held_beside > 0);
+}

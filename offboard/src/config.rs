@@ -5,7 +5,7 @@
 //! heading_gains [2.0, 0.0, 0.0], alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1,
 //! unicycle_barrier "lookahead", weighted true, frontal_priority false, frontal_gain 1.2,
 //! head_on_band_m 0.05, obstacle_velocity true, no_progress_s 15, progress_m 0.2,
-//! path_guidance true, carrot_m 1.0;
+//! path_guidance true, carrot_m 1.0, give_way_s unset (12 s for a car, else 0);
 //! `[perception]` see `perception`; `[map]` see [`localmap::MapConfig`].
 
 use crate::perception::PerceptionConfig;
@@ -149,6 +149,11 @@ pub struct ControllerConfig {
     pub path_guidance: bool,
     /// How far along that way the nominal aims, metres.
     pub carrot_m: f64,
+    /// Give way to what moves: when something's path will cross where the robot stands
+    /// within this many seconds, the nominal aims beside that path until it has gone by
+    /// (see [`crate::yield_way`]); 0 turns it off. Unset: 12 s for a car (which cannot
+    /// dodge at the last moment), 0 otherwise.
+    pub give_way_s: Option<f64>,
 }
 
 /// The first check that failed, as (field, what it must be); checks are (field, holds,
@@ -167,7 +172,7 @@ impl ControllerConfig {
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
-        let checks: [(&'static str, bool, &str); 11] = [
+        let checks: [(&'static str, bool, &str); 12] = [
             (
                 "controller.clf_gains",
                 self.clf_gains.iter().all(|v| pos(*v)),
@@ -219,6 +224,11 @@ impl ControllerConfig {
                 pos(self.carrot_m),
                 "a finite number > 0",
             ),
+            (
+                "controller.give_way_s",
+                self.give_way_s.is_none_or(|s| nonneg(s) && s <= 60.0),
+                "a finite number from 0 to 60 (0: off)",
+            ),
         ];
         first_out_of_range(&checks)
     }
@@ -244,6 +254,7 @@ impl Default for ControllerConfig {
             progress_m: 0.2,
             path_guidance: true,
             carrot_m: 1.0,
+            give_way_s: None,
         }
     }
 }

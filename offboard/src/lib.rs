@@ -6,6 +6,7 @@ pub mod config;
 pub mod fleet;
 pub mod head_on;
 pub mod node;
+pub mod obstacle;
 pub mod odom_history;
 pub mod peers;
 pub mod perception;
@@ -13,6 +14,7 @@ pub mod planner;
 mod progress;
 pub mod stats;
 pub mod tracking;
+pub mod yield_way;
 
 pub use config::{
     ControllerConfig, Dynamics, FleetConfig, Nominal, PlannerConfig, RobotModel, UnicycleBarrier,

@@ -2,8 +2,8 @@
 //! odometry placed in the shared world frame, handed to the others as moving obstacles.
 
 use crate::config::FleetConfig;
+use crate::obstacle::{PerceivedObstacle, PEER_TRACK_BIT};
 use crate::perception::Circle;
-use crate::planner::{PerceivedObstacle, PEER_TRACK_BIT};
 use nalgebra::{Isometry2, Point2, UnitComplex, Vector2};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

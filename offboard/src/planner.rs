@@ -3,11 +3,12 @@
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
-use crate::perception::{
-    circle_to_odom, lidar_to_base, point_to_base, point_to_odom, Circle, Pipeline,
-};
+use crate::obstacle::{keep_right_of_peers, mask_peers};
+pub use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT, PEER_TRACK_BIT};
+use crate::perception::{circle_to_odom, lidar_to_base, point_to_odom, Circle, Pipeline};
 use crate::progress::Progress;
 use crate::tracking::{Detection, Tracker, TrackerConfig};
+use crate::yield_way::GiveWay;
 use nalgebra::{Point2, Vector2};
 use protocol::{
     CommandDiagnostics, FilterReport, Goal, LidarFrame, Pose2, Twist2, VelocityCommand,
@@ -20,33 +21,6 @@ use safety::{
 };
 use std::time::Instant;
 
-/// A perceived obstacle, odometry frame.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PerceivedObstacle {
-    /// Wrapping circle (not inflated).
-    pub circle: Circle,
-    /// Tracked velocity, m/s (zero until trusted).
-    pub velocity: Vector2<f64>,
-    /// Track id.
-    pub track_id: u64,
-    /// Velocity covariance, m^2/s^2.
-    pub velocity_cov: nalgebra::Matrix2<f64>,
-    /// Kept from memory (not seen in this frame).
-    pub remembered: bool,
-    /// Kalman updates the track has had.
-    pub updates: u32,
-    /// Convex outline, odometry frame (with the hull wrapping only).
-    pub hull: Vec<[f64; 2]>,
-}
-
-impl PerceivedObstacle {
-    /// Whether it is a cell of the local map (a piece of a surface), not a whole tracked
-    /// thing or a peer (a peer's id is a hash that may set any other bit).
-    pub fn is_map_cell(&self) -> bool {
-        self.track_id & PEER_TRACK_BIT == 0 && self.track_id & MAP_CELL_BIT != 0
-    }
-}
-
 /// What one planning step produced.
 #[derive(Clone, Debug)]
 pub struct PlanOutput {
@@ -58,13 +32,6 @@ pub struct PlanOutput {
     pub infeasible: bool,
 }
 
-/// Obstacles that are other robots of the fleet carry this bit in their track id.
-pub const PEER_TRACK_BIT: u64 = 1 << 63;
-
-/// Obstacles that are cells of the local map carry this bit in their track id (the rest
-/// of the id is the cell's rank among this frame's barriers).
-pub const MAP_CELL_BIT: u64 = 1 << 62;
-
 /// The ring beyond a track's circle that must be (nearly) free of map cells for the track
 /// to stand for a thing of its own, metres; and how many cells in it are too many.
 const FREE_RING_M: f64 = 0.3;
@@ -72,38 +39,12 @@ const FREE_RING_CELLS: usize = 1;
 /// Largest circle believed free-standing where the window cannot check its ring, metres.
 const SMALL_OUTSIDE_MAX_R_M: f64 = 0.5;
 
+/// How far beyond a mover's keep-out the robot stands aside when giving way, metres.
+const GIVE_WAY_ROOM_M: f64 = 0.2;
+
 /// Map cells within this distance of a moving track's circle are that mover's body: its
 /// tracked disc and velocity stand for it, metres.
 const MOVER_MASK_M: f64 = 0.15;
-
-/// The fleet's traffic rule: with another robot ahead and near, turn the nominal to the
-/// right by `right_hand_deg`, more the nearer it is. Every robot following it turns a
-/// symmetric jam (which barrier filters alone hold still forever) into a roundabout.
-pub fn keep_right_of_peers(
-    u_nom: &Vector2<f64>,
-    p: &Point2<f64>,
-    obstacles: &[PerceivedObstacle],
-    fleet: &crate::config::FleetConfig,
-) -> Vector2<f64> {
-    let speed = u_nom.norm();
-    if speed < 1e-9 || fleet.right_hand_deg <= 0.0 {
-        return *u_nom;
-    }
-    let heading = u_nom / speed;
-    let urgency = obstacles
-        .iter()
-        .filter(|o| o.track_id & PEER_TRACK_BIT != 0)
-        .filter_map(|o| {
-            let to = Vector2::new(o.circle.cx - p.x, o.circle.cy - p.y);
-            let gap = to.norm() - o.circle.r;
-            let ahead = to.dot(&heading) > 0.5 * to.norm();
-            (ahead && gap < fleet.right_hand_range_m)
-                .then(|| 1.0 - (gap / fleet.right_hand_range_m).max(0.0))
-        })
-        .fold(0.0, f64::max);
-    let angle = -fleet.right_hand_deg.to_radians() * urgency;
-    nalgebra::Rotation2::new(angle) * u_nom
-}
 
 /// What the controller chose for one frame.
 struct Control {
@@ -148,6 +89,7 @@ pub struct RobotPlanner {
     map: localmap::LocalMap,
     map_discs: Vec<localmap::MapDisc>,
     head_on: HeadOnLatch,
+    give_way: GiveWay,
     progress: Progress,
     path: localmap::PathFinder,
     /// A car with reverse backs out when its barriers hold it facing an obstacle.
@@ -225,6 +167,7 @@ impl RobotPlanner {
             map: localmap::LocalMap::new(config.map),
             map_discs: Vec::new(),
             head_on: HeadOnLatch::default(),
+            give_way: GiveWay::default(),
             progress: Progress::default(),
             path: localmap::PathFinder::default(),
             back_out,
@@ -316,6 +259,9 @@ impl RobotPlanner {
                 frame.base_from_lidar.translation_m,
                 t_s,
             );
+            let under = self.config.robot.radius_m - 2.0 * self.config.map.resolution_m;
+            let robot = Point2::new(odom_from_base.x_m, odom_from_base.y_m);
+            self.map.forget_under(&robot, under, t_s);
         }
         let moving = |v: &Vector2<f64>| v.norm() >= VELOCITY_DEADBAND_MPS;
         // A cluster is a thing of its own only with free space round it: map cells just
@@ -571,10 +517,29 @@ impl RobotPlanner {
         // A detour point inside what the map holds (a fragment of a wall) is no way round.
         let map = &self.map;
         let free = |q: &Point2<f64>| map.clearance(q, t_s) >= inflate;
-        let nominal_goal = self
-            .head_on
-            .detour(&origin, &guide, &whole, ctl.head_on_band_m, free)
-            .unwrap_or(guide);
+        let give_way_s = ctl.give_way_s.unwrap_or(match robot.dynamics {
+            Dynamics::Bicycle => 12.0,
+            _ => 0.0,
+        });
+        let heading = Vector2::new(theta.cos(), theta.sin());
+        let aside = self
+            .give_way
+            .stand_aside(&p, &heading, &discs, give_way_s, GIVE_WAY_ROOM_M);
+        let aside = aside.map(|a| {
+            // A steered robot moves sideways only by driving on: it aims as far ahead as aside.
+            if robot.dynamics == Dynamics::SingleIntegrator {
+                a
+            } else {
+                a + heading * (a - p).norm()
+            }
+        });
+        let nominal_goal = match aside {
+            Some(point) => point,
+            None => self
+                .head_on
+                .detour(&origin, &guide, &whole, ctl.head_on_band_m, free)
+                .unwrap_or(guide),
+        };
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
                 let speed = Vector2::from(robot.speed_limits().planar_mps());
@@ -728,35 +693,6 @@ impl RobotPlanner {
 /// The isometry of a planar pose (odometry from base).
 pub fn pose_isometry(pose: &Pose2) -> nalgebra::Isometry2<f64> {
     nalgebra::Isometry2::new(Vector2::new(pose.x_m, pose.y_m), pose.yaw_rad)
-}
-
-/// Removes the points (base frame) that fall on a peer's footprint grown by `margin_m`:
-/// they are that robot's body, which its odometry already describes.
-fn mask_peers(
-    points_base: &mut Vec<[f64; 3]>,
-    odom_from_base: &Pose2,
-    peers: &[PerceivedObstacle],
-    margin_m: f64,
-) {
-    if peers.is_empty() {
-        return;
-    }
-    let discs: Vec<([f64; 2], f64)> = peers
-        .iter()
-        .map(|p| {
-            let r = p.circle.r + margin_m.max(0.0);
-            (
-                point_to_base([p.circle.cx, p.circle.cy], odom_from_base),
-                r * r,
-            )
-        })
-        .collect();
-    points_base.retain(|q| {
-        discs.iter().all(|([x, y], r2)| {
-            let (dx, dy) = (q[0] - x, q[1] - y);
-            dx * dx + dy * dy > *r2
-        })
-    });
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@ use localmap::{LocalMap, MapConfig, MapDisc};
 use nalgebra::{Isometry2, Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
 use safety::back_out::BackOut;
-use safety::contact::{without_closing, Touching};
+use safety::contact::{without_closing, Touching, CONTACT_M};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
     KinematicBicycle, LookAhead, SafetyFilter,
@@ -267,6 +267,9 @@ impl Guard {
             frame.base_from_lidar.translation_m,
             self.scan_s,
         );
+        let under = self.config.robot_radius_m - 2.0 * self.map.config().resolution_m;
+        let centre = Point2::from(pose.translation.vector);
+        self.map.forget_under(&centre, under, self.scan_s);
     }
 
     /// The guard's own nominal for `pose`, base frame.
@@ -437,15 +440,17 @@ impl Guard {
                 &toward,
             );
         }
-        // The infeasible policy's input moves nothing into what the footprint touches.
-        // In charge only: vetting, the planner's tracks know what moves.
-        let u = if result.fell_back() && passive {
+        // The infeasible policy's input moves nothing into what the footprint touches: in
+        // charge, nothing within contact range; vetting, only what it actually touches (the
+        // planner's tracks know what moves, and stopping beside a mover can be run into).
+        let u = if result.fell_back() {
+            let reach = if passive { 0.0 } else { CONTACT_M };
             let touching: Vec<Touching> = self
                 .discs
                 .iter()
                 .map(|o| Touching {
                     centre: o.centre_odom,
-                    contact_distance_m: o.radius_m + self.config.robot_radius_m,
+                    contact_distance_m: o.radius_m + self.config.robot_radius_m - reach,
                 })
                 .collect();
             let holonomic = self.config.kinematics == Kinematics::SingleIntegrator;

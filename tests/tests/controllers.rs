@@ -144,3 +144,35 @@ fn blind_zone_memory_keeps_the_humanoid_off_a_low_box() {
         without.human()
     );
 }
+
+/// Contract (issue: every claim checked): the planner alone is safe. With the guard's vetting
+/// off (`[link] vet_nominal = false`: the guard takes the planner's commands as they come)
+/// every controller scenario still passes and never collides, so a planner regression cannot
+/// hide behind the guard.
+#[test]
+fn every_controller_scenario_passes_with_the_guard_not_vetting() {
+    let mut found = Vec::new();
+    for dir in ["humanoid", "car", "indoor"] {
+        for path in tests::scenario_files(dir) {
+            let mut scenario = Scenario::from_file(&path).unwrap();
+            scenario.link.vet_nominal = false;
+            let s = run_scenario(scenario);
+            let worst = s
+                .robots
+                .iter()
+                .map(|r| r.min_clearance_m)
+                .fold(f64::INFINITY, f64::min);
+            let vetoes: u64 = s.robots.iter().map(|r| r.guard_vetoes).sum();
+            println!(
+                "{} unvetted: passed {}, clearance {worst:.3} m, vetoes {vetoes}",
+                s.scenario, s.passed
+            );
+            assert_eq!(vetoes, 0, "{}: vetting was not off", s.scenario);
+            let collided = s.robots.iter().any(|r| r.collision_ticks > 0);
+            if !s.passed || collided {
+                found.push(format!("{}: {}", path.display(), s.human()));
+            }
+        }
+    }
+    assert!(found.is_empty(), "{}", found.join("\n"));
+}

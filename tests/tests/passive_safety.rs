@@ -123,3 +123,67 @@ fn a_runner_during_an_outage_is_backed_away_from() {
     assert!(off.collisions_at_fault > 0, "{off:?}");
     assert_eq!(on.collisions_at_fault, 0, "{on:?}");
 }
+
+/// Contract (issue: never at fault): a car without reverse that something runs into where
+/// it stands does not drive deeper into it (the guard, vetting, lets nothing close on what
+/// the footprint touches), and once the thing has gone on the car drives to its goal (what
+/// ran over it is not left in its maps under its own body). Giving way is off here, so the
+/// cart meets the car head-on.
+#[test]
+fn a_car_run_over_where_it_stands_is_not_at_fault_and_drives_on() {
+    let robot = run_text(
+        r#"
+name = "car-run-over"
+duration_s = 30.0
+[[world.obstacles]]
+name = "cart"
+shape = "circle"
+centre = [4.0, 0.05]
+radius = 0.25
+height = 0.5
+waypoints = [[0.0, 4.0, 0.05], [12.0, -2.0, 0.05]]
+[[robots]]
+id = "car1"
+dynamics = "bicycle"
+start = [0.0, 0.0]
+goal = [3.0, 0.0]
+goal_tolerance_m = 0.25
+radius_m = 0.3
+max_speed_mps = [0.6, 0.6]
+wheelbase_m = 0.33
+max_steer_deg = 23.0
+lookahead_m = 0.15
+lidar = "car"
+[expect]
+min_clearance_m = -10.0
+max_collision_ticks = 10000
+reach_goal_within_s = 30.0
+[planner.controller]
+alpha = 0.5
+give_way_s = 0.0
+[planner.perception]
+lidar_azimuth_step_deg = 1.0
+blind_range_m = 0.3
+floor_band = 0.05
+"#,
+    );
+    println!("{robot:?}");
+    assert!(robot.collision_ticks > 10, "{robot:?}");
+    assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
+    assert!(robot.reached_goal, "{robot:?}");
+}
+
+/// Contract (issue: never at fault): a car gives way to what comes at it. In
+/// `car/approaching` the rover's path crosses the car's goal; giving way, the car steps
+/// aside early and passes with room, where without it the car brakes in the rover's path
+/// and squeezes by (or is run into).
+#[test]
+fn a_car_gives_way_to_an_oncoming_rover() {
+    let text = std::fs::read_to_string(tests::scenario_path("car/approaching.toml")).unwrap();
+    let on = run_text(&text);
+    let off = run_text(&text.replace("alpha = 0.5", "alpha = 0.5\ngive_way_s = 0.0"));
+    println!("giving way: {on:?}\nnot giving way: {off:?}");
+    assert!(on.reached_goal && on.collision_ticks == 0, "{on:?}");
+    assert!(on.min_clearance_m >= 0.3, "{on:?}");
+    assert!(off.min_clearance_m < 0.1, "{off:?}");
+}
