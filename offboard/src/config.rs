@@ -5,7 +5,8 @@
 //! heading_gains [2.0, 0.0, 0.0], alpha 1.2, safety_margin_m 0.05, goal_tolerance_m 0.1,
 //! unicycle_barrier "lookahead", weighted true, frontal_priority false, frontal_gain 1.2,
 //! head_on_band_m 0.05, obstacle_velocity true, no_progress_s 15, progress_m 0.2,
-//! path_guidance true, carrot_m 1.0, give_way_s unset (12 s for a car, else 0);
+//! path_guidance true, carrot_m 1.0, give_way_s unset (12 s for a car, else 0),
+//! mover_lead_s 0;
 //! `[perception]` see `perception`; `[map]` see [`localmap::MapConfig`].
 
 use crate::perception::PerceptionConfig;
@@ -154,6 +155,11 @@ pub struct ControllerConfig {
     /// (see [`crate::yield_way`]); 0 turns it off. Unset: 12 s for a car (which cannot
     /// dodge at the last moment), 0 otherwise.
     pub give_way_s: Option<f64>,
+    /// Something moving is avoided where it will be when the command acts, not where the
+    /// frame saw it: its disc is moved on along its tracked velocity by this, seconds
+    /// (the link's latency and a control period; 0: where it was seen, the default: a lead
+    /// by default unsettled shipped scenes, such as a walker in `indoor/corridor`).
+    pub mover_lead_s: f64,
 }
 
 /// The first check that failed, as (field, what it must be); checks are (field, holds,
@@ -172,7 +178,7 @@ impl ControllerConfig {
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let pos = |v: f64| v.is_finite() && v > 0.0;
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
-        let checks: [(&'static str, bool, &str); 12] = [
+        let checks: [(&'static str, bool, &str); 13] = [
             (
                 "controller.clf_gains",
                 self.clf_gains.iter().all(|v| pos(*v)),
@@ -225,6 +231,11 @@ impl ControllerConfig {
                 "a finite number > 0",
             ),
             (
+                "controller.mover_lead_s",
+                nonneg(self.mover_lead_s) && self.mover_lead_s <= 1.0,
+                "a finite number from 0 to 1",
+            ),
+            (
                 "controller.give_way_s",
                 self.give_way_s.is_none_or(|s| nonneg(s) && s <= 60.0),
                 "a finite number from 0 to 60 (0: off)",
@@ -255,6 +266,7 @@ impl Default for ControllerConfig {
             path_guidance: true,
             carrot_m: 1.0,
             give_way_s: None,
+            mover_lead_s: 0.0,
         }
     }
 }

@@ -414,12 +414,13 @@ impl RobotPlanner {
         let robot = &self.config.robot;
         let ctl: &ControllerConfig = &self.config.controller;
         let inflate = robot.radius_m + ctl.safety_margin_m;
+        let lead_s = ctl.mover_lead_s;
         let discs: Vec<(CircleBarrier, Vector2<f64>)> = obstacles
             .iter()
             .map(|o| {
                 (
                     CircleBarrier {
-                        centre_odom: Point2::new(o.circle.cx, o.circle.cy),
+                        centre_odom: Point2::new(o.circle.cx, o.circle.cy) + o.velocity * lead_s,
                         radius_m: o.circle.r + inflate,
                     },
                     o.velocity,

@@ -187,3 +187,43 @@ fn a_car_gives_way_to_an_oncoming_rover() {
     assert!(on.min_clearance_m >= 0.3, "{on:?}");
     assert!(off.min_clearance_m < 0.1, "{off:?}");
 }
+
+/// One trial of the shipped campaign (`sim-bridge run FILE --randomize --seed S --campaign
+/// campaigns/default.toml`), with the planner's mover lead set to `lead_s`.
+fn campaign_trial(file: &str, seed: u64, lead_s: f64) -> sim_bridge::summary::RobotSummary {
+    let campaign = sim_bridge::campaign::Campaign::from_file(
+        &tests::repo_root().join("campaigns/default.toml"),
+    )
+    .unwrap();
+    let scenario = Scenario::from_file(&tests::scenario_path(file)).unwrap();
+    let (mut trial, faults) =
+        sim_bridge::batch::randomize_with(&scenario, seed, &campaign.randomize).unwrap();
+    trial.planner.controller.mover_lead_s = lead_s;
+    let options = RunOptions {
+        faults,
+        ..RunOptions::default()
+    };
+    run(&trial, &options).unwrap().robots[0].clone()
+}
+
+/// Contract (issue: never at fault): the planner avoids a pedestrian where it will be when
+/// the command acts (`mover_lead_s = 0.1`; off by default), not where the frame saw it. Fleeing a fast
+/// walker's lagging image, the robot stepped into the walker's true path: these campaign
+/// trials (pedestrians crossing at up to 1.2 m/s) were at fault with the lead at 0.
+#[test]
+fn a_pedestrian_is_avoided_where_it_will_be() {
+    let trials = [
+        ("humanoid/no_obstacle.toml", 2509),
+        ("humanoid/low_box_blind_zone.toml", 2635),
+        ("humanoid/moving_on_goal.toml", 2380),
+    ];
+    let mut at_fault_without = 0;
+    for (file, seed) in trials {
+        let without = campaign_trial(file, seed, 0.0);
+        let with = campaign_trial(file, seed, 0.1);
+        println!("{file} seed {seed}: lead 0 {without:?}\n lead 0.1 {with:?}");
+        at_fault_without += usize::from(without.collisions_at_fault > 0);
+        assert_eq!(with.collisions_at_fault, 0, "{file} seed {seed}: {with:?}");
+    }
+    assert!(at_fault_without >= 2, "the trials no longer show the lag");
+}
