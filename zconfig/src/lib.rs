@@ -219,6 +219,9 @@ pub fn free_local_endpoint() -> std::io::Result<String> {
         for _ in 0..64 {
             let k = DRAWS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let port = start + ((offset + (k % span) * step) % span) as u32;
+            if !reserve(port as u16) {
+                continue;
+            }
             if let Ok(listener) = std::net::TcpListener::bind(("127.0.0.1", port as u16)) {
                 return Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()));
             }
@@ -226,6 +229,47 @@ pub fn free_local_endpoint() -> std::io::Result<String> {
     }
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))
+}
+
+/// How many of its latest draws a process keeps reserved against other processes' draws:
+/// a port is listened on moments after its draw, and then the bind check sees it taken.
+const RESERVED_DRAWS: usize = 64;
+
+/// Reserves `port` against draws by other processes (tests run in parallel, and processes
+/// they start draw too) with an advisory lock on a file per port, held while it is among
+/// this process's latest draws and released when the process ends; false if another
+/// process holds it. Where no lock can be taken, the bind check alone decides.
+fn reserve(port: u16) -> bool {
+    static HELD: std::sync::Mutex<std::collections::VecDeque<std::fs::File>> =
+        std::sync::Mutex::new(std::collections::VecDeque::new());
+    let dir = std::env::temp_dir().join("cbf-ports");
+    let file = std::fs::create_dir_all(&dir).and_then(|()| {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(dir.join(format!("{port}.lock")))
+    });
+    let Ok(file) = file else { return true };
+    match file.try_lock() {
+        Ok(()) => {
+            let mut held = HELD.lock().unwrap_or_else(|p| p.into_inner());
+            if held.len() >= RESERVED_DRAWS {
+                held.pop_front();
+            }
+            held.push_back(file);
+            true
+        }
+        Err(std::fs::TryLockError::WouldBlock) => false,
+        Err(std::fs::TryLockError::Error(_)) => true,
+    }
+}
+
+/// Whether a Zenoh error says a listener's port was already taken (EADDRINUSE), as when a
+/// port from [`free_local_endpoint`] was taken by another process before the listen.
+pub fn is_address_in_use(zenoh_error: &str) -> bool {
+    let e = zenoh_error.to_ascii_lowercase();
+    e.contains("address already in use") || e.contains("os error 98")
 }
 
 fn gcd(a: u64, b: u64) -> u64 {
@@ -245,6 +289,40 @@ mod tests {
         let ports: std::collections::HashSet<String> =
             (0..500).map(|_| free_local_endpoint().unwrap()).collect();
         assert_eq!(ports.len(), 500);
+    }
+
+    #[test]
+    fn a_port_reserved_by_another_process_is_not_drawn() {
+        // The lock is per open file: a file opened and locked here stands for another
+        // process's draw of the same port.
+        let port = 10_007;
+        let dir = std::env::temp_dir().join("cbf-ports");
+        std::fs::create_dir_all(&dir).unwrap();
+        let other = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(dir.join(format!("{port}.lock")))
+            .unwrap();
+        other.lock().unwrap();
+        assert!(
+            !reserve(port),
+            "a port another process holds is reserved again"
+        );
+        drop(other);
+        assert!(reserve(port), "a port nobody holds is refused");
+    }
+
+    #[test]
+    fn a_taken_port_is_told_from_other_listen_errors() {
+        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let ep = format!("tcp/127.0.0.1:{}", taken.local_addr().unwrap().port());
+        let config = ZenohArgs::endpoints(&[ep], &[]).to_config().unwrap();
+        let err = zenoh::Wait::wait(zenoh::open(config))
+            .err()
+            .expect("the port is taken");
+        assert!(is_address_in_use(&err.to_string()), "{err}");
+        assert!(!is_address_in_use("Connection refused (os error 111)"));
     }
 
     #[test]

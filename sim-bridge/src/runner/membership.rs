@@ -174,8 +174,7 @@ pub(super) fn spawn_join(
     let (scenario, options, session) = (scenario.clone(), options.clone(), session.clone());
     std::thread::spawn(move || {
         let spec = &scenario.robots[index];
-        let listen = zconfig::free_local_endpoint().map_err(|e| RunError::Setup(e.to_string()))?;
-        let agent = LocalAgent::start(&scenario, &options, index, &listen, &dial)?;
+        let agent = LocalAgent::start(&scenario, &options, index, None, &dial)?;
         let keys = &options.keys;
         wait_for_tokens(&session, keys, &tokens_of(keys, spec), options.peer_wait)?;
         let link = attach(&session, keys, spec, options.peer_wait)?;

@@ -137,12 +137,12 @@ pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunErro
             );
         }
     }
-    let (mut local, sim_args) = match options.roles {
+    let (mut local, session) = match options.roles {
         Roles::InProcess => {
-            let (roles, args) = LocalRoles::start(scenario, options)?;
-            (Some(roles), args)
+            let (roles, session) = LocalRoles::start(scenario, options)?;
+            (Some(roles), session)
         }
-        Roles::SimOnly => (None, options.zenoh.clone()),
+        Roles::SimOnly => (None, open(&options.zenoh)?),
     };
     let recorder = if options.record.is_some() || options.live_port.is_some() {
         let sinks = RecorderOptions {
@@ -155,7 +155,6 @@ pub fn run(scenario: &Scenario, options: &RunOptions) -> Result<Summary, RunErro
     } else {
         None
     };
-    let session = open(&sim_args)?;
     let subscribers = match &recorder {
         Some(r) => r
             .subscribe(&session, &options.keys)

@@ -10,12 +10,57 @@ pub(super) fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
     zenoh::open(config).wait().map_err(zerr)
 }
 
+/// How many free ports a role tries before its session's setup fails.
+const LISTEN_DRAWS: usize = 8;
+
+/// Opens a session listening on `listen`, or on a free port of 127.0.0.1 if None, and
+/// dialling `connect`; returns the session and the endpoint it listens on.
+///
+/// A drawn port can be taken by another process between the draw and the listen (a port
+/// free a moment ago is all any test can be given); then another is drawn. A port the
+/// caller chose is tried once.
+pub(super) fn open_listening(
+    listen: Option<&str>,
+    connect: &[String],
+) -> Result<(zenoh::Session, String), RunError> {
+    open_listening_drawn(listen, connect, zconfig::free_local_endpoint)
+}
+
+fn open_listening_drawn(
+    listen: Option<&str>,
+    connect: &[String],
+    mut draw: impl FnMut() -> std::io::Result<String>,
+) -> Result<(zenoh::Session, String), RunError> {
+    if let Some(ep) = listen {
+        let session = open(&ZenohArgs::endpoints(&[ep.to_owned()], connect))?;
+        return Ok((session, ep.to_owned()));
+    }
+    let mut last = None;
+    for _ in 0..LISTEN_DRAWS {
+        let ep = draw().map_err(|e| RunError::Setup(e.to_string()))?;
+        match open(&ZenohArgs::endpoints(std::slice::from_ref(&ep), connect)) {
+            Ok(session) => return Ok((session, ep)),
+            Err(RunError::Zenoh(e)) if zconfig::is_address_in_use(&e) => {
+                tracing::debug!(
+                    endpoint = ep,
+                    "port taken before the listen; drawing another"
+                );
+                last = Some(RunError::Zenoh(e));
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| RunError::Setup("no free port".into())))
+}
+
 /// One in-process onboard agent with its own session.
 pub(super) struct LocalAgent {
     pub(super) id: protocol::RobotId,
     pub(super) stop: Arc<AtomicBool>,
     pub(super) thread: Option<JoinHandle<()>>,
     pub(super) session: zenoh::Session,
+    /// Where the agent listens: what the planner and the simulator dial.
+    pub(super) endpoint: String,
 }
 
 impl LocalAgent {
@@ -23,12 +68,12 @@ impl LocalAgent {
         scenario: &Scenario,
         options: &RunOptions,
         index: usize,
-        listen: &str,
+        listen: Option<&str>,
         connect: &[String],
     ) -> Result<Self, RunError> {
         let robot = &scenario.robots[index];
         let seed = options.seed.unwrap_or(scenario.seed);
-        let session = open(&ZenohArgs::endpoints(&[listen.to_owned()], connect))?;
+        let (session, endpoint) = open_listening(listen, connect)?;
         let config = agent_config_for(
             &options.keys,
             scenario,
@@ -54,6 +99,7 @@ impl LocalAgent {
             stop,
             thread: Some(thread),
             session,
+            endpoint,
         })
     }
 
@@ -146,42 +192,34 @@ pub(super) fn discovering_planners(scenario: &Scenario) -> Vec<crate::scenario::
 }
 
 impl LocalRoles {
+    /// Starts the agents and planners, then opens the simulator's session dialling them all.
     pub(super) fn start(
         scenario: &Scenario,
         options: &RunOptions,
-    ) -> Result<(Self, ZenohArgs), RunError> {
-        let setup = |e: std::io::Error| RunError::Setup(e.to_string());
+    ) -> Result<(Self, zenoh::Session), RunError> {
         let present: Vec<usize> = (0..scenario.robots.len())
             .filter(|&i| scenario.robots[i].join_s == 0.0)
             .collect();
-        let mut agent_eps = options.agent_listen.clone();
-        while agent_eps.len() < present.len() {
-            agent_eps.push(zconfig::free_local_endpoint().map_err(setup)?);
-        }
-        agent_eps.truncate(present.len());
         let mut roles = LocalRoles {
             agents: Vec::new(),
             planners: LocalPlanners::Discovering(Vec::new()),
             keys: options.keys.clone(),
             sim_endpoint: None,
         };
-        for (&i, ep) in present.iter().zip(&agent_eps) {
+        for (k, &i) in present.iter().enumerate() {
+            let listen = options.agent_listen.get(k).map(String::as_str);
             roles
                 .agents
-                .push(LocalAgent::start(scenario, options, i, ep, &[])?);
+                .push(LocalAgent::start(scenario, options, i, listen, &[])?);
         }
+        let agent_eps: Vec<String> = roles.agents.iter().map(|a| a.endpoint.clone()).collect();
         let discovering = discovering_planners(scenario);
         let mut connect = agent_eps.clone();
         if discovering.is_empty() {
-            let planner_ep = match &options.planner_listen {
-                Some(ep) => ep.clone(),
-                None => zconfig::free_local_endpoint().map_err(setup)?,
-            };
+            let (session, planner_ep) =
+                open_listening(options.planner_listen.as_deref(), &agent_eps)?;
             roles.planners = LocalPlanners::PerRobot {
-                session: open(&ZenohArgs::endpoints(
-                    std::slice::from_ref(&planner_ep),
-                    &agent_eps,
-                ))?,
+                session,
                 nodes: scenario.robots.iter().map(|_| None).collect(),
                 configs: scenario
                     .robots
@@ -203,16 +241,10 @@ impl LocalRoles {
             }
             let mut planners: Vec<DiscoveringPlanner> = Vec::new();
             for (k, spec) in discovering.into_iter().enumerate() {
-                let endpoint = match (&options.planner_listen, k) {
-                    (Some(ep), 0) => ep.clone(),
-                    _ => zconfig::free_local_endpoint().map_err(setup)?,
-                };
+                let listen = options.planner_listen.as_deref().filter(|_| k == 0);
                 let earlier: Vec<String> = planners.iter().map(|p| p.endpoint.clone()).collect();
                 let dial: Vec<String> = agent_eps.iter().chain(&earlier).cloned().collect();
-                let session = open(&ZenohArgs::endpoints(
-                    std::slice::from_ref(&endpoint),
-                    &dial,
-                ))?;
+                let (session, endpoint) = open_listening(listen, &dial)?;
                 let mine: Vec<String> = present
                     .iter()
                     .map(|&i| scenario.robots[i].id.to_string())
@@ -250,12 +282,14 @@ impl LocalRoles {
             }
             roles.planners = LocalPlanners::Discovering(planners);
         }
-        // Only for robots that join later; picked last, as the simulator opens right after.
-        if scenario.robots.iter().any(|r| r.join_s > 0.0) {
-            roles.sim_endpoint = Some(zconfig::free_local_endpoint().map_err(setup)?);
-        }
-        let listen: Vec<String> = roles.sim_endpoint.iter().cloned().collect();
-        let sim = ZenohArgs::endpoints(&listen, &connect);
+        // The simulator listens only for robots that join later.
+        let sim = if scenario.robots.iter().any(|r| r.join_s > 0.0) {
+            let (session, endpoint) = open_listening(None, &connect)?;
+            roles.sim_endpoint = Some(endpoint);
+            session
+        } else {
+            open(&ZenohArgs::endpoints(&[], &connect))?
+        };
         Ok((roles, sim))
     }
 
@@ -435,5 +469,32 @@ impl Drop for LocalRoles {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_drawn_port_taken_before_the_listen_is_drawn_again() {
+        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let taken_ep = format!("tcp/127.0.0.1:{}", taken.local_addr().unwrap().port());
+        let mut draws = vec![taken_ep.clone(), taken_ep.clone()];
+        let (session, ep) = open_listening_drawn(None, &[], || {
+            Ok(draws
+                .pop()
+                .unwrap_or_else(|| zconfig::free_local_endpoint().unwrap()))
+        })
+        .unwrap();
+        assert_ne!(ep, taken_ep);
+        assert!(draws.is_empty(), "both taken draws were tried");
+        let _ = session.close().wait();
+        // A port the caller chose is not replaced by another.
+        let err = open_listening(Some(&taken_ep), &[]).err().expect("taken");
+        assert!(
+            matches!(err, RunError::Zenoh(ref e) if zconfig::is_address_in_use(e)),
+            "{err}"
+        );
     }
 }
