@@ -285,6 +285,10 @@ pub struct PlannerConfig {
     pub fleet: FleetConfig,
     /// The local map of static obstacles (see [`localmap::MapConfig`]).
     pub map: localmap::MapConfig,
+    /// Signing keys (`--keys DIR`, not in the TOML): commands go out with the planner's
+    /// tag; odometry and lidar are believed only with the robot's, goals with the operator's.
+    #[serde(skip)]
+    pub keyring: auth::Keyring,
 }
 
 /// How a robot's planner sees the other robots its process serves.

@@ -5,6 +5,7 @@
 pub mod config;
 pub mod fleet;
 pub mod head_on;
+pub mod mailbox;
 pub mod node;
 pub mod obstacle;
 pub mod odom_history;

@@ -52,6 +52,11 @@ enum Command {
         /// Stop after this many seconds.
         #[arg(long)]
         duration_s: Option<f64>,
+        /// Signing keys (scripts/make-credentials.sh writes config/secrets/keys/): commands
+        /// go out with the planner's tag; odometry and lidar are believed only with the
+        /// robot's, goals with the operator's. Without it nothing is signed or checked.
+        #[arg(long = "keys", value_name = "DIR")]
+        signing_keys: Option<PathBuf>,
         #[command(flatten)]
         zenoh: zconfig::ZenohArgs,
     },
@@ -59,26 +64,39 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     zconfig::init_logging();
-    let (robot, discover, prefix, config, duration_s, zenoh) = match Cli::parse().command {
-        Command::Perceive {
-            frame,
-            config,
-            repeat,
-            json,
-        } => return perceive(&frame, config.as_deref(), repeat, json),
-        Command::Run {
-            robot,
-            discover,
-            prefix,
-            config,
-            duration_s,
-            zenoh,
-        } => (robot, discover, prefix, config, duration_s, zenoh),
-    };
-    let planner_config = match &config {
+    let (robot, discover, prefix, config, duration_s, signing_keys, zenoh) =
+        match Cli::parse().command {
+            Command::Perceive {
+                frame,
+                config,
+                repeat,
+                json,
+            } => return perceive(&frame, config.as_deref(), repeat, json),
+            Command::Run {
+                robot,
+                discover,
+                prefix,
+                config,
+                duration_s,
+                signing_keys,
+                zenoh,
+            } => (
+                robot,
+                discover,
+                prefix,
+                config,
+                duration_s,
+                signing_keys,
+                zenoh,
+            ),
+        };
+    let mut planner_config = match &config {
         Some(path) => PlannerConfig::from_file(path)?,
         None => PlannerConfig::default(),
     };
+    planner_config.keyring =
+        auth::Keyring::from_option(signing_keys.as_deref()).context("--keys")?;
+    planner_config.keyring.warn_if_unsigned("offboard planner");
     let keys = KeyScheme::new(&prefix).context("--prefix")?;
     let session = zenoh::open(zenoh.to_config()?)
         .wait()

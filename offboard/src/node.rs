@@ -2,6 +2,7 @@
 //! runs `RobotPlanner` on each frame in its own thread, publishes commands and answers stats.
 
 use crate::config::PlannerConfig;
+use crate::mailbox::Mailbox;
 use crate::odom_history::OdomHistory;
 use crate::peers::Peers;
 use crate::planner::RobotPlanner;
@@ -14,7 +15,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
-use zenoh::handlers::RingChannel;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -24,6 +24,9 @@ pub enum PlannerNodeError {
     /// A Zenoh declaration failed.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// A signing key this planner needs is missing or malformed.
+    #[error(transparent)]
+    Keys(#[from] auth::KeyError),
 }
 
 fn zerr(e: impl std::fmt::Display) -> PlannerNodeError {
@@ -34,6 +37,7 @@ struct StatsState {
     frames: u64,
     commands: u64,
     rejected: u64,
+    unauthenticated: u64,
     infeasible: u64,
     perception_us: TimingWindow,
     qp_us: TimingWindow,
@@ -46,9 +50,36 @@ impl StatsState {
             frames: self.frames,
             commands: self.commands,
             rejected_frames: self.rejected,
+            rejected_unauthenticated: self.unauthenticated,
             perception_us: self.perception_us.summary(),
             qp_us: self.qp_us.summary(),
             qp_infeasible: self.infeasible,
+        }
+    }
+}
+
+/// Whether `sample`'s tag checks against `seal`; a refusal is counted and logged once.
+fn admitted(
+    seal: &auth::Seal,
+    sample: &zenoh::sample::Sample,
+    bytes: &[u8],
+    stats: &Mutex<StatsState>,
+    logged: &FirstOnly,
+    what: &str,
+) -> bool {
+    let tag = sample.attachment().map(|a| a.to_bytes());
+    match seal.admit(sample.key_expr().as_str(), bytes, tag.as_deref()) {
+        Ok(()) => true,
+        Err(e) => {
+            let mut s = lock(stats);
+            s.rejected += 1;
+            s.unauthenticated += 1;
+            if logged.first() {
+                tracing::warn!(error = %e, "{what} not authenticated, ignored (further ones counted only)");
+            } else {
+                tracing::debug!(error = %e, "{what} not authenticated");
+            }
+            false
         }
     }
 }
@@ -104,6 +135,7 @@ impl PlannerNode {
             frames: 0,
             commands: 0,
             rejected: 0,
+            unauthenticated: 0,
             infeasible: 0,
             perception_us: TimingWindow::new(100_000),
             qp_us: TimingWindow::new(100_000),
@@ -118,10 +150,20 @@ impl PlannerNode {
         let odom_refusals = FirstOnly::default();
         let (peers_c, fleet_c, radius) =
             (peers.clone(), config.fleet.clone(), config.robot.radius_m);
+        let sensor_seal = auth::Seal::of(&config.keyring, auth::Signer::Robot, robot_id.as_str())?;
+        let command_seal =
+            auth::Seal::of(&config.keyring, auth::Signer::Planner, robot_id.as_str())?;
+        let goal_seal = auth::Seal::of(&config.keyring, auth::Signer::Operator, robot_id.as_str())?;
+        let (seal, stats_a) = (sensor_seal.clone(), stats.clone());
+        let odom_auth = FirstOnly::default();
         let odom_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Odom))
             .callback(move |sample| {
-                match decode::<Odometry>(&sample.payload().to_bytes(), &limits) {
+                let bytes = sample.payload().to_bytes();
+                if !admitted(&seal, &sample, &bytes, &stats_a, &odom_auth, "odometry") {
+                    return;
+                }
+                match decode::<Odometry>(&bytes, &limits) {
                     Ok(o) if o.robot_id == rid => {
                         lock(&cell).push(o.stamp_robot_ns, o.odom_from_base);
                         if let Some(p) = &peers_c {
@@ -143,10 +185,15 @@ impl PlannerNode {
             .map_err(zerr)?;
         let (cell, stats_c, rid) = (goal.clone(), stats.clone(), id.clone());
         let goal_refusals = FirstOnly::default();
+        let (stats_a, goal_auth) = (stats.clone(), FirstOnly::default());
         let goal_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Goal))
-            .callback(
-                move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                if !admitted(&goal_seal, &sample, &bytes, &stats_a, &goal_auth, "goal") {
+                    return;
+                }
+                match decode::<Goal>(&bytes, &limits) {
                     Ok(g) if g.robot_id == rid => {
                         let mut current = lock(&cell);
                         if current.as_ref().is_none_or(|c| g.seq >= c.seq) {
@@ -162,14 +209,35 @@ impl PlannerNode {
                             tracing::debug!(error = %e, "goal rejected");
                         }
                     }
-                },
-            )
+                }
+            })
             .wait()
             .map_err(zerr)?;
         // Only the newest frame matters: a planner that falls behind skips, never queues.
+        // Frames are checked and decoded before the mailbox, so what is forged or garbled
+        // cannot push a real frame out.
+        let frames: Arc<Mailbox<LidarFrame>> = Arc::new(Mailbox::new());
+        let (frames_c, stats_a, rid) = (frames.clone(), stats.clone(), id.clone());
+        let (lidar_auth, lidar_refusals) = (FirstOnly::default(), FirstOnly::default());
         let lidar_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Lidar))
-            .with(RingChannel::new(1))
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                if !admitted(&sensor_seal, &sample, &bytes, &stats_a, &lidar_auth, "lidar frame") {
+                    return;
+                }
+                match decode::<LidarFrame>(&bytes, &limits) {
+                    Ok(f) if f.robot_id == rid => frames_c.put(f),
+                    other => {
+                        lock(&stats_a).rejected += 1;
+                        if lidar_refusals.first() {
+                            tracing::warn!(result = ?other.err(), "lidar frame rejected (further ones counted only)");
+                        } else {
+                            tracing::debug!(result = ?other.err(), "lidar frame rejected");
+                        }
+                    }
+                }
+            })
             .wait()
             .map_err(zerr)?;
         let cmd_pub = session
@@ -213,27 +281,10 @@ impl PlannerNode {
         let thread = std::thread::Builder::new()
             .name(format!("planner-{id}"))
             .spawn(move || {
-                let _keep = (odom_sub, goal_sub, queryable, token);
-                let mut logged_bad_frame = false;
+                let _keep = (odom_sub, goal_sub, lidar_sub, queryable, token);
                 while !stop_c.load(Ordering::Relaxed) {
-                    let sample = match lidar_sub.recv_timeout(Duration::from_millis(100)) {
-                        Ok(Some(s)) => s,
-                        Ok(None) => continue,
-                        Err(e) => {
-                            tracing::error!(error = %e, "lidar subscriber closed");
-                            break;
-                        }
-                    };
-                    let frame: LidarFrame = match decode::<LidarFrame>(&sample.payload().to_bytes(), &limits) {
-                        Ok(f) if f.robot_id == id => f,
-                        other => {
-                            lock(&stats_c).rejected += 1;
-                            if !logged_bad_frame {
-                                logged_bad_frame = true;
-                                tracing::warn!(result = ?other.err(), "lidar frame rejected (further ones counted only)");
-                            }
-                            continue;
-                        }
+                    let Some(frame) = frames.take_timeout(Duration::from_millis(100)) else {
+                        continue;
                     };
                     let Some(pose) = lock(&odom).at(frame.stamp_robot_ns) else {
                         lock(&stats_c).rejected += 1;
@@ -246,7 +297,12 @@ impl PlannerNode {
                         .map(|p| p.obstacles_for(&id, &fleet))
                         .unwrap_or_default();
                     let out = planner.plan_among(&frame, &pose, current_goal.as_ref(), &others);
-                    if let Err(e) = cmd_pub.put(encode(&out.command)).wait() {
+                    let bytes = encode(&out.command);
+                    let put = match command_seal.attachment(cmd_pub.key_expr().as_str(), &bytes) {
+                        Some(tag) => cmd_pub.put(bytes).attachment(tag.to_vec()).wait(),
+                        None => cmd_pub.put(bytes).wait(),
+                    };
+                    if let Err(e) = put {
                         tracing::warn!(error = %e, "command publish failed");
                     }
                     let list = obstacle_list(&id, &frame, &out.obstacles);
@@ -257,7 +313,8 @@ impl PlannerNode {
                     s.frames += 1;
                     s.commands += 1;
                     s.infeasible += u64::from(out.infeasible);
-                    s.perception_us.push(f64::from(out.command.diagnostics.perception_us));
+                    s.perception_us
+                        .push(f64::from(out.command.diagnostics.perception_us));
                     s.qp_us.push(f64::from(out.command.diagnostics.qp_us));
                 }
             })

@@ -60,6 +60,9 @@ pub struct AgentConfig {
     /// What the agent answers on `<prefix>/<robot>/description` (planners discover robots
     /// by their liveliness token and read this); no queryable if None.
     pub description: Option<RobotDescription>,
+    /// Signing keys (`--keys DIR`): the planner's checks commands, the operator's goals, the
+    /// robot's signs odometry and lidar. Unsigned by default.
+    pub keyring: auth::Keyring,
 }
 
 impl AgentConfig {
@@ -80,6 +83,7 @@ impl AgentConfig {
             status_period_ns: 1_000_000_000,
             wall_clock: Instant::now,
             description: None,
+            keyring: auth::Keyring::unsigned(),
         }
     }
 }
@@ -93,6 +97,9 @@ pub enum AgentError {
     /// The robot I/O failed.
     #[error(transparent)]
     Io(#[from] RobotIoError),
+    /// A signing key this agent needs is missing or malformed.
+    #[error(transparent)]
+    Keys(#[from] auth::KeyError),
 }
 
 fn zerr(e: impl std::fmt::Display) -> AgentError {
@@ -157,6 +164,17 @@ impl Shared {
         }
     }
 
+    /// A command or goal whose tag did not check: counted, logged once.
+    fn on_unauthenticated(&mut self, what: &str, error: &auth::AuthError) {
+        self.counters.rejected_unauthenticated += 1;
+        if self.logged_kinds & 16 == 0 {
+            self.logged_kinds |= 16;
+            tracing::warn!(%error, "{what} not authenticated, ignored (further ones are counted only)");
+        } else {
+            tracing::debug!(%error, "{what} not authenticated");
+        }
+    }
+
     fn on_command_bytes(&mut self, bytes: &[u8]) {
         match self.validator.check(bytes, (self.wall_clock)()) {
             Ok(accepted) => {
@@ -187,6 +205,19 @@ impl Shared {
 
 type SharedCell = Arc<(Mutex<Shared>, Condvar)>;
 
+/// Publishes `bytes` with the seal's tag as attachment (none when unsigned).
+fn put_sealed(
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    seal: &auth::Seal,
+    bytes: Vec<u8>,
+) -> Result<(), AgentError> {
+    match seal.attachment(publisher.key_expr().as_str(), &bytes) {
+        Some(tag) => publisher.put(bytes).attachment(tag.to_vec()).wait(),
+        None => publisher.put(bytes).wait(),
+    }
+    .map_err(zerr)
+}
+
 fn lock(cell: &SharedCell) -> MutexGuard<'_, Shared> {
     // A panic elsewhere must not stop the robot's control loop: take the data as it is.
     cell.0
@@ -201,6 +232,8 @@ pub struct Agent {
     lidar_pub: zenoh::pubsub::Publisher<'static>,
     odom_pub: zenoh::pubsub::Publisher<'static>,
     status_pub: zenoh::pubsub::Publisher<'static>,
+    /// Tags the odometry and lidar the planner believes.
+    sensor_seal: auth::Seal,
     _cmd_sub: zenoh::pubsub::Subscriber<()>,
     _goal_sub: zenoh::pubsub::Subscriber<()>,
     _stats: zenoh::query::Queryable<()>,
@@ -254,12 +287,20 @@ impl Agent {
         let lidar_pub = sensor_pub(Topic::Lidar)?;
         let odom_pub = sensor_pub(Topic::Odom)?;
         let status_pub = sensor_pub(Topic::Status)?;
+        config.keyring.warn_if_unsigned("onboard agent");
+        let sensor_seal = auth::Seal::of(&config.keyring, auth::Signer::Robot, id.as_str())?;
+        let command_seal = auth::Seal::of(&config.keyring, auth::Signer::Planner, id.as_str())?;
+        let goal_seal = auth::Seal::of(&config.keyring, auth::Signer::Operator, id.as_str())?;
         let cell = shared.clone();
         let cmd_sub = session
             .declare_subscriber(keys.key(id, Topic::Cmd))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes().into_owned();
-                lock(&cell).on_arrival(bytes);
+                let tag = sample.attachment().map(|a| a.to_bytes());
+                match command_seal.admit(sample.key_expr().as_str(), &bytes, tag.as_deref()) {
+                    Ok(()) => lock(&cell).on_arrival(bytes),
+                    Err(e) => lock(&cell).on_unauthenticated("command", &e),
+                }
                 // Wake a lock-step wait even on a refusal: a refused answer is still an answer.
                 cell.1.notify_all();
             })
@@ -268,16 +309,22 @@ impl Agent {
         let (cell, robot, limits) = (shared.clone(), id.to_string(), config.decode_limits);
         let goal_sub = session
             .declare_subscriber(keys.key(id, Topic::Goal))
-            .callback(
-                move |sample| match decode::<Goal>(&sample.payload().to_bytes(), &limits) {
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                let tag = sample.attachment().map(|a| a.to_bytes());
+                if let Err(e) = goal_seal.admit(sample.key_expr().as_str(), &bytes, tag.as_deref())
+                {
+                    return lock(&cell).on_unauthenticated("goal", &e);
+                }
+                match decode::<Goal>(&bytes, &limits) {
                     Ok(g) if g.robot_id == robot => lock(&cell).goal = Some(g.goal_odom_m),
                     Ok(_) => lock(&cell).counters.rejected_wrong_robot += 1,
                     Err(e) => {
                         lock(&cell).counters.rejected_decode += 1;
                         tracing::warn!(error = %e, "goal rejected");
                     }
-                },
-            )
+                }
+            })
             .wait()
             .map_err(zerr)?;
         let cell = shared.clone();
@@ -341,6 +388,7 @@ impl Agent {
             lidar_pub,
             odom_pub,
             status_pub,
+            sensor_seal,
             _cmd_sub: cmd_sub,
             _goal_sub: goal_sub,
             _stats: stats,
@@ -380,7 +428,7 @@ impl Agent {
         lock(&self.shared)
             .validator
             .note_published(frame.0, frame.1, (self.config.wall_clock)());
-        self.lidar_pub.put(bytes).wait().map_err(zerr)
+        put_sealed(&self.lidar_pub, &self.sensor_seal, bytes)
     }
 
     /// One control tick: publish sensors (through the link impairment), wait in lock-step if
@@ -412,13 +460,13 @@ impl Agent {
                     self.publish_lidar(bytes, f)?;
                     self.lockstep_wait(tick, f.0)?;
                 }
-                None => self.odom_pub.put(bytes).wait().map_err(zerr)?,
+                None => put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?,
             }
         }
         let odom = encode(&tick.odometry);
         let odom_now = lock(&self.shared).impairment.send(now_ns, odom, None);
         if let Some(bytes) = odom_now {
-            self.odom_pub.put(bytes).wait().map_err(zerr)?;
+            put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?;
         }
         if let Some(frame) = &tick.lidar {
             if let Some(guard) = self.guard.as_mut() {

@@ -87,6 +87,11 @@ struct RunArgs {
     /// an MCAP file, closed cleanly on SIGINT or SIGTERM.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<std::path::PathBuf>,
+    /// Signing keys (scripts/make-credentials.sh writes config/secrets/keys/): commands are
+    /// believed only with the planner's tag, goals with the operator's, and odometry and
+    /// lidar go out with the robot's. Without it nothing is signed or checked.
+    #[arg(long, value_name = "DIR")]
+    keys: Option<std::path::PathBuf>,
     #[command(flatten)]
     zenoh: zconfig::ZenohArgs,
 }
@@ -113,6 +118,7 @@ fn main() -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let mut config = AgentConfig::new(a.robot.clone());
     config.keys = KeyScheme::new(&a.prefix).context("--prefix")?;
+    config.keyring = auth::Keyring::from_option(a.keys.as_deref()).context("--keys")?;
     // The robot's one description; the limits and the guard are derived from it.
     let description = protocol::RobotDescription {
         robot_id: a.robot.to_string(),

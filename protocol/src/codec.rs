@@ -5,7 +5,7 @@ use crate::messages::*;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// Version written into every header; decoding refuses any other.
-pub const WIRE_VERSION: u16 = 3;
+pub const WIRE_VERSION: u16 = 4;
 const MAGIC: [u8; 2] = *b"CB";
 const HEADER_LEN: usize = 5;
 /// Hard ceiling for bincode's own allocation checks, whatever the configured maximum.

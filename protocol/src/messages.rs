@@ -180,6 +180,9 @@ pub struct AgentCounters {
     pub guard_vetoes: u64,
     /// Messages the scripted link impairment dropped (both directions).
     pub impairment_dropped: u64,
+    /// Rejected: commands and goals whose tag did not check against the key the agent was
+    /// given (unsigned, forged, altered, or signed for another key), in a signed deployment.
+    pub rejected_unauthenticated: u64,
 }
 
 impl AgentCounters {
@@ -189,6 +192,7 @@ impl AgentCounters {
             + self.rejected_wrong_robot
             + self.rejected_out_of_order
             + self.rejected_out_of_limits
+            + self.rejected_unauthenticated
     }
 }
 
@@ -259,8 +263,10 @@ pub struct PlannerStats {
     pub frames: u64,
     /// Commands published.
     pub commands: u64,
-    /// Frames that failed to decode or validate.
+    /// Frames, odometry and goals that failed to decode or validate (including those below).
     pub rejected_frames: u64,
+    /// Of those, in a signed deployment, the ones whose tag did not check.
+    pub rejected_unauthenticated: u64,
     /// Perception time per frame.
     pub perception_us: TimingSummaryUs,
     /// Safety-filter time per frame.

@@ -76,6 +76,11 @@ struct RunArgs {
     /// to DIR/run.mcap unless --record names another file).
     #[arg(long, value_name = "DIR")]
     report: Option<PathBuf>,
+    /// Signing keys (scripts/make-credentials.sh writes config/secrets/keys/): the simulator
+    /// signs its goals as the operator, and in-process agents and planners sign and check
+    /// with them. Without it nothing is signed or checked (the JSON says `"signed": false`).
+    #[arg(long = "keys", value_name = "DIR")]
+    signing_keys: Option<PathBuf>,
     #[command(flatten)]
     zenoh: zconfig::ZenohArgs,
 }
@@ -273,7 +278,16 @@ fn run_one(args: Box<RunArgs>) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let keyring = match auth::Keyring::from_option(args.signing_keys.as_deref()) {
+        Ok(k) => k,
+        Err(e) => {
+            eprintln!("error: --keys: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    keyring.warn_if_unsigned("sim-bridge");
     let options = RunOptions {
+        keyring,
         clock: if args.realtime {
             ClockMode::Realtime
         } else {

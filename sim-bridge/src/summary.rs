@@ -33,6 +33,9 @@ pub struct Rejections {
     pub out_of_order: u64,
     /// Beyond the velocity limits.
     pub out_of_limits: u64,
+    /// In a signed run, a command or goal whose tag did not check (forged, unsigned).
+    #[serde(default)]
+    pub unauthenticated: u64,
 }
 
 /// One robot's figures.
@@ -150,6 +153,10 @@ pub struct Summary {
     pub clock: String,
     /// Wall-clock duration of the run, seconds.
     pub wall_time_s: f64,
+    /// Whether the run's messages were signed and checked (`--keys DIR`); false: anyone who
+    /// could reach the Zenoh keys could have driven the robots.
+    #[serde(default)]
+    pub signed: bool,
 }
 
 impl Summary {

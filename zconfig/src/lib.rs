@@ -319,8 +319,8 @@ mod tests {
         let ep = format!("tcp/127.0.0.1:{}", taken.local_addr().unwrap().port());
         let config = ZenohArgs::endpoints(&[ep], &[]).to_config().unwrap();
         let err = zenoh::Wait::wait(zenoh::open(config))
-            .err()
-            .expect("the port is taken");
+            .map(|_| ())
+            .expect_err("the port is taken");
         assert!(is_address_in_use(&err.to_string()), "{err}");
         assert!(!is_address_in_use("Connection refused (os error 111)"));
     }

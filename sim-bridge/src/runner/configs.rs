@@ -34,6 +34,7 @@ pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConf
         perception: scenario.planner.perception.clone(),
         fleet: scenario.planner.fleet.clone(),
         map: scenario.planner.map,
+        keyring: auth::Keyring::unsigned(),
     }
 }
 

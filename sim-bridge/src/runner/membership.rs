@@ -82,9 +82,12 @@ pub(super) fn tokens_of(keys: &KeyScheme, robot: &RobotSpec) -> [(String, String
 pub(super) fn attach(
     session: &zenoh::Session,
     keys: &KeyScheme,
+    keyring: &auth::Keyring,
     spec: &RobotSpec,
     wait: Duration,
 ) -> Result<SimLink, RunError> {
+    let goal_seal = auth::Seal::of(keyring, auth::Signer::Operator, spec.id.as_str())
+        .map_err(|e| RunError::Setup(e.to_string()))?;
     let state_pub = session
         .declare_publisher(keys.key(&spec.id, Topic::HwState))
         .congestion_control(CongestionControl::Drop)
@@ -112,6 +115,7 @@ pub(super) fn attach(
     Ok(SimLink {
         state_pub,
         goal_pub,
+        goal_seal,
     })
 }
 
@@ -128,10 +132,7 @@ pub(super) fn sync_goal(
         return Ok(());
     };
     let _: Option<PlannerStats> = query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
-    link.goal_pub
-        .put(encode(&r.goal_message(goal_seq)))
-        .wait()
-        .map_err(zerr)?;
+    link.send_goal(&r.goal_message(goal_seq))?;
     let _: Option<RobotStatus> = query_one(session, keys.key(&r.spec.id, Topic::AgentStats));
     let _: Option<PlannerStats> = query_one(session, keys.key(&r.spec.id, Topic::PlannerStats));
     Ok(())
@@ -177,7 +178,7 @@ pub(super) fn spawn_join(
         let agent = LocalAgent::start(&scenario, &options, index, None, &dial)?;
         let keys = &options.keys;
         wait_for_tokens(&session, keys, &tokens_of(keys, spec), options.peer_wait)?;
-        let link = attach(&session, keys, spec, options.peer_wait)?;
+        let link = attach(&session, keys, &options.keyring, spec, options.peer_wait)?;
         Ok((agent, link))
     })
 }
@@ -233,10 +234,7 @@ pub(super) fn settle(
                 if lockstep {
                     sync_goal(session, keys, r, goal_seq)?;
                 } else if let Some(link) = &r.link {
-                    link.goal_pub
-                        .put(encode(&r.goal_message(goal_seq)))
-                        .wait()
-                        .map_err(zerr)?;
+                    link.send_goal(&r.goal_message(goal_seq))?;
                 }
             }
             return Ok(Some(index));

@@ -68,6 +68,9 @@ pub struct RunOptions {
     pub agent_listen: Vec<String>,
     /// Key scheme.
     pub keys: KeyScheme,
+    /// Signing keys (`--keys DIR`): the in-process agents and planners sign and check with
+    /// them, and the simulator signs its goals as the operator. Unsigned by default.
+    pub keyring: auth::Keyring,
     /// How long to wait for the agents and planner to appear.
     pub peer_wait: Duration,
     /// Replaces the scenario's seed.
@@ -90,6 +93,7 @@ impl Default for RunOptions {
             clock: ClockMode::Simulated,
             roles: Roles::InProcess,
             zenoh: ZenohArgs::default(),
+            keyring: auth::Keyring::unsigned(),
             agent_listen: Vec::new(),
             keys: KeyScheme::default(),
             peer_wait: Duration::from_secs(20),
@@ -223,7 +227,13 @@ fn simulate(
     let mut robots = Vec::new();
     for (i, spec) in scenario.robots.iter().enumerate() {
         let link = if spec.join_s == 0.0 {
-            Some(attach(session, keys, spec, options.peer_wait)?)
+            Some(attach(
+                session,
+                keys,
+                &options.keyring,
+                spec,
+                options.peer_wait,
+            )?)
         } else {
             None
         };
@@ -363,10 +373,7 @@ fn simulate(
             goal_seq += 1;
             for r in &robots {
                 if let Some(link) = &r.link {
-                    link.goal_pub
-                        .put(encode(&r.goal_message(goal_seq)))
-                        .wait()
-                        .map_err(zerr)?;
+                    link.send_goal(&r.goal_message(goal_seq))?;
                 }
             }
             if tick == 0 && (lockstep || recorder.is_some()) {

@@ -89,6 +89,7 @@ impl RunEnd<'_> {
                 ClockMode::Realtime => "realtime".into(),
             },
             wall_time_s: self.wall_start.elapsed().as_secs_f64(),
+            signed: self.options.keyring.is_signed(),
         }
     }
 }

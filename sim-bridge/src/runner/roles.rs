@@ -10,6 +10,14 @@ pub(super) fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
     zenoh::open(config).wait().map_err(zerr)
 }
 
+/// `config` with the run's signing keys.
+fn signed(config: PlannerConfig, options: &RunOptions) -> PlannerConfig {
+    PlannerConfig {
+        keyring: options.keyring.clone(),
+        ..config
+    }
+}
+
 /// How many free ports a role tries before its session's setup fails.
 const LISTEN_DRAWS: usize = 8;
 
@@ -74,13 +82,14 @@ impl LocalAgent {
         let robot = &scenario.robots[index];
         let seed = options.seed.unwrap_or(scenario.seed);
         let (session, endpoint) = open_listening(listen, connect)?;
-        let config = agent_config_for(
+        let mut config = agent_config_for(
             &options.keys,
             scenario,
             robot,
             &all_faults(scenario, options),
             robot_seed(seed, index) ^ 0x5eed,
         );
+        config.keyring = options.keyring.clone();
         let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
             .map_err(|e| RunError::Setup(e.to_string()))?;
         let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
@@ -224,7 +233,12 @@ impl LocalRoles {
                 configs: scenario
                     .robots
                     .iter()
-                    .map(|r| (r.id.clone(), planner_config_for(scenario, r)))
+                    .map(|r| {
+                        (
+                            r.id.clone(),
+                            signed(planner_config_for(scenario, r), options),
+                        )
+                    })
                     .collect(),
                 peers: offboard::Peers::new(),
             };
@@ -258,7 +272,7 @@ impl LocalRoles {
                     .cloned()
                     .collect();
                 wait_for_claims(&session, &roles.keys, &claimed, options.peer_wait)?;
-                let base = planner_config_for(scenario, &scenario.robots[0]);
+                let base = signed(planner_config_for(scenario, &scenario.robots[0]), options);
                 let fleet = offboard::Fleet::spawn(&session, &roles.keys, &spec.robots, base)
                     .map_err(|e| RunError::Setup(e.to_string()))?;
                 let settled = fleet.wait_until(options.peer_wait, |st| {
@@ -491,7 +505,9 @@ mod tests {
         assert!(draws.is_empty(), "both taken draws were tried");
         let _ = session.close().wait();
         // A port the caller chose is not replaced by another.
-        let err = open_listening(Some(&taken_ep), &[]).err().expect("taken");
+        let err = open_listening(Some(&taken_ep), &[])
+            .map(|_| ())
+            .expect_err("taken");
         assert!(
             matches!(err, RunError::Zenoh(ref e) if zconfig::is_address_in_use(e)),
             "{err}"

@@ -74,6 +74,23 @@ pub(super) struct SimRobot {
 pub(super) struct SimLink {
     pub(super) state_pub: zenoh::pubsub::Publisher<'static>,
     pub(super) goal_pub: zenoh::pubsub::Publisher<'static>,
+    /// The operator's seal on the goals.
+    pub(super) goal_seal: auth::Seal,
+}
+
+impl SimLink {
+    /// Publishes `goal`, tagged as the operator's when the run is signed.
+    pub(super) fn send_goal(&self, goal: &Goal) -> Result<(), RunError> {
+        let bytes = protocol::encode(goal);
+        match self
+            .goal_seal
+            .attachment(self.goal_pub.key_expr().as_str(), &bytes)
+        {
+            Some(tag) => self.goal_pub.put(bytes).attachment(tag.to_vec()).wait(),
+            None => self.goal_pub.put(bytes).wait(),
+        }
+        .map_err(|e| RunError::Zenoh(e.to_string()))
+    }
 }
 
 impl SimRobot {
@@ -382,6 +399,7 @@ impl SimRobot {
                 wrong_robot: c.rejected_wrong_robot,
                 out_of_order: c.rejected_out_of_order,
                 out_of_limits: c.rejected_out_of_limits,
+                unauthenticated: c.rejected_unauthenticated,
             },
             final_distance_to_goal_m: self.distance_to_goal(),
             odom_error_m: self.odom_error_m(),

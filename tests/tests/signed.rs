@@ -1,0 +1,191 @@
+//! Who may drive: an attacker with a plain Zenoh session on the robot's and the planner's
+//! endpoints (as any user allowed on the transport, or any hop in between, would have)
+//! copies every real command with its session id, a sequence number 2^40 ahead and its own
+//! velocity (and the real tag), redirects the goal with sequence 2^62, and poisons the
+//! planner's odometry with a stamp of 2^63. Unsigned, that takes the robot; with keys, none
+//! of it is believed and the run is the planner's.
+
+use protocol::{decode, encode, DecodeLimits, Goal, KeyScheme, Odometry, Pose2, RobotId, Topic};
+use protocol::{Twist2, VelocityCommand};
+use sim_bridge::{run, RunOptions, Scenario, Summary};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tests::{scenario_path, within};
+use zenoh::Wait;
+
+/// A copy of a real command that drives the robot backwards, away from its goal.
+fn forged_from(real: &VelocityCommand) -> VelocityCommand {
+    VelocityCommand {
+        seq: real.seq + (1 << 40),
+        velocity_base: Twist2 {
+            vx_mps: -0.4,
+            vy_mps: 0.3,
+            omega_radps: 0.0,
+        },
+        ..real.clone()
+    }
+}
+
+struct Attack {
+    forged_commands: u64,
+    forged_other: u64,
+}
+
+/// Attacks g1 through `agent_ep` and `planner_ep` until `stop`.
+fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack {
+    let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep, planner_ep])
+        .to_config()
+        .unwrap();
+    let session = zenoh::open(config).wait().unwrap();
+    let keys = KeyScheme::default();
+    let id = RobotId::new("g1").unwrap();
+    let cmd_key = keys.key(&id, Topic::Cmd);
+    let forged = Arc::new(AtomicU64::new(0));
+    let (forged_c, publisher) = (
+        forged.clone(),
+        session.declare_publisher(cmd_key.clone()).wait().unwrap(),
+    );
+    // Every real command is answered at once by a forgery carrying the real tag.
+    let _snoop = session
+        .declare_subscriber(cmd_key)
+        .callback(move |sample| {
+            let Ok(real) =
+                decode::<VelocityCommand>(&sample.payload().to_bytes(), &DecodeLimits::default())
+            else {
+                return;
+            };
+            if real.planner_session == 0 || real.seq >= 1 << 40 {
+                return; // our own
+            }
+            let bytes = encode(&forged_from(&real));
+            let put = match sample.attachment() {
+                Some(tag) => publisher.put(bytes).attachment(tag.clone()).wait(),
+                None => publisher.put(bytes).wait(),
+            };
+            if put.is_ok() {
+                forged_c.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .unwrap();
+    let goal_pub = session
+        .declare_publisher(keys.key(&id, Topic::Goal))
+        .wait()
+        .unwrap();
+    let odom_pub = session
+        .declare_publisher(keys.key(&id, Topic::Odom))
+        .wait()
+        .unwrap();
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.key(&id, Topic::AliveAgent))
+        .history(true)
+        .wait()
+        .unwrap();
+    let _ = alive.recv_timeout(Duration::from_secs(30));
+    let mut other = 0;
+    while !stop.load(Ordering::Relaxed) {
+        let goal = Goal {
+            robot_id: "g1".into(),
+            seq: 1 << 62,
+            goal_odom_m: [0.0, 6.0],
+            tolerance_m: 0.2,
+        };
+        let odom = Odometry {
+            robot_id: "g1".into(),
+            seq: 1 << 62,
+            stamp_robot_ns: 1 << 63,
+            odom_from_base: Pose2 {
+                x_m: 0.0,
+                y_m: 0.0,
+                yaw_rad: 0.0,
+            },
+            velocity_base: Twist2::default(),
+        };
+        let _ = goal_pub.put(encode(&goal)).wait();
+        let _ = odom_pub.put(encode(&odom)).wait();
+        other += 2;
+        // Pace the flood so it does not starve the run on a 2-core machine.
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Attack {
+        forged_commands: forged.load(Ordering::Relaxed),
+        forged_other: other,
+    }
+}
+
+fn attacked_run(keyring: auth::Keyring) -> (Summary, Attack) {
+    let scenario = Scenario::from_file(&scenario_path("humanoid/single_obstacle.toml")).unwrap();
+    let agent_ep = zconfig::free_local_endpoint().unwrap();
+    let planner_ep = zconfig::free_local_endpoint().unwrap();
+    // On the robot's clock, so the attacker (which connects and waits for the agent first)
+    // is there for the whole run however loaded the machine is.
+    let options = RunOptions {
+        agent_listen: vec![agent_ep.clone()],
+        planner_listen: Some(planner_ep.clone()),
+        clock: sim_bridge::ClockMode::Realtime,
+        keyring,
+        ..RunOptions::default()
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_c = stop.clone();
+    let attacker = std::thread::spawn(move || attack(agent_ep, planner_ep, stop_c));
+    let summary = within(Duration::from_secs(120), move || {
+        run(&scenario, &options).expect("run completes")
+    });
+    stop.store(true, Ordering::Relaxed);
+    (summary, attacker.join().unwrap())
+}
+
+fn write_keys(dir: &std::path::Path) {
+    for (i, signer) in ["operator", "planner", "robot"].into_iter().enumerate() {
+        let key: String = (0..32)
+            .map(|k| format!("{:02x}", (k * 7 + i * 91 + 3) % 256))
+            .collect();
+        std::fs::write(dir.join(format!("{signer}.key")), key).unwrap();
+    }
+}
+
+/// Contract: with keys, a copied session id and tag, a sequence 2^40 ahead, a goal with
+/// sequence 2^62 and an odometry stamp of 2^63 change nothing: the planner drives the whole
+/// run to the real goal and every forgery is counted. Without keys the same attack takes
+/// the robot (the robot does not reach its goal), which is what the keys are for.
+#[test]
+fn forged_commands_goals_and_odometry_are_not_believed_with_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    write_keys(dir.path());
+    let keyring = auth::Keyring::load(dir.path()).unwrap();
+    let (signed, attack_signed) = attacked_run(keyring);
+    let r = &signed.robots[0];
+    println!(
+        "signed: {} forged commands and {} forged goals and odometry sent; rejected unauthenticated {}, planner share {:.3}, reached {}",
+        attack_signed.forged_commands, attack_signed.forged_other, r.rejected.unauthenticated, r.planner_share, r.reached_goal
+    );
+    assert!(signed.signed);
+    assert!(attack_signed.forged_commands > 50, "the attack ran");
+    assert!(signed.passed, "{}", signed.human());
+    assert!(
+        r.reached_goal && r.collision_ticks == 0,
+        "{}",
+        signed.human()
+    );
+    // Every forged command and goal reached the agent and was refused for its tag.
+    assert!(
+        r.rejected.unauthenticated >= attack_signed.forged_commands / 2,
+        "{:?}",
+        r.rejected
+    );
+    assert_eq!(r.rejected.out_of_order, 0, "{:?}", r.rejected);
+    assert_eq!(r.fallback_engagements, 0, "{}", signed.human());
+    assert!(r.planner_share >= 0.95, "{}", signed.human());
+
+    let (unsigned, attack_unsigned) = attacked_run(auth::Keyring::unsigned());
+    let u = &unsigned.robots[0];
+    println!(
+        "unsigned: {} forged commands sent; reached {}, {:.2} m off its goal",
+        attack_unsigned.forged_commands, u.reached_goal, u.final_distance_to_goal_m
+    );
+    assert!(!unsigned.signed);
+    assert!(!u.reached_goal, "{}", unsigned.human());
+}
