@@ -8,10 +8,11 @@
 use protocol::{decode, encode, DecodeLimits, Goal, KeyScheme, Odometry, Pose2, RobotId, Topic};
 use protocol::{Twist2, VelocityCommand};
 use sim_bridge::{run, RunOptions, Scenario, Summary};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-use tests::{scenario_path, within};
+use tests::{binary, scenario_path, within, ChildGuard};
 use zenoh::Wait;
 
 /// A copy of a real command that drives the robot backwards, away from its goal.
@@ -188,4 +189,102 @@ fn forged_commands_goals_and_odometry_are_not_believed_with_keys() {
     );
     assert!(!unsigned.signed);
     assert!(!u.reached_goal, "{}", unsigned.human());
+}
+
+/// Contract: the README's three-process layout with `--keys` on each process (the keys as
+/// `scripts/make-credentials.sh` writes them) runs as without: the planner drives every
+/// tick, nothing is refused, and the summary says the run was signed.
+#[test]
+fn three_processes_sign_with_the_keys_make_credentials_writes() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The script writes beside itself: run a copy, not the checkout's own secrets.
+    std::fs::create_dir_all(tmp.path().join("scripts")).unwrap();
+    let script = tmp.path().join("scripts/make-credentials.sh");
+    std::fs::copy(
+        tests::repo_root().join("scripts/make-credentials.sh"),
+        &script,
+    )
+    .unwrap();
+    let made = Command::new("bash").arg(&script).output().unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let keys = tmp.path().join("config/secrets/keys");
+    for signer in ["operator", "planner", "robot"] {
+        let text = std::fs::read_to_string(keys.join(format!("{signer}.key"))).unwrap();
+        assert_eq!(text.len(), 64, "{signer}.key: {text:?}");
+    }
+    let keys = keys.to_str().unwrap();
+
+    let agent_ep = zconfig::free_local_endpoint().unwrap();
+    let planner_ep = zconfig::free_local_endpoint().unwrap();
+    let mut onboard = Command::new(binary("onboard"));
+    onboard.args([
+        "run", "--robot", "g1", "--listen", &agent_ep, "--keys", keys,
+    ]);
+    let _onboard = ChildGuard::spawn(onboard);
+    let mut offboard = Command::new(binary("offboard"));
+    offboard.args([
+        "run",
+        "--robot",
+        "g1",
+        "--listen",
+        &planner_ep,
+        "--keys",
+        keys,
+    ]);
+    offboard.args(["--connect", &agent_ep]);
+    let _offboard = ChildGuard::spawn(offboard);
+    let mut sim = Command::new(binary("sim-bridge"));
+    sim.arg("run")
+        .arg(scenario_path("humanoid/single_obstacle.toml"))
+        .args([
+            "--json",
+            "--sim-only",
+            "--keys",
+            keys,
+            "--connect",
+            &agent_ep,
+        ])
+        .args(["--connect", &planner_ep, "--peer-wait-s", "30"]);
+    let output = ChildGuard::spawn(sim).wait_output(Duration::from_secs(120));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stdout}\n{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
+    assert_eq!(summary["signed"], true, "{stdout}");
+    assert!(!stderr.contains("no --keys"), "{stderr}");
+    let robot = &summary["robots"][0];
+    assert_eq!(robot["reached_goal"], true, "{stdout}");
+    assert_eq!(robot["ticks_driven_by_planner"], robot["ticks"], "{stdout}");
+    assert_eq!(robot["rejected_messages"], 0, "{stdout}");
+}
+
+/// Contract: a keys folder that lacks a key a process needs is refused at start, naming the
+/// file it looked for.
+#[test]
+fn a_missing_key_is_named_at_start() {
+    let dir = tempfile::tempdir().unwrap();
+    write_keys(dir.path());
+    std::fs::remove_file(dir.path().join("planner.key")).unwrap();
+    let output = Command::new(binary("onboard"))
+        .args([
+            "run",
+            "--robot",
+            "g1",
+            "--listen",
+            &zconfig::free_local_endpoint().unwrap(),
+        ])
+        .arg("--keys")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("planner-g1.key") && stderr.contains("planner.key"),
+        "{stderr}"
+    );
 }
