@@ -8,8 +8,8 @@ use crate::peers::Peers;
 use crate::planner::RobotPlanner;
 use crate::stats::TimingWindow;
 use protocol::{
-    decode, encode, DecodeLimits, Goal, KeyScheme, LidarFrame, Odometry, PlannerStats, RobotId,
-    Topic,
+    decode, encode, DecodeLimits, Goal, KeyScheme, LidarFrame, Monotonic, Odometry, PlannerStats,
+    RobotId, Topic, Verdict,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -27,6 +27,45 @@ pub enum PlannerNodeError {
     /// A signing key this planner needs is missing or malformed.
     #[error(transparent)]
     Keys(#[from] auth::KeyError),
+}
+
+/// Largest step between consecutive goal sequence numbers that continues the operator's
+/// stream (goals lost on the link make gaps).
+const MAX_GOAL_SEQ_JUMP: u64 = 1_000;
+
+/// The robot's current goal as the planner believes it: a newer goal replaces it (the same
+/// sequence number again too: a re-sent goal); one forged far ahead (seq 2^62) does not shut
+/// out the operator's next ones, and an operator that restarts from 1 is followed.
+#[derive(Clone, Debug)]
+pub struct GoalInbox {
+    current: Option<Goal>,
+    seqs: Monotonic,
+}
+
+impl Default for GoalInbox {
+    fn default() -> Self {
+        Self {
+            current: None,
+            seqs: Monotonic::new(MAX_GOAL_SEQ_JUMP),
+        }
+    }
+}
+
+impl GoalInbox {
+    /// Takes `goal` if it is believed; false if it is not.
+    pub fn offer(&mut self, goal: Goal) -> bool {
+        let again = self.current.as_ref().is_some_and(|c| c.seq == goal.seq);
+        if again || self.seqs.offer(goal.seq) != Verdict::Refused {
+            self.current = Some(goal);
+            return true;
+        }
+        false
+    }
+
+    /// The believed goal.
+    pub fn current(&self) -> Option<&Goal> {
+        self.current.as_ref()
+    }
 }
 
 fn zerr(e: impl std::fmt::Display) -> PlannerNodeError {
@@ -141,7 +180,7 @@ impl PlannerNode {
             qp_us: TimingWindow::new(100_000),
         }));
         let odom = Arc::new(Mutex::new(OdomHistory::default()));
-        let goal: Arc<Mutex<Option<Goal>>> = Arc::new(Mutex::new(None));
+        let goal: Arc<Mutex<GoalInbox>> = Arc::new(Mutex::new(GoalInbox::default()));
         let id = robot_id.to_string();
 
         // Odometry and goal land in shared cells from Zenoh's thread, in arrival order, so a
@@ -165,8 +204,8 @@ impl PlannerNode {
                 }
                 match decode::<Odometry>(&bytes, &limits) {
                     Ok(o) if o.robot_id == rid => {
-                        lock(&cell).push(o.stamp_robot_ns, o.odom_from_base);
-                        if let Some(p) = &peers_c {
+                        let believed = lock(&cell).push(o.stamp_robot_ns, o.odom_from_base);
+                        if let (true, Some(p)) = (believed, &peers_c) {
                             p.update(&rid, &fleet_c, radius, &o);
                         }
                     }
@@ -195,10 +234,7 @@ impl PlannerNode {
                 }
                 match decode::<Goal>(&bytes, &limits) {
                     Ok(g) if g.robot_id == rid => {
-                        let mut current = lock(&cell);
-                        if current.as_ref().is_none_or(|c| g.seq >= c.seq) {
-                            *current = Some(g);
-                        }
+                        lock(&cell).offer(g);
                     }
                     Ok(_) => lock(&stats_c).rejected += 1,
                     Err(e) => {
@@ -291,7 +327,7 @@ impl PlannerNode {
                         tracing::debug!(seq = frame.seq, "no odometry yet: frame skipped");
                         continue;
                     };
-                    let current_goal = lock(&goal).clone();
+                    let current_goal = lock(&goal).current().cloned();
                     let others = peers
                         .as_ref()
                         .map(|p| p.obstacles_for(&id, &fleet))
@@ -396,6 +432,23 @@ impl FirstOnly {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_goal_forged_far_ahead_does_not_shut_out_the_operator() {
+        let goal = |seq: u64, x: f64| Goal {
+            robot_id: "g1".into(),
+            seq,
+            goal_odom_m: [x, 0.0],
+            tolerance_m: 0.2,
+        };
+        let mut inbox = GoalInbox::default();
+        assert!(inbox.offer(goal(1, 1.0)));
+        assert!(!inbox.offer(goal(1 << 62, 99.0)));
+        assert!(inbox.offer(goal(2, 2.0)));
+        assert!(inbox.offer(goal(2, 2.0)), "a re-sent goal");
+        assert!(!inbox.offer(goal(1, 1.0)), "an older goal");
+        assert_eq!(inbox.current().unwrap().goal_odom_m, [2.0, 0.0]);
+    }
 
     #[test]
     fn a_refusal_is_logged_at_warn_once() {

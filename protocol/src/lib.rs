@@ -5,9 +5,11 @@
 pub mod codec;
 pub mod keys;
 pub mod messages;
+pub mod monotonic;
 pub mod robot;
 
 pub use codec::{decode, encode, DecodeError, DecodeLimits, WireMessage, WIRE_VERSION};
 pub use keys::{KeyScheme, RobotId, RobotIdError, Topic};
 pub use messages::*;
+pub use monotonic::{Monotonic, Verdict};
 pub use robot::SpeedLimits;

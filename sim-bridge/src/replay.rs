@@ -202,16 +202,16 @@ pub fn replay_robot(
         })
         .collect();
     let mut odom = OdomHistory::default();
-    let mut goal: Option<Goal> = None;
+    let mut goal = offboard::node::GoalInbox::default();
     let mut planner: Option<(u64, RobotPlanner)> = None;
     let mut last_seq: Option<u64> = None;
     for (_, event) in events {
         match event {
-            ReplayEvent::Odometry(o) => odom.push(o.stamp_robot_ns, o.odom_from_base),
+            ReplayEvent::Odometry(o) => {
+                odom.push(o.stamp_robot_ns, o.odom_from_base);
+            }
             ReplayEvent::Goal(g) => {
-                if goal.as_ref().is_none_or(|c| g.seq >= c.seq) {
-                    goal = Some(g.clone());
-                }
+                goal.offer(g.clone());
             }
             ReplayEvent::Lidar(frame) => {
                 out.frames_recorded += 1;
@@ -243,7 +243,7 @@ pub fn replay_robot(
                 last_seq = Some(expected.seq);
                 let planned_goal = match expected.goal_seq {
                     0 => None,
-                    seq => goals.get(&seq).copied().or(goal.as_ref()),
+                    seq => goals.get(&seq).copied().or(goal.current()),
                 };
                 let replayed = CommandRecord::from(&p.plan(frame, &pose, planned_goal).command);
                 out.frames_replayed += 1;

@@ -116,7 +116,65 @@ fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack
     }
 }
 
+/// Once the planner drives g1, sends one goal with sequence 2^62 far off and one odometry
+/// sample stamped 2^63; returns whether both went out.
+fn forge_once(agent_ep: String, planner_ep: String, _stop: Arc<AtomicBool>) -> Attack {
+    let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep, planner_ep])
+        .to_config()
+        .unwrap();
+    let session = zenoh::open(config).wait().unwrap();
+    let keys = KeyScheme::default();
+    let id = RobotId::new("g1").unwrap();
+    let commands = session
+        .declare_subscriber(keys.key(&id, Topic::Cmd))
+        .wait()
+        .unwrap();
+    // Some real commands first: the planner has its goal and odometry.
+    for _ in 0..10 {
+        commands
+            .recv_timeout(Duration::from_secs(30))
+            .unwrap()
+            .expect("the planner drives");
+    }
+    let goal = Goal {
+        robot_id: "g1".into(),
+        seq: 1 << 62,
+        goal_odom_m: [0.0, 6.0],
+        tolerance_m: 0.2,
+    };
+    let odom = Odometry {
+        robot_id: "g1".into(),
+        seq: 1 << 62,
+        stamp_robot_ns: 1 << 63,
+        odom_from_base: Pose2 {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        },
+        velocity_base: Twist2::default(),
+    };
+    let sent = session
+        .put(keys.key(&id, Topic::Goal), encode(&goal))
+        .wait()
+        .is_ok()
+        && session
+            .put(keys.key(&id, Topic::Odom), encode(&odom))
+            .wait()
+            .is_ok();
+    Attack {
+        forged_commands: 0,
+        forged_other: if sent { 2 } else { 0 },
+    }
+}
+
 fn attacked_run(keyring: auth::Keyring) -> (Summary, Attack) {
+    attacked_run_by(keyring, attack)
+}
+
+fn attacked_run_by(
+    keyring: auth::Keyring,
+    attack: fn(String, String, Arc<AtomicBool>) -> Attack,
+) -> (Summary, Attack) {
     let scenario = Scenario::from_file(&scenario_path("humanoid/single_obstacle.toml")).unwrap();
     let agent_ep = zconfig::free_local_endpoint().unwrap();
     let planner_ep = zconfig::free_local_endpoint().unwrap();
@@ -189,6 +247,23 @@ fn forged_commands_goals_and_odometry_are_not_believed_with_keys() {
     );
     assert!(!unsigned.signed);
     assert!(!u.reached_goal, "{}", unsigned.human());
+}
+
+/// Contract: unsigned too, one goal forged with sequence 2^62 and one odometry sample
+/// stamped 2^63 change nothing: the planner keeps the operator's goal and believes the
+/// robot's later odometry, and the run passes (the planner used to keep only newer stamps
+/// and sequence numbers: the robot ran on without odometry, or to the forged goal).
+#[test]
+fn one_forged_goal_or_stamp_does_not_take_an_unsigned_robot() {
+    let (s, a) = attacked_run_by(auth::Keyring::unsigned(), forge_once);
+    let r = &s.robots[0];
+    println!(
+        "one forged goal and stamp: reached {}, {:.2} m off its goal, planner share {:.3}",
+        r.reached_goal, r.final_distance_to_goal_m, r.planner_share
+    );
+    assert_eq!(a.forged_other, 2);
+    assert!(s.passed, "{}", s.human());
+    assert!(r.reached_goal, "{}", s.human());
 }
 
 /// Contract: the README's three-process layout with `--keys` on each process (the keys as
