@@ -40,6 +40,8 @@ const MAX_GOAL_SEQ_JUMP: u64 = 1_000;
 pub struct GoalInbox {
     current: Option<Goal>,
     seqs: Monotonic,
+    /// The newest goal not believed (an operator that restarted, or a forger).
+    refused: Option<Goal>,
 }
 
 impl Default for GoalInbox {
@@ -47,6 +49,7 @@ impl Default for GoalInbox {
         Self {
             current: None,
             seqs: Monotonic::new(MAX_GOAL_SEQ_JUMP),
+            refused: None,
         }
     }
 }
@@ -57,9 +60,22 @@ impl GoalInbox {
         let again = self.current.as_ref().is_some_and(|c| c.seq == goal.seq);
         if again || self.seqs.offer(goal.seq) != Verdict::Refused {
             self.current = Some(goal);
+            self.refused = None;
             return true;
         }
+        self.refused = Some(goal);
         false
+    }
+
+    /// The robot restarted: the current goal was in its old odometry frame. The newest goal
+    /// offered since it was (one sent for the new run) is believed, and the sequence starts
+    /// again from it.
+    pub fn restart(&mut self) {
+        let next = self.refused.take();
+        *self = GoalInbox::default();
+        if let Some(g) = next {
+            self.offer(g);
+        }
     }
 
     /// The believed goal.
@@ -313,7 +329,9 @@ impl PlannerNode {
         let stop = Arc::new(AtomicBool::new(false));
         let (stop_c, stats_c) = (stop.clone(), stats.clone());
         let fleet = config.fleet.clone();
+        let fresh_config = config.clone();
         let mut planner = RobotPlanner::new(&id, config, new_session_id());
+        let mut seen_restarts = 0;
         let thread = std::thread::Builder::new()
             .name(format!("planner-{id}"))
             .spawn(move || {
@@ -322,7 +340,22 @@ impl PlannerNode {
                     let Some(frame) = frames.take_timeout(Duration::from_millis(100)) else {
                         continue;
                     };
-                    let Some(pose) = lock(&odom).at(frame.stamp_robot_ns) else {
+                    let (placed, restarts) = {
+                        let mut history = lock(&odom);
+                        (
+                            history.place(frame.stamp_robot_ns),
+                            history.clock_restarts(),
+                        )
+                    };
+                    if restarts != seen_restarts {
+                        // The robot restarted: its tracks, map, progress and goal belong to
+                        // the old clock and the old odometry frame.
+                        seen_restarts = restarts;
+                        tracing::warn!("the robot's clock went backwards: planning afresh");
+                        planner = RobotPlanner::new(&id, fresh_config.clone(), new_session_id());
+                        lock(&goal).restart();
+                    }
+                    let Some(pose) = placed else {
                         lock(&stats_c).rejected += 1;
                         tracing::debug!(seq = frame.seq, "no odometry yet: frame skipped");
                         continue;

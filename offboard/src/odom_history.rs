@@ -11,6 +11,11 @@ pub struct OdomHistory {
     /// Which stamps are believed: one stamp far ahead (forged, 2^63) cannot make every later
     /// real sample look old, and a robot clock that restarts is followed.
     stamps: Monotonic,
+    /// Samples that do not continue the believed stream but continue each other (a robot
+    /// clock that restarted, or a forger's): believed once confirmed.
+    pending: VecDeque<(u64, Pose2)>,
+    /// Times the robot's clock went backwards (a restart) and the history followed it.
+    clock_restarts: u64,
 }
 
 impl Default for OdomHistory {
@@ -18,6 +23,8 @@ impl Default for OdomHistory {
         Self {
             samples: VecDeque::new(),
             stamps: Monotonic::new(MAX_STAMP_JUMP_NS),
+            pending: VecDeque::new(),
+            clock_restarts: 0,
         }
     }
 }
@@ -26,6 +33,8 @@ const CAPACITY: usize = 512;
 /// Largest gap between consecutive odometry stamps that continues the stream, ns (a link
 /// outage longer than this is followed after a few samples).
 const MAX_STAMP_JUMP_NS: u64 = 2_000_000_000;
+/// Furthest a lidar frame's stamp lies behind the newest odometry of the same clock, ns.
+const FRAME_BEHIND_MAX_NS: u64 = 1_000_000_000;
 
 fn wrap_angle(a: f64) -> f64 {
     let two_pi = std::f64::consts::TAU;
@@ -38,15 +47,63 @@ impl OdomHistory {
     /// has continued for [`protocol::monotonic::CONFIRMING_VALUES`] samples.
     pub fn push(&mut self, stamp_robot_ns: u64, pose: Pose2) -> bool {
         match self.stamps.offer(stamp_robot_ns) {
-            Verdict::Refused => return false,
-            Verdict::Rebased => self.samples.clear(),
-            Verdict::Accepted => {}
+            Verdict::Refused => {
+                let continues = self.pending.back().is_some_and(|(s, _)| {
+                    stamp_robot_ns > *s && stamp_robot_ns - s <= MAX_STAMP_JUMP_NS
+                });
+                if !continues {
+                    self.pending.clear();
+                }
+                self.pending.push_back((stamp_robot_ns, pose));
+                return false;
+            }
+            Verdict::Rebased => self.adopt_pending(),
+            Verdict::Accepted => self.pending.clear(),
         }
         if self.samples.len() == CAPACITY {
             self.samples.pop_front();
         }
         self.samples.push_back((stamp_robot_ns, pose));
         true
+    }
+
+    /// The unconfirmed stream becomes the history.
+    fn adopt_pending(&mut self) {
+        let before = self.samples.back().map(|(s, _)| *s);
+        let pending = std::mem::take(&mut self.pending);
+        if let (Some(b), Some((first, _))) = (before, pending.front()) {
+            self.clock_restarts += u64::from(*first < b);
+        }
+        self.samples = pending;
+    }
+
+    /// Times the robot's clock went backwards and the history followed it.
+    pub fn clock_restarts(&self) -> u64 {
+        self.clock_restarts
+    }
+
+    /// The pose for a lidar frame stamped `stamp_robot_ns`, as [`OdomHistory::at`]. A frame
+    /// that only the unconfirmed stream's stamps can place confirms that stream (the robot
+    /// restarted: its frames and odometry both come on the new clock), which becomes the
+    /// history.
+    pub fn place(&mut self, stamp_robot_ns: u64) -> Option<Pose2> {
+        // A frame is at most a little behind the newest odometry (both come from the robot
+        // on the same link), never seconds.
+        let near = |samples: &VecDeque<(u64, Pose2)>| match (samples.front(), samples.back()) {
+            (Some((first, _)), Some((last, _))) => {
+                stamp_robot_ns.saturating_add(FRAME_BEHIND_MAX_NS) >= *last
+                    && stamp_robot_ns.saturating_add(MAX_STAMP_JUMP_NS) >= *first
+                    && stamp_robot_ns <= last.saturating_add(MAX_STAMP_JUMP_NS)
+            }
+            _ => false,
+        };
+        if !near(&self.samples) && near(&self.pending) {
+            if let Some((last, _)) = self.pending.back() {
+                self.stamps.rebase_to(*last);
+            }
+            self.adopt_pending();
+        }
+        self.at(stamp_robot_ns)
     }
 
     /// The pose at `stamp_robot_ns`: interpolated between neighbours, the oldest before the
@@ -123,7 +180,30 @@ mod tests {
             .collect();
         assert_eq!(pushed, [false, false, true, true]);
         assert_eq!(h.at(4 * tick).unwrap().x_m, 54.0);
-        // Only the new clock's samples are left.
-        assert_eq!(h.at(0).unwrap().x_m, 53.0);
+        // Only the new clock's samples are left, the two that waited for confirmation too.
+        assert_eq!(h.at(0).unwrap().x_m, 51.0);
+        assert_eq!(h.clock_restarts(), 1);
+    }
+
+    #[test]
+    fn a_frame_on_the_restarted_clock_confirms_it_at_once() {
+        let at = |x_m: f64| Pose2 {
+            x_m,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        let mut h = OdomHistory::default();
+        for k in 100..200u64 {
+            h.push(k * 20_000_000, at(k as f64));
+        }
+        // The robot restarts: its first odometry is not believed on its own...
+        assert!(!h.push(0, at(-1.0)));
+        // ...but its first frame, stamped on the same new clock, places it.
+        assert_eq!(h.place(0).unwrap().x_m, -1.0);
+        assert_eq!(h.clock_restarts(), 1);
+        assert!(h.push(20_000_000, at(-2.0)));
+        // A frame the believed history can place changes nothing.
+        assert_eq!(h.place(20_000_000).unwrap().x_m, -2.0);
+        assert_eq!(h.clock_restarts(), 1);
     }
 }

@@ -130,6 +130,32 @@ struct Shared {
 }
 
 impl Shared {
+    /// The state of an agent that has seen nothing of its robot's run.
+    fn new(config: &AgentConfig) -> Self {
+        Shared {
+            validator: CommandValidator::new(
+                config.robot_id.as_str(),
+                config.limits,
+                config.decode_limits,
+            ),
+            impairment: Impairment::new(config.link_faults.clone(), config.fault_seed),
+            latest: None,
+            counters: AgentCounters::default(),
+            latency: LatencyWindow::new(2048),
+            command_age: LatencyWindow::new(2048),
+            mode: DriveMode::Fallback,
+            last_tick: 0,
+            stamp_robot_ns: 0,
+            logged_kinds: 0,
+            arrived_answer_seq: None,
+            goal: None,
+            last_transition: None,
+            decode_limits: config.decode_limits,
+            wall_clock: config.wall_clock,
+            planner_alive: false,
+        }
+    }
+
     fn status(&self, robot_id: &str, seq: u64) -> RobotStatus {
         let mut counters = self.counters;
         counters.impairment_dropped = self.impairment.dropped;
@@ -255,27 +281,7 @@ impl Agent {
     pub fn new(session: &zenoh::Session, config: AgentConfig) -> Result<Self, AgentError> {
         let id = &config.robot_id;
         let keys = &config.keys;
-        let shared: SharedCell = Arc::new((
-            Mutex::new(Shared {
-                validator: CommandValidator::new(id.as_str(), config.limits, config.decode_limits),
-                impairment: Impairment::new(config.link_faults.clone(), config.fault_seed),
-                latest: None,
-                counters: AgentCounters::default(),
-                latency: LatencyWindow::new(2048),
-                command_age: LatencyWindow::new(2048),
-                mode: DriveMode::Fallback,
-                last_tick: 0,
-                stamp_robot_ns: 0,
-                logged_kinds: 0,
-                arrived_answer_seq: None,
-                goal: None,
-                last_transition: None,
-                decode_limits: config.decode_limits,
-                wall_clock: config.wall_clock,
-                planner_alive: false,
-            }),
-            Condvar::new(),
-        ));
+        let shared: SharedCell = Arc::new((Mutex::new(Shared::new(&config)), Condvar::new()));
         let sensor_pub = |topic| {
             session
                 .declare_publisher(keys.key(id, topic))
@@ -441,6 +447,9 @@ impl Agent {
             // frame (it cannot place it), which costs a timeout and changes the run.
             self.planner_listening()?;
         }
+        if now_ns < lock(&self.shared).stamp_robot_ns {
+            self.restart();
+        }
         // Deliver held commands and collect held sensor data due now.
         let due_up = {
             let mut shared = lock(&self.shared);
@@ -483,6 +492,31 @@ impl Agent {
         }
         let actuation = self.decide(tick, now_ns)?;
         Ok(actuation)
+    }
+
+    /// The robot's clock went backwards: the robot restarted (a reboot, a new simulator run).
+    /// Nothing from before is applied: the commands, the frames they answer, the mode, the
+    /// guard's map and the fault schedule all belong to the old clock; the counters start
+    /// again, so a run's figures are its own.
+    fn restart(&mut self) {
+        tracing::warn!(
+            "the robot's clock went backwards: the robot restarted; the agent starts afresh"
+        );
+        {
+            let mut shared = lock(&self.shared);
+            let planner_alive = shared.planner_alive;
+            *shared = Shared::new(&self.config);
+            shared.planner_alive = planner_alive;
+        }
+        self.guard = self.config.guard.clone().map(Guard::new);
+        self.next_status_ns = 0;
+        self.applied = None;
+        self.mode = ModeMachine::new(FallbackRule {
+            budget_ns: self.config.latency_budget_ns,
+            recovery_ns: self.config.recovery_ns,
+        });
+        self.planner_seen = false;
+        self.last_good = None;
     }
 
     /// In lock-step with a live planner, waits (bounded) for the answer to frame `seq`.

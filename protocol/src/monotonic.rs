@@ -44,6 +44,12 @@ impl Monotonic {
         self.newest
     }
 
+    /// Believes `value` from now on, whatever came before (another source confirmed it).
+    pub fn rebase_to(&mut self, value: u64) {
+        self.newest = Some(value);
+        self.other = None;
+    }
+
     /// Whether to believe `value`.
     pub fn offer(&mut self, value: u64) -> Verdict {
         let continues = |from: u64| value > from && value - from <= self.max_jump;
