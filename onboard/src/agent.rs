@@ -508,7 +508,7 @@ impl Agent {
             *shared = Shared::new(&self.config);
             shared.planner_alive = planner_alive;
         }
-        self.guard = self.config.guard.clone().map(Guard::new);
+        self.guard = self.config.guard.map(Guard::new);
         self.next_status_ns = 0;
         self.applied = None;
         self.mode = ModeMachine::new(FallbackRule {
