@@ -219,7 +219,14 @@ pub fn replay_robot(
                     out.frames_without_command += 1;
                     continue;
                 };
-                let Some(pose) = odom.at(frame.stamp_robot_ns) else {
+                // As the live planner places a frame: one that only a restarted clock's
+                // odometry places makes that clock's the history, and drops the old goal.
+                let restarts = odom.clock_restarts();
+                let placed = odom.place(frame.stamp_robot_ns);
+                if odom.clock_restarts() != restarts {
+                    goal.restart();
+                }
+                let Some(pose) = placed else {
                     out.frames_without_command += 1;
                     continue;
                 };
