@@ -28,6 +28,31 @@ fn forged_from(real: &VelocityCommand) -> VelocityCommand {
     }
 }
 
+/// A goal far off with sequence 2^62: newer than any the operator will send.
+fn forged_goal() -> Goal {
+    Goal {
+        robot_id: "g1".into(),
+        seq: 1 << 62,
+        goal_odom_m: [0.0, 6.0],
+        tolerance_m: 0.2,
+    }
+}
+
+/// Odometry stamped 2^63: later than any real stamp.
+fn forged_odometry() -> Odometry {
+    Odometry {
+        robot_id: "g1".into(),
+        seq: 1 << 62,
+        stamp_robot_ns: 1 << 63,
+        odom_from_base: Pose2 {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        },
+        velocity_base: Twist2::default(),
+    }
+}
+
 struct Attack {
     forged_commands: u64,
     forged_other: u64,
@@ -87,23 +112,8 @@ fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack
     let _ = alive.recv_timeout(Duration::from_secs(30));
     let mut other = 0;
     while !stop.load(Ordering::Relaxed) {
-        let goal = Goal {
-            robot_id: "g1".into(),
-            seq: 1 << 62,
-            goal_odom_m: [0.0, 6.0],
-            tolerance_m: 0.2,
-        };
-        let odom = Odometry {
-            robot_id: "g1".into(),
-            seq: 1 << 62,
-            stamp_robot_ns: 1 << 63,
-            odom_from_base: Pose2 {
-                x_m: 0.0,
-                y_m: 0.0,
-                yaw_rad: 0.0,
-            },
-            velocity_base: Twist2::default(),
-        };
+        let goal = forged_goal();
+        let odom = forged_odometry();
         let _ = goal_pub.put(encode(&goal)).wait();
         let _ = odom_pub.put(encode(&odom)).wait();
         other += 2;
@@ -136,23 +146,8 @@ fn forge_once(agent_ep: String, planner_ep: String, _stop: Arc<AtomicBool>) -> A
             .unwrap()
             .expect("the planner drives");
     }
-    let goal = Goal {
-        robot_id: "g1".into(),
-        seq: 1 << 62,
-        goal_odom_m: [0.0, 6.0],
-        tolerance_m: 0.2,
-    };
-    let odom = Odometry {
-        robot_id: "g1".into(),
-        seq: 1 << 62,
-        stamp_robot_ns: 1 << 63,
-        odom_from_base: Pose2 {
-            x_m: 0.0,
-            y_m: 0.0,
-            yaw_rad: 0.0,
-        },
-        velocity_base: Twist2::default(),
-    };
+    let goal = forged_goal();
+    let odom = forged_odometry();
     let sent = session
         .put(keys.key(&id, Topic::Goal), encode(&goal))
         .wait()
