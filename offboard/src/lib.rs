@@ -6,6 +6,7 @@ pub mod config;
 pub mod fleet;
 pub mod head_on;
 pub mod mailbox;
+mod movers;
 pub mod node;
 pub mod obstacle;
 pub mod odom_history;

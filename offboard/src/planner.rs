@@ -3,6 +3,7 @@
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
+use crate::movers::{clear_way, Sweeps, CUT_MARGIN_M, SWEEP_ESCAPE_SHARE};
 use crate::obstacle::{keep_right_of_peers, mask_peers};
 pub use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT, PEER_TRACK_BIT};
 use crate::perception::{circle_to_odom, lidar_to_base, point_to_odom, Circle, Pipeline};
@@ -45,6 +46,9 @@ const GIVE_WAY_ROOM_M: f64 = 0.2;
 /// Map cells within this distance of a moving track's circle are that mover's body: its
 /// tracked disc and velocity stand for it, metres.
 const MOVER_MASK_M: f64 = 0.15;
+
+/// A mover this near the robot's footprint holds it up: waiting for it is no stall, metres.
+const HELD_UP_M: f64 = 1.5;
 
 /// What the controller chose for one frame.
 struct Control {
@@ -96,6 +100,12 @@ pub struct RobotPlanner {
     back_out: Option<(BackOut, SafetyFilter)>,
     /// Time the last frame's way through the map took, microseconds (world model, not QP).
     guidance_us: f64,
+    /// Tracks seen moving with free space round them, inside the map's window: they stay
+    /// movers while they move, when they pass beside something else (a person walking by
+    /// one standing still is still a person walking).
+    trusted_movers: std::collections::HashSet<u64>,
+    /// The movers' swept paths (`crate::movers`).
+    sweeps: Sweeps,
 }
 
 fn pid(gains: [f64; 3], limit: f64) -> Pid {
@@ -172,6 +182,8 @@ impl RobotPlanner {
             path: localmap::PathFinder::default(),
             back_out,
             guidance_us: 0.0,
+            trusted_movers: std::collections::HashSet::new(),
+            sweeps: Sweeps::default(),
             config,
         }
     }
@@ -272,16 +284,25 @@ impl RobotPlanner {
         // a trail its body shadows, kept by the map until seen.
         // Only where the map holds the whole ring (inside its window) can it tell.
         let half_window = 0.5 * self.config.map.extent_m - self.config.map.resolution_m;
+        let inside_window = |c: &Circle| {
+            let reach = c.r + FREE_RING_M;
+            (c.cx - odom_from_base.x_m).abs() + reach <= half_window
+                && (c.cy - odom_from_base.y_m).abs() + reach <= half_window
+        };
         let free_standing = |c: &Circle, mover: bool| {
             let reach = c.r + FREE_RING_M;
-            let inside = (c.cx - odom_from_base.x_m).abs() + reach <= half_window
-                && (c.cy - odom_from_base.y_m).abs() + reach <= half_window;
+            let inside = inside_window(c);
             // Beyond the window, a small thing is believed (a person coming at the robot); a
             // large one is a stretch of wall the window cuts, its velocity a slide.
             (inside || c.r <= SMALL_OUTSIDE_MAX_R_M || mover)
                 && map.cells_in_ring(&Point2::new(c.cx, c.cy), c.r, reach, mover, t_s)
                     < FREE_RING_CELLS
         };
+        let robot_at = Point2::new(odom_from_base.x_m, odom_from_base.y_m);
+        let trusted = &mut self.trusted_movers;
+        let live: std::collections::HashSet<u64> =
+            self.tracker.tracks().iter().map(|t| t.id).collect();
+        trusted.retain(|id| live.contains(id));
         let mut obstacles: Vec<PerceivedObstacle> = self
             .tracker
             .tracks()
@@ -294,8 +315,19 @@ impl RobotPlanner {
                     && moving(&track.velocity(min_updates));
                 let compact =
                     !track.remembered && track.circle.r <= self.config.map.compact_radius_m;
+                let alone = mover && free_standing(&track.circle, true);
+                let v = track.velocity(min_updates);
+                let whole = mover
+                    && !view.cuts(&track.circle, CUT_MARGIN_M)
+                    && clear_way(map, &track.circle, &v, &robot_at, t_s);
+                if alone && whole && inside_window(&track.circle) {
+                    trusted.insert(track.id);
+                } else if !mover {
+                    trusted.remove(&track.id);
+                }
                 !use_map
-                    || mover && free_standing(&track.circle, true)
+                    || alone
+                    || mover && whole && trusted.contains(&track.id)
                     || compact && free_standing(&track.circle, false)
             })
             .map(|(track, hull)| {
@@ -322,6 +354,17 @@ impl RobotPlanner {
                         .unwrap_or_default(),
                 }
             })
+            .collect();
+        // Only a whole thing's velocity is a run at the robot: a piece the crop box cuts
+        // slides with the cut.
+        self.sweeps.ids = obstacles
+            .iter()
+            .filter(|o| {
+                o.velocity.norm() >= safety::sweep::SWEEP_MIN_MPS
+                    && !view.cuts(&o.circle, CUT_MARGIN_M)
+                    && (!use_map || clear_way(&self.map, &o.circle, &o.velocity, &robot_at, t_s))
+            })
+            .map(|o| o.track_id)
             .collect();
         if use_map {
             // Cells a track's circle stands for: inside it, or near a mover's.
@@ -448,6 +491,16 @@ impl RobotPlanner {
         if distance <= tolerance * 0.5 {
             return Control::hold(FilterReport::GoalReached, min_barrier);
         }
+        let held_up = obstacles.iter().any(|o| {
+            o.track_id & PEER_TRACK_BIT == 0
+                && !o.is_map_cell()
+                && o.velocity.norm() >= safety::sweep::SWEEP_MIN_MPS
+                && (p - Point2::new(o.circle.cx, o.circle.cy)).norm()
+                    <= o.circle.r + robot.radius_m + HELD_UP_M
+        });
+        if held_up {
+            self.progress.held_up(t_s);
+        }
         if self.progress.stalled(
             [goal_point.x, goal_point.y],
             distance,
@@ -564,6 +617,17 @@ impl RobotPlanner {
                         constraints.push(frontal.constraints(&b, &p, theta, ctl.alpha)[0]);
                     }
                 }
+                // Something faster than the robot, coming at it: leave its path sideways.
+                self.sweeps.single_integrator_constraints(
+                    &discs,
+                    obstacles,
+                    &p,
+                    &u_nom,
+                    SWEEP_ESCAPE_SHARE * speed.min(),
+                    ctl.alpha,
+                    free,
+                    &mut constraints,
+                );
                 u_nom
             }
             Dynamics::Unicycle | Dynamics::Bicycle => {

@@ -49,4 +49,37 @@ impl Progress {
         }
         self.stuck
     }
+
+    /// Something moving beside the robot holds it up at `t_s` (it waits, dodges, is pushed
+    /// back): the wait is not a dead end, so the stall clock starts again, and a robot held
+    /// as stuck tries again.
+    pub(crate) fn held_up(&mut self, t_s: f64) {
+        if self.started {
+            self.since_s = t_s;
+            self.stuck = false;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_robot_held_up_by_movers_is_not_stuck_and_a_stuck_one_tries_again() {
+        let mut p = Progress::default();
+        let goal = [3.0, 0.0];
+        assert!(!p.stalled(goal, 2.0, 0.0, 15.0, 0.2));
+        // Held up every second for 20 s: never stuck.
+        for t in 1..=20 {
+            p.held_up(f64::from(t));
+            assert!(!p.stalled(goal, 2.0, f64::from(t), 15.0, 0.2), "t = {t}");
+        }
+        // Nothing moves by for 15 s: stuck, and it stays stuck.
+        assert!(p.stalled(goal, 2.0, 35.0, 15.0, 0.2));
+        assert!(p.stalled(goal, 2.0, 36.0, 15.0, 0.2));
+        // Someone walks by: it tries again.
+        p.held_up(37.0);
+        assert!(!p.stalled(goal, 2.0, 37.0, 15.0, 0.2));
+    }
 }

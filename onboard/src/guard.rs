@@ -13,12 +13,16 @@ use safety::back_out::BackOut;
 use safety::contact::{without_closing, Touching, CONTACT_M};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
-    KinematicBicycle, LookAhead, SafetyFilter,
+    KinematicBicycle, LookAhead, SafetyFilter, SweptPath,
 };
 use serde::{Deserialize, Serialize};
 
 /// How far along the way through its map the guard's goal nominal aims, metres.
 const GUIDE_CARROT_M: f64 = 1.0;
+
+/// The share of the robot's top speed it is assumed to spend stepping out of the way of
+/// what comes at it (the rest is left for the other barriers).
+const STEP_ASIDE_SHARE: f64 = 0.5;
 
 /// What the guard drives toward when it is in charge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -127,6 +131,9 @@ pub struct Guard {
     back_out: Option<(BackOut, SafetyFilter)>,
     /// Where the goal nominal last aimed (the side a back-out turns the nose to).
     last_aim: Option<Point2<f64>>,
+    /// The side (+1 left, -1 right of what comes) the robot in charge steps aside to, kept
+    /// while something that just appeared comes at it.
+    step_aside: Option<f64>,
 }
 
 /// What the guard decided.
@@ -192,6 +199,7 @@ impl Guard {
             constraints: Vec::new(),
             back_out,
             last_aim: None,
+            step_aside: None,
         }
     }
 
@@ -371,6 +379,7 @@ impl Guard {
         };
         let u_nom = match self.config.kinematics {
             Kinematics::SingleIntegrator => {
+                let u_nom = UnitComplex::new(theta) * Vector2::new(nominal.vx_mps, nominal.vy_mps);
                 for o in &self.discs {
                     let b = CircleBarrier {
                         centre_odom: o.centre_odom,
@@ -382,7 +391,56 @@ impl Guard {
                         self.config.alpha,
                     ));
                 }
-                UnitComplex::new(theta) * Vector2::new(nominal.vx_mps, nominal.vy_mps)
+                // What comes at the robot faster than it can back away it steps aside from
+                // (see `safety::sweep`), all on one side: the side with room, else its own.
+                let escape_mps = STEP_ASIDE_SHARE
+                    * self.config.speed.planar_mps()[0].min(self.config.speed.planar_mps()[1]);
+                let comers: Vec<SweptPath> = self
+                    .discs
+                    .iter()
+                    .map(|o| SweptPath {
+                        centre_odom: o.centre_odom,
+                        velocity_mps: closing(&o.centre_odom),
+                        radius_m: keep_out + o.radius_m,
+                        escape_mps,
+                    })
+                    .filter(|w| w.velocity_mps.norm() > 0.0)
+                    .collect();
+                match comers.iter().min_by(|a, b| {
+                    (a.centre_odom - p)
+                        .norm()
+                        .total_cmp(&(b.centre_odom - p).norm())
+                }) {
+                    None => self.step_aside = None,
+                    Some(nearest) => {
+                        let discs = &self.discs;
+                        let room = |side: f64| {
+                            // Beside what stands still (what just appeared is moving on).
+                            nearest.escape_point(&p, side).is_some_and(|q| {
+                                discs.iter().all(|o| {
+                                    map.appeared(&o.centre_odom, scan_s, window)
+                                        || (q - o.centre_odom).norm() > keep_out + o.radius_m
+                                })
+                            })
+                        };
+                        let side = *self.step_aside.get_or_insert_with(|| {
+                            let natural = nearest.side(&p, &u_nom).unwrap_or(1.0);
+                            if !room(natural) && room(-natural) {
+                                -natural
+                            } else {
+                                natural
+                            }
+                        });
+                        for w in &comers {
+                            self.constraints.extend(w.constraint_on_side(
+                                &p,
+                                side,
+                                self.config.alpha,
+                            ));
+                        }
+                    }
+                }
+                u_nom
             }
             _ => {
                 let la = LookAhead {

@@ -11,6 +11,7 @@ pub mod exact;
 pub mod filter;
 pub mod margin;
 pub mod pid;
+pub mod sweep;
 
 pub use barrier::{CircleBarrier, FrontalPriority, InputConstraint, LookAhead, PolygonBarrier};
 pub use clf::ClfNominal;
@@ -20,3 +21,4 @@ pub use dynamics::{
 pub use filter::{FilterOutcome, FilterResult, FilterSettings, InputBox, QpBackend, SafetyFilter};
 pub use nalgebra::{Point2, Vector2};
 pub use pid::{HeadingDistancePid, Pid, PositionPid};
+pub use sweep::SweptPath;

@@ -451,18 +451,24 @@ pub fn run_batch(
                             faults,
                             ..RunOptions::default()
                         };
-                        // Whose goal the drawn world leaves a way to (footprint plus the
-                        // planner's margin).
+                        // Whose goal the drawn world leaves a way to for the robot's
+                        // keep-out: footprint and the planner's margin, and for a steered
+                        // robot its look-ahead (its barriers hold the look-ahead point that
+                        // much further out: a gap narrower than that is closed to it).
                         let world = World::from_specs(&scenario.world.obstacles);
                         let margin = scenario.planner.controller.safety_margin_m;
                         let expects_goal = scenario.expect.reach_goal_within_s.is_some()
                             && scenario.expect.stuck != Some(true)
                             && scenario.robots.iter().all(|r| {
+                                let look_ahead = match r.dynamics {
+                                    crate::scenario::DynamicsKind::SingleIntegrator => 0.0,
+                                    _ => r.lookahead_m,
+                                };
                                 crate::world::reachable(
                                     &world,
                                     r.start,
                                     r.goal,
-                                    r.radius_m + margin,
+                                    r.radius_m + margin + look_ahead,
                                 )
                             });
                         (

@@ -209,7 +209,9 @@ fn campaign_trial(file: &str, seed: u64, lead_s: f64) -> sim_bridge::summary::Ro
 /// Contract (issue: never at fault): the planner avoids a pedestrian where it will be when
 /// the command acts (`mover_lead_s = 0.1`; off by default), not where the frame saw it. Fleeing a fast
 /// walker's lagging image, the robot stepped into the walker's true path: these campaign
-/// trials (pedestrians crossing at up to 1.2 m/s) were at fault with the lead at 0.
+/// trials (pedestrians crossing at up to 1.2 m/s) were at fault with the lead at 0 (all
+/// three before the planner also stepped out of walkers' swept paths, `safety::sweep`;
+/// `no_obstacle` 2509, two walkers side by side, still is).
 #[test]
 fn a_pedestrian_is_avoided_where_it_will_be() {
     let trials = [
@@ -225,5 +227,40 @@ fn a_pedestrian_is_avoided_where_it_will_be() {
         at_fault_without += usize::from(without.collisions_at_fault > 0);
         assert_eq!(with.collisions_at_fault, 0, "{file} seed {seed}: {with:?}");
     }
-    assert!(at_fault_without >= 2, "the trials no longer show the lag");
+    assert!(at_fault_without >= 1, "the trials no longer show the lag");
+}
+
+/// Contract (issue: never at fault): something faster than the robot coming at it is
+/// stepped aside from, not run ahead of (`safety::sweep`): the planner leaves a walker's
+/// path sideways, keeping a walker that passes beside a person standing still as a walker,
+/// and the guard in FALLBACK steps aside from a runner on its line. Each of these campaign
+/// trials (default settings) was at fault before: the robot fled along the walker's way
+/// and was overtaken (moving_on_goal 9: 6 ticks, runner 127: 11 ticks, -0.36 m).
+#[test]
+fn what_comes_at_the_robot_faster_than_it_is_stepped_aside_from() {
+    for (file, seed) in [
+        ("humanoid/moving_on_goal.toml", 9),
+        ("link/runner_during_outage.toml", 127),
+        ("link/runner_during_outage.toml", 255),
+    ] {
+        let robot = campaign_trial(file, seed, 0.0);
+        println!("{file} seed {seed}: {robot:?}");
+        assert_eq!(
+            robot.collisions_at_fault, 0,
+            "{file} seed {seed}: {robot:?}"
+        );
+        assert_eq!(robot.collision_ticks, 0, "{file} seed {seed}: {robot:?}");
+    }
+}
+
+/// Contract: the pieces a corridor's walls break into at grazing view slide along the
+/// walls as the robot moves; they are not runners to flee (their way is the wall). With
+/// them taken for runners the robot shuttled back and forth in the corridor and never
+/// arrived.
+#[test]
+fn pieces_of_a_corridor_wall_are_not_fled_from() {
+    let robot = campaign_trial("link/corridor_outage.toml", 183, 0.0);
+    println!("{robot:?}");
+    assert!(robot.reached_goal, "{robot:?}");
+    assert_eq!(robot.collision_ticks, 0, "{robot:?}");
 }

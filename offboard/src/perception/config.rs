@@ -273,6 +273,18 @@ impl FieldOfView {
         let range = (bx - self.sensor_xy[0]).hypot(by - self.sensor_xy[1]) - r;
         in_box && range >= self.blind_range_m
     }
+
+    /// Whether `circle` (odometry frame), grown by `margin_m`, reaches past the crop box:
+    /// then it may be the cut end of something larger (a wall running out of view), whose
+    /// centroid slides with the cut as the robot moves, not a thing that moves.
+    pub fn cuts(&self, circle: &Circle, margin_m: f64) -> bool {
+        let [bx, by] = point_to_base([circle.cx, circle.cy], &self.odom_from_base);
+        let r = circle.r + margin_m;
+        bx - r < self.crop_min[0]
+            || bx + r > self.crop_max[0]
+            || by - r < self.crop_min[1]
+            || by + r > self.crop_max[1]
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,206 @@
+//! What comes at the robot: a track's velocity counts as a run at the robot only for a whole
+//! thing on free ground, and the robot steps out of the path such a thing sweeps.
+
+use crate::obstacle::PerceivedObstacle;
+use crate::perception::Circle;
+use nalgebra::{Point2, Vector2};
+use safety::{CircleBarrier, InputConstraint, SweptPath};
+use std::collections::{HashMap, HashSet};
+
+/// A track within this of the crop box's edge may be a cut piece of something larger: its
+/// velocity is the cut's, not a mover's, metres.
+pub(crate) const CUT_MARGIN_M: f64 = 0.1;
+
+/// The share of the robot's top speed it is assumed to spend leaving a mover's path
+/// sideways (the rest is left for the goal and the other barriers).
+pub(crate) const SWEEP_ESCAPE_SHARE: f64 = 0.5;
+
+/// The way a mover is checked free of the map's cells: up to this long ahead of it, metres
+/// from any cell, sampled this often (metres).
+const WAY_S: f64 = 1.5;
+const WAY_FREE_M: f64 = 0.1;
+const WAY_STEP_M: f64 = 0.1;
+
+/// Whether the way ahead of a mover (odometry frame) is free of the map's cells: what comes
+/// at the robot comes along free ground, and a piece of wall sliding along the wall (the
+/// view of it changing as the robot moves) does not. The way runs from just beyond the
+/// mover's circle toward the robot, [`WAY_S`] of its motion at most.
+pub(crate) fn clear_way(
+    map: &localmap::LocalMap,
+    circle: &Circle,
+    velocity: &Vector2<f64>,
+    robot_at: &Point2<f64>,
+    t_s: f64,
+) -> bool {
+    let speed = velocity.norm();
+    if !speed.is_finite() || speed <= 0.0 {
+        return true;
+    }
+    let c = Point2::new(circle.cx, circle.cy);
+    let along = velocity / speed;
+    let start = circle.r + WAY_FREE_M;
+    let end = (robot_at - c).dot(&along).min(speed * WAY_S);
+    let steps = ((end - start) / WAY_STEP_M).ceil().max(0.0) as usize;
+    (0..=steps).all(|k| {
+        let d = (start + k as f64 * WAY_STEP_M).min(end.max(start));
+        map.clearance(&(c + along * d), t_s) >= WAY_FREE_M
+    })
+}
+
+/// The swept paths of one robot's movers: which tracks have one this frame, and the side the
+/// robot leaves each by (kept while the track sweeps).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Sweeps {
+    /// This frame's tracks whose swept path is a barrier (whole movers, fast enough).
+    pub(crate) ids: HashSet<u64>,
+    /// The side (+1 left, -1 right of the mover) the robot leaves each path by.
+    sides: HashMap<u64, f64>,
+}
+
+impl Sweeps {
+    /// The CBF conditions of the swept paths for a single integrator at `p` whose nominal
+    /// is `toward`: `discs` are the keep-outs (with velocities) of `obstacles`, `free` says
+    /// whether the map leaves room at a point. The robot leaves by the side it is on unless
+    /// only the other has room (another obstacle stands there), and keeps to that side.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn single_integrator_constraints(
+        &mut self,
+        discs: &[(CircleBarrier, Vector2<f64>)],
+        obstacles: &[PerceivedObstacle],
+        p: &Point2<f64>,
+        toward: &Vector2<f64>,
+        escape_mps: f64,
+        alpha: f64,
+        free: impl Fn(&Point2<f64>) -> bool,
+        out: &mut Vec<InputConstraint>,
+    ) {
+        let ids = &self.ids;
+        self.sides.retain(|id, _| ids.contains(id));
+        for (k, ((disc, v_o), o)) in discs.iter().zip(obstacles).enumerate() {
+            if o.is_map_cell() || !self.ids.contains(&o.track_id) {
+                continue;
+            }
+            let path = SweptPath {
+                centre_odom: disc.centre_odom,
+                velocity_mps: *v_o,
+                radius_m: disc.radius_m,
+                escape_mps,
+            };
+            let room = |side: f64| {
+                path.escape_point(p, side).is_some_and(|q| {
+                    free(&q)
+                        && discs
+                            .iter()
+                            .enumerate()
+                            .all(|(j, (d, _))| j == k || d.h(&q) > 0.0)
+                })
+            };
+            let Some(natural) = path.side(p, toward) else {
+                continue;
+            };
+            let side = *self.sides.entry(o.track_id).or_insert_with(|| {
+                if !room(natural) && room(-natural) {
+                    -natural
+                } else {
+                    natural
+                }
+            });
+            out.extend(path.constraint_on_side(p, side, alpha));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn walker(centre: [f64; 2], velocity: [f64; 2]) -> PerceivedObstacle {
+        PerceivedObstacle {
+            circle: Circle {
+                cx: centre[0],
+                cy: centre[1],
+                r: 0.2,
+            },
+            velocity: Vector2::from(velocity),
+            track_id: 7,
+            velocity_cov: nalgebra::Matrix2::zeros(),
+            remembered: false,
+            updates: 20,
+            hull: Vec::new(),
+        }
+    }
+
+    fn disc(o: &PerceivedObstacle) -> (CircleBarrier, Vector2<f64>) {
+        (
+            CircleBarrier {
+                centre_odom: Point2::new(o.circle.cx, o.circle.cy),
+                radius_m: o.circle.r + 0.3,
+            },
+            o.velocity,
+        )
+    }
+
+    #[test]
+    fn the_robot_leaves_by_the_side_with_room_and_keeps_to_it() {
+        // A walker at 1 m/s along -x at a robot a little to its right (+y), with a person
+        // standing just beside the robot on that side: it leaves by the left (-y).
+        let w = walker([2.0, 0.0], [-1.0, 0.0]);
+        let person = PerceivedObstacle {
+            track_id: 8,
+            velocity: Vector2::zeros(),
+            ..walker([0.0, 0.9], [0.0, 0.0])
+        };
+        let obstacles = [w.clone(), person.clone()];
+        let discs = [disc(&w), disc(&person)];
+        let mut sweeps = Sweeps {
+            ids: [7].into_iter().collect(),
+            ..Sweeps::default()
+        };
+        let p = Point2::new(0.0, 0.05);
+        let mut out = Vec::new();
+        let free = |_: &Point2<f64>| true;
+        sweeps.single_integrator_constraints(
+            &discs,
+            &obstacles,
+            &p,
+            &Vector2::zeros(),
+            0.25,
+            1.0,
+            free,
+            &mut out,
+        );
+        assert_eq!(out.len(), 1, "only the walker sweeps");
+        assert!(out[0].normal.y < 0.0, "leaves by -y: {:?}", out[0]);
+        // Kept: once it stands on the other side of the line, still -y.
+        out.clear();
+        let across = Point2::new(0.0, -0.1);
+        sweeps.single_integrator_constraints(
+            &discs,
+            &obstacles,
+            &across,
+            &Vector2::zeros(),
+            0.25,
+            1.0,
+            free,
+            &mut out,
+        );
+        assert!(out[0].normal.y < 0.0, "{:?}", out[0]);
+        // Without the person it would have left by its own side (+y).
+        let mut alone = Sweeps {
+            ids: [7].into_iter().collect(),
+            ..Sweeps::default()
+        };
+        out.clear();
+        alone.single_integrator_constraints(
+            &discs[..1],
+            &obstacles[..1],
+            &p,
+            &Vector2::zeros(),
+            0.25,
+            1.0,
+            free,
+            &mut out,
+        );
+        assert!(out[0].normal.y > 0.0, "{:?}", out[0]);
+    }
+}
