@@ -552,7 +552,13 @@ impl RobotPlanner {
                 .filter(|(o, _)| o.track_id & MAP_CELL_BIT == 0)
                 .map(|(_, (d, _))| (d.centre_odom, d.radius_m - ctl.safety_margin_m))
                 .collect();
-            let footprint = robot.radius_m - 0.5 * localmap::path::PATH_CELL_M;
+            // A steered robot's barriers hold its look-ahead point the look-ahead further
+            // out: a gap they close to it is no way through (it stalls there, unable to
+            // sidestep), and the way round is.
+            let footprint = match robot.dynamics {
+                Dynamics::SingleIntegrator => robot.radius_m - 0.5 * localmap::path::PATH_CELL_M,
+                Dynamics::Unicycle | Dynamics::Bicycle => robot.radius_m + robot.lookahead_m,
+            };
             self.path
                 .carrot(
                     &self.map,
