@@ -1,7 +1,7 @@
 //! What comes at the robot: a track's velocity counts as a run at the robot only for a whole
 //! thing on free ground, and the robot steps out of the path such a thing sweeps.
 
-use crate::obstacle::PerceivedObstacle;
+use crate::obstacle::{PerceivedObstacle, PEER_TRACK_BIT};
 use crate::perception::Circle;
 use nalgebra::{Point2, Vector2};
 use safety::{CircleBarrier, InputConstraint, SweptPath};
@@ -44,6 +44,21 @@ pub(crate) fn clear_way(
     (0..=steps).all(|k| {
         let d = (start + k as f64 * WAY_STEP_M).min(end.max(start));
         map.clearance(&(c + along * d), t_s) >= WAY_FREE_M
+    })
+}
+
+/// A mover this near the robot's footprint holds it up: waiting for it is no stall, metres.
+const HELD_UP_M: f64 = 1.5;
+
+/// Whether something moving (not a peer of the fleet) is within [`HELD_UP_M`] of the
+/// footprint of radius `radius_m` at `p`: the robot waits, dodges or is pushed back.
+pub(crate) fn holds_up(obstacles: &[PerceivedObstacle], p: &Point2<f64>, radius_m: f64) -> bool {
+    obstacles.iter().any(|o| {
+        o.track_id & PEER_TRACK_BIT == 0
+            && !o.is_map_cell()
+            && o.velocity.norm() >= safety::sweep::SWEEP_MIN_MPS
+            && (p - Point2::new(o.circle.cx, o.circle.cy)).norm()
+                <= o.circle.r + radius_m + HELD_UP_M
     })
 }
 

@@ -3,7 +3,7 @@
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
-use crate::movers::{clear_way, Sweeps, CUT_MARGIN_M, SWEEP_ESCAPE_SHARE};
+use crate::movers::{clear_way, holds_up, Sweeps, CUT_MARGIN_M, SWEEP_ESCAPE_SHARE};
 use crate::obstacle::{keep_right_of_peers, mask_peers};
 pub use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT, PEER_TRACK_BIT};
 use crate::perception::{circle_to_odom, lidar_to_base, point_to_odom, Circle, Pipeline};
@@ -46,9 +46,6 @@ const GIVE_WAY_ROOM_M: f64 = 0.2;
 /// Map cells within this distance of a moving track's circle are that mover's body: its
 /// tracked disc and velocity stand for it, metres.
 const MOVER_MASK_M: f64 = 0.15;
-
-/// A mover this near the robot's footprint holds it up: waiting for it is no stall, metres.
-const HELD_UP_M: f64 = 1.5;
 
 /// What the controller chose for one frame.
 struct Control {
@@ -491,13 +488,7 @@ impl RobotPlanner {
         if distance <= tolerance * 0.5 {
             return Control::hold(FilterReport::GoalReached, min_barrier);
         }
-        let held_up = obstacles.iter().any(|o| {
-            o.track_id & PEER_TRACK_BIT == 0
-                && !o.is_map_cell()
-                && o.velocity.norm() >= safety::sweep::SWEEP_MIN_MPS
-                && (p - Point2::new(o.circle.cx, o.circle.cy)).norm()
-                    <= o.circle.r + robot.radius_m + HELD_UP_M
-        });
+        let held_up = holds_up(obstacles, &p, robot.radius_m);
         if held_up {
             self.progress.held_up(t_s);
         }
