@@ -29,6 +29,19 @@ const NEIGHBOURS: [(i64, i64); 8] = [
     (1, 1),
 ];
 
+/// How far back a cell's being seen free counts as evidence that something came into it,
+/// seconds: long enough for a person at 0.3 m/s to move beyond the range tolerance.
+const SEEN_FREE_LAG_S: f64 = 0.5;
+
+/// One earlier frame's nearest return per sector, and where the lidar stood.
+#[derive(Clone, Debug)]
+struct EarlierView {
+    stamp_s: f64,
+    block: Vec<f32>,
+    base_from_odom: Isometry2<f64>,
+    lidar: Vector2<f64>,
+}
+
 /// A cell: free when `top_m` is 0.
 #[derive(Clone, Copy, Debug, Default)]
 struct Cell {
@@ -42,6 +55,8 @@ struct Cell {
     seen_s: f64,
     /// When it became occupied, seconds.
     first_s: f64,
+    /// Whether the frame before it became occupied saw through it (see [`MapDisc`]).
+    into_free: bool,
 }
 
 /// An occupied cell's place: its slot in the ring and its global cell coordinates.
@@ -63,6 +78,10 @@ pub struct MapDisc {
     pub age_s: f64,
     /// Seconds since the cell became occupied.
     pub held_s: f64,
+    /// Whether it became occupied where the frame before had seen free space (rays passed
+    /// it and beyond): something came into it, a person walking in, not more of a surface
+    /// coming into view.
+    pub into_free: bool,
 }
 
 /// What the map has done, since it was made.
@@ -90,6 +109,9 @@ pub struct LocalMap {
     window: [i64; 2],
     /// Per ray sector: nearest return in the band, metres.
     block: Vec<f32>,
+    /// Recent frames' `block`s, oldest first, each with its stamp, base-from-odometry pose
+    /// and lidar x-y: what was seen free a moment ago (see [`SEEN_FREE_LAG_S`]).
+    earlier: std::collections::VecDeque<EarlierView>,
     /// Per ray sector and range bin: lowest (z - lidar z) / range of the returns there, then
     /// the minimum over that bin and every bin beyond.
     slope: Vec<f32>,
@@ -114,6 +136,7 @@ impl LocalMap {
             occupied: Vec::new(),
             window: [i64::MIN / 4, i64::MIN / 4],
             block: vec![f32::INFINITY; sectors],
+            earlier: std::collections::VecDeque::new(),
             slope: vec![f32::INFINITY; sectors * RANGE_BINS],
             marks: Vec::new(),
             touched: Vec::new(),
@@ -213,6 +236,57 @@ impl LocalMap {
         self.summarise(points_base, odom_from_base, lidar_in_base);
         self.free_seen_through(odom_from_base, lidar_in_base);
         self.apply_marks(stamp_s);
+        // Keep the newest view at least the lag old, and every one since.
+        let mut spare = None;
+        while self
+            .earlier
+            .get(1)
+            .is_some_and(|v| stamp_s - v.stamp_s >= SEEN_FREE_LAG_S)
+        {
+            spare = self.earlier.pop_front();
+        }
+        let mut view = spare.unwrap_or_else(|| EarlierView {
+            stamp_s,
+            block: Vec::new(),
+            base_from_odom: Isometry2::identity(),
+            lidar: Vector2::zeros(),
+        });
+        view.block.clear();
+        view.block.extend_from_slice(&self.block);
+        view.stamp_s = stamp_s;
+        view.base_from_odom = odom_from_base.inverse();
+        view.lidar = Vector2::new(lidar_in_base[0], lidar_in_base[1]);
+        self.earlier.push_back(view);
+    }
+
+    /// Whether the rays of a view [`SEEN_FREE_LAG_S`] old passed the cell's centre and
+    /// beyond, in its own sector and the one each side: it was seen free a moment ago.
+    fn seen_free_before(&self, gx: i64, gy: i64, now_s: f64) -> bool {
+        let Some(EarlierView {
+            stamp_s,
+            block,
+            base_from_odom,
+            lidar,
+        }) = self.earlier.front()
+        else {
+            return false;
+        };
+        // NaN stamps or ranges answer no.
+        let old_enough = now_s - stamp_s >= 0.5 * SEEN_FREE_LAG_S;
+        if !old_enough {
+            return false;
+        }
+        let c = &self.config;
+        let rel = base_from_odom * self.centre_of(gx as i32, gy as i32) - lidar;
+        let range = rel.coords.norm();
+        let off_the_sensor = range >= c.resolution_m;
+        if !off_the_sensor {
+            return false;
+        }
+        let sectors = block.len();
+        let s = sector_of(rel.y as f32, rel.x as f32, sectors);
+        let beyond = range + c.range_tolerance_m + 0.75 * c.resolution_m;
+        (0..3).all(|j| f64::from(block[(s + sectors + j - 1) % sectors]) > beyond)
     }
 
     /// Fills the per-sector summary and this frame's marks: the returns' geometry a chunk
@@ -377,6 +451,7 @@ impl LocalMap {
             let Some(slot) = self.slot_of(gx, gy) else {
                 continue;
             };
+            let into_free = self.cells[slot].top_m == 0.0 && self.seen_free_before(gx, gy, stamp_s);
             let cell = &mut self.cells[slot];
             if cell.frame != frame {
                 cell.frame = frame;
@@ -393,6 +468,7 @@ impl LocalMap {
                 });
                 cell.top_m = z;
                 cell.first_s = stamp_s;
+                cell.into_free = into_free;
             } else if z > cell.top_m {
                 cell.top_m = z;
             }
@@ -424,6 +500,7 @@ impl LocalMap {
             radius_m: self.config.resolution_m * std::f64::consts::FRAC_1_SQRT_2 + growth,
             age_s,
             held_s: (now_s - cell.first_s).max(0.0),
+            into_free: cell.into_free,
         }
     }
 

@@ -412,3 +412,60 @@ fn what_ran_over_the_robot_is_forgotten_under_its_body_only() {
     assert_eq!(occupied_inside(&map, &beside), held_beside);
     assert!(held_beside > 0);
 }
+
+fn into_free_inside(map: &LocalMap, b: &BoxObstacle, now_s: f64) -> (usize, usize) {
+    map.discs(now_s)
+        .filter(|d| b.contains(d.centre_odom.x, d.centre_odom.y, 0.05))
+        .fold((0, 0), |(free, other), d| {
+            (
+                free + usize::from(d.into_free),
+                other + usize::from(!d.into_free),
+            )
+        })
+}
+
+/// Contract: cells something walks into, where rays passed half a second before, are marked
+/// as come into free space; a wall coming into view as the robot drives along it is not,
+/// nor is anything seen in the map's first frames.
+#[test]
+fn what_walks_into_free_space_is_told_from_a_surface_coming_into_view() {
+    let lidar = SceneLidar::humanoid();
+    // A person crossing 2.5 m ahead at 0.6 m/s, seen from a robot standing still.
+    let mut map = LocalMap::new(MapConfig::default());
+    let walker = |i: usize| {
+        let y = -1.5 + 0.03 * i as f64;
+        BoxObstacle {
+            x: [2.3, 2.7],
+            y: [y - 0.2, y + 0.2],
+            height_m: 1.7,
+        }
+    };
+    let mut points = Vec::new();
+    let mut last = walker(0);
+    for i in 0..60 {
+        points.clear();
+        last = walker(i);
+        let p = pose(0.0, 0.0, 0.0);
+        lidar.scan(&[last], &p, &mut points);
+        map.update(&points, &p, [0.0, 0.0, lidar.height_m], i as f64 * 0.05);
+    }
+    let (free, other) = into_free_inside(&map, &last, 2.95);
+    assert!(
+        free > 0 && other <= free,
+        "walker: {free} into free, {other} not"
+    );
+
+    // A wall beside the robot's way, seen anew as the robot drives 2 m along it.
+    let wall = BoxObstacle {
+        x: [0.0, 8.0],
+        y: [0.9, 1.0],
+        height_m: 2.0,
+    };
+    let mut map = LocalMap::new(MapConfig::default());
+    let t = drive(&mut map, &lidar, &[wall], 40, 0.0, |i| {
+        pose(0.05 * i as f64, 0.0, 0.0)
+    });
+    let (free, other) = into_free_inside(&map, &wall, t);
+    assert!(other > 20, "the wall is mapped: {other} cells");
+    assert!(free * 10 <= other, "wall: {free} into free, {other} not");
+}

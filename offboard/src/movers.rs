@@ -47,6 +47,80 @@ pub(crate) fn clear_way(
     })
 }
 
+/// The ring beyond a track's circle that must be (nearly) free of map cells for the track
+/// to stand for a thing of its own, metres; and how many cells in it are too many.
+pub(crate) const FREE_RING_M: f64 = 0.3;
+pub(crate) const FREE_RING_CELLS: usize = 1;
+/// Largest circle believed free-standing where the window cannot check its ring, metres.
+pub(crate) const SMALL_OUTSIDE_MAX_R_M: f64 = 0.5;
+
+/// Map cells within this distance of a moving track's circle are that mover's body: its
+/// tracked disc and velocity stand for it, metres.
+pub(crate) const MOVER_MASK_M: f64 = 0.15;
+
+/// Tracked speeds below this are treated as zero (cluster centroids jitter as views change).
+pub(crate) const VELOCITY_DEADBAND_MPS: f64 = 0.1;
+
+/// A cell whose last return is older than this is memory, not what is in view, seconds.
+const IN_VIEW_S: f64 = 0.15;
+
+/// Whether what a track's circle (odometry frame) holds in view now came into space the map
+/// had seen free: at least half its cells became occupied where a view half a second
+/// before saw through ([`localmap::MapDisc::into_free`]). A person walking beside a wall qualifies; a
+/// piece of that wall coming into view does not.
+pub(crate) fn walked_into_free_space(map: &localmap::LocalMap, circle: &Circle, t_s: f64) -> bool {
+    let c = Point2::new(circle.cx, circle.cy);
+    let (mut into_free, mut other) = (0usize, 0usize);
+    for d in map.discs(t_s) {
+        if d.age_s <= IN_VIEW_S && (d.centre_odom - c).norm() <= circle.r {
+            if d.into_free {
+                into_free += 1;
+            } else {
+                other += 1;
+            }
+        }
+    }
+    into_free > 0 && other <= into_free
+}
+
+/// How soon a mover may reach a car's footprint for the car to hold its line still, seconds:
+/// a car cannot step aside, and in this time it cannot drive clear of a walker either.
+const ARRIVES_WITHIN_S: f64 = 0.3;
+
+/// A car's inputs `(omega, v)` with `v` zeroed where driving on would close on something
+/// moving that touches the footprint at `p` or reaches it within [`ARRIVES_WITHIN_S`] (discs
+/// inflated by the footprint and `margin_m`, odometry frame). A car cannot step aside, and
+/// whichever way it drove then, an estimate a walker's width off could be closing on it.
+pub(crate) fn car_held_for_movers(
+    u: &Vector2<f64>,
+    discs: &[(CircleBarrier, Vector2<f64>)],
+    p: &Point2<f64>,
+    theta: f64,
+    margin_m: f64,
+) -> Vector2<f64> {
+    let driving = Vector2::new(theta.cos(), theta.sin()) * u.y;
+    let closes = discs.iter().any(|(d, v_o)| {
+        if v_o.norm() < VELOCITY_DEADBAND_MPS {
+            return false;
+        }
+        let away = p - d.centre_odom;
+        let distance = away.norm();
+        let gap = distance - (d.radius_m - margin_m);
+        let closing_mps = if distance > 0.0 {
+            v_o.dot(&away) / distance
+        } else {
+            v_o.norm()
+        };
+        let arriving = gap <= 0.0 || closing_mps > 0.0 && gap < closing_mps * ARRIVES_WITHIN_S;
+        arriving && driving.dot(&away) < 0.0
+    });
+    if closes {
+        Vector2::new(u.x, 0.0)
+    } else {
+        *u
+    }
+}
+
 /// A mover this near the robot's footprint holds it up: waiting for it is no stall, metres.
 const HELD_UP_M: f64 = 1.5;
 
@@ -110,16 +184,13 @@ impl Sweeps {
                             .all(|(j, (d, _))| j == k || d.h(&q) > 0.0)
                 })
             };
-            let Some(natural) = path.side(p, toward) else {
-                continue;
+            let side = match self.sides.get(&o.track_id) {
+                Some(side) => *side,
+                None => match path.choose_side(p, toward, room) {
+                    Some(side) => *self.sides.entry(o.track_id).or_insert(side),
+                    None => continue,
+                },
             };
-            let side = *self.sides.entry(o.track_id).or_insert_with(|| {
-                if !room(natural) && room(-natural) {
-                    -natural
-                } else {
-                    natural
-                }
-            });
             out.extend(path.constraint_on_side(p, side, alpha));
         }
     }
@@ -158,8 +229,9 @@ mod tests {
     #[test]
     fn the_robot_leaves_by_the_side_with_room_and_keeps_to_it() {
         // A walker at 1 m/s along -x at a robot a little to its right (+y), with a person
-        // standing just beside the robot on that side: it leaves by the left (-y).
-        let w = walker([2.0, 0.0], [-1.0, 0.0]);
+        // standing just beside the robot on that side: it leaves by the left (-y), the walker
+        // far enough off for it to cross in time.
+        let w = walker([5.0, 0.0], [-1.0, 0.0]);
         let person = PerceivedObstacle {
             track_id: 8,
             velocity: Vector2::zeros(),
@@ -217,5 +289,44 @@ mod tests {
             &mut out,
         );
         assert!(out[0].normal.y > 0.0, "{:?}", out[0]);
+    }
+
+    #[test]
+    fn a_car_does_not_drive_toward_a_walker_about_to_reach_it() {
+        // Car at the origin facing +x; a walker 0.1 m beyond contact at +x, 45 degrees to the
+        // side, coming at 1 m/s: it arrives in ~0.1 s.
+        let p = Point2::new(0.0, 0.0);
+        let w = walker([0.45, 0.45], [-0.7, -0.7]);
+        let (d, v) = disc(&w);
+        let d = CircleBarrier {
+            radius_m: (d.centre_odom - p).norm() - 0.1 + 0.05,
+            ..d
+        };
+        let discs = [(d, v)];
+        let forward = Vector2::new(0.3, 0.5);
+        assert_eq!(car_held_for_movers(&forward, &discs, &p, 0.0, 0.05).y, 0.0);
+        assert_eq!(car_held_for_movers(&forward, &discs, &p, 0.0, 0.05).x, 0.3);
+        // Backing away from it is kept; so is driving on when it walks away or stands still.
+        let back = Vector2::new(0.0, -0.5);
+        assert_eq!(car_held_for_movers(&back, &discs, &p, 0.0, 0.05), back);
+        let leaving = [(d, -v)];
+        assert_eq!(
+            car_held_for_movers(&forward, &leaving, &p, 0.0, 0.05),
+            forward
+        );
+        let standing = [(d, Vector2::zeros())];
+        assert_eq!(
+            car_held_for_movers(&forward, &standing, &p, 0.0, 0.05),
+            forward
+        );
+        // Still 1 m beyond contact it is not yet reaching the car.
+        let far = [(
+            CircleBarrier {
+                radius_m: d.radius_m - 1.0,
+                ..d
+            },
+            v,
+        )];
+        assert_eq!(car_held_for_movers(&forward, &far, &p, 0.0, 0.05), forward);
     }
 }

@@ -3,7 +3,11 @@
 
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
-use crate::movers::{clear_way, holds_up, Sweeps, CUT_MARGIN_M, SWEEP_ESCAPE_SHARE};
+use crate::movers::{
+    car_held_for_movers, clear_way, holds_up, walked_into_free_space, Sweeps, CUT_MARGIN_M,
+    FREE_RING_CELLS, FREE_RING_M, MOVER_MASK_M, SMALL_OUTSIDE_MAX_R_M, SWEEP_ESCAPE_SHARE,
+    VELOCITY_DEADBAND_MPS,
+};
 use crate::obstacle::{keep_right_of_peers, mask_peers};
 pub use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT, PEER_TRACK_BIT};
 use crate::perception::{circle_to_odom, lidar_to_base, point_to_odom, Circle, Pipeline};
@@ -33,19 +37,8 @@ pub struct PlanOutput {
     pub infeasible: bool,
 }
 
-/// The ring beyond a track's circle that must be (nearly) free of map cells for the track
-/// to stand for a thing of its own, metres; and how many cells in it are too many.
-const FREE_RING_M: f64 = 0.3;
-const FREE_RING_CELLS: usize = 1;
-/// Largest circle believed free-standing where the window cannot check its ring, metres.
-const SMALL_OUTSIDE_MAX_R_M: f64 = 0.5;
-
 /// How far beyond a mover's keep-out the robot stands aside when giving way, metres.
 const GIVE_WAY_ROOM_M: f64 = 0.2;
-
-/// Map cells within this distance of a moving track's circle are that mover's body: its
-/// tracked disc and velocity stand for it, metres.
-const MOVER_MASK_M: f64 = 0.15;
 
 /// What the controller chose for one frame.
 struct Control {
@@ -70,9 +63,6 @@ impl Control {
         }
     }
 }
-
-/// Tracked speeds below this are treated as zero (cluster centroids jitter as views change).
-const VELOCITY_DEADBAND_MPS: f64 = 0.1;
 
 /// The planner of one robot.
 pub struct RobotPlanner {
@@ -312,19 +302,27 @@ impl RobotPlanner {
                     && moving(&track.velocity(min_updates));
                 let compact =
                     !track.remembered && track.circle.r <= self.config.map.compact_radius_m;
-                let alone = mover && free_standing(&track.circle, true);
                 let v = track.velocity(min_updates);
                 let whole = mover
                     && !view.cuts(&track.circle, CUT_MARGIN_M)
                     && clear_way(map, &track.circle, &v, &robot_at, t_s);
+                // Beside a wall the ring is not free, but a person walking there still
+                // walks into free space; the map has held a piece of the wall for longer.
+                let alone = mover
+                    && (free_standing(&track.circle, true)
+                        || whole
+                            && track.circle.r <= SMALL_OUTSIDE_MAX_R_M
+                            && walked_into_free_space(map, &track.circle, t_s));
                 if alone && whole && inside_window(&track.circle) {
                     trusted.insert(track.id);
                 } else if !mover {
                     trusted.remove(&track.id);
                 }
+                // A mover lost from view (in the blind zone, against the body) is where it
+                // walks to: what is in view round it now says nothing of it.
                 !use_map
                     || alone
-                    || mover && whole && trusted.contains(&track.id)
+                    || mover && (whole || track.coasting) && trusted.contains(&track.id)
                     || compact && free_standing(&track.circle, false)
             })
             .map(|(track, hull)| {
@@ -742,6 +740,10 @@ impl RobotPlanner {
             without_closing(holonomic, &result.u, theta, &p, &touching)
         } else {
             result.u
+        };
+        let u = match robot.dynamics {
+            Dynamics::SingleIntegrator => u,
+            _ => car_held_for_movers(&u, &discs, &p, theta, ctl.safety_margin_m),
         };
         Control {
             velocity: to_base(&u),

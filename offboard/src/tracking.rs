@@ -34,6 +34,15 @@ pub struct TrackerConfig {
     /// memory keeps the fuller earlier views (0.3 let 5 of 7 failing blind-zone trials of
     /// a 1000-trial campaign through).
     pub static_below_mps: f64,
+    /// A track moving at least [`TrackerConfig::coast_min_mps`] that goes unseen keeps
+    /// moving at its last velocity for this long before it is held where it got to, seconds:
+    /// a person lost in the blind zone or against the robot's body is where it walks to, not
+    /// where it was last seen.
+    pub coast_s: f64,
+    /// The slowest track that coasts, m/s: no slower than `static_below_mps`, since a static
+    /// obstacle seen from a moving robot seems to move at up to the robot's speed, and its
+    /// memory must stay where it is.
+    pub coast_min_mps: f64,
 }
 
 impl Default for TrackerConfig {
@@ -47,6 +56,8 @@ impl Default for TrackerConfig {
             min_updates: 3,
             window_s: 1.0,
             static_below_mps: 0.6,
+            coast_s: 1.0,
+            coast_min_mps: 0.6,
         }
     }
 }
@@ -81,12 +92,14 @@ pub struct Track {
     recent: std::collections::VecDeque<(f64, Circle)>,
     /// Not seen in the latest frame (kept from memory).
     pub remembered: bool,
+    /// Unseen, and moved on at its last velocity (see [`TrackerConfig::coast_s`]).
+    pub coasting: bool,
 }
 
 impl Track {
-    /// The velocity estimate once trusted (and while seen), else zero.
+    /// The velocity estimate once trusted (and while seen or coasting), else zero.
     pub fn velocity(&self, min_updates: u32) -> Vector2<f64> {
-        if self.updates >= min_updates && !self.remembered {
+        if self.updates >= min_updates && (!self.remembered || self.coasting) {
             Vector2::new(self.state[2], self.state[3])
         } else {
             Vector2::zeros()
@@ -150,11 +163,17 @@ impl Tracker {
         let qm = Matrix4::new(
             dt4, 0.0, dt3, 0.0, 0.0, dt4, 0.0, dt3, dt3, 0.0, dt2, 0.0, 0.0, dt3, 0.0, dt2,
         ) * q;
+        let coast_s = self.config.coast_s;
         for t in &mut self.tracks {
-            if t.remembered {
-                // Remembered obstacles stay where they were last seen.
+            t.coasting = t.coasting && time_s - t.last_seen_s <= coast_s;
+            if t.remembered && !t.coasting {
+                // Remembered obstacles stay where they were last seen (or coasted to).
                 t.covariance += qm;
             } else {
+                if t.coasting {
+                    t.circle.cx += t.state[2] * dt;
+                    t.circle.cy += t.state[3] * dt;
+                }
                 t.state = f * t.state;
                 t.covariance = f * t.covariance * f.transpose() + qm;
             }
@@ -186,6 +205,7 @@ impl Tracker {
                         circle: det.circle,
                         recent: std::collections::VecDeque::from([(time_s, det.circle)]),
                         remembered: false,
+                        coasting: false,
                     });
                     seen.push(true);
                     self.next_id += 1;
@@ -197,7 +217,7 @@ impl Tracker {
                     // updated velocity) of a static obstacle.
                     let moving =
                         t.velocity(self.config.min_updates).norm() >= self.config.static_below_mps;
-                    if t.remembered {
+                    if t.remembered && !t.coasting {
                         // Back in view after a gap: restart the velocity estimate.
                         t.state = Vector4::new(c.x, c.y, 0.0, 0.0);
                         t.covariance = Matrix4::identity() * self.config.meas_noise_m.powi(2);
@@ -215,6 +235,7 @@ impl Tracker {
                     t.updates += 1;
                     t.last_seen_s = time_s;
                     t.remembered = false;
+                    t.coasting = false;
                     t.recent.push_back((time_s, det.circle));
                     while t
                         .recent
@@ -241,6 +262,20 @@ impl Tracker {
             .map(|(t, &s)| {
                 if s {
                     return true;
+                }
+                if !t.remembered {
+                    // Lost this frame: its state moved on already; its outline follows.
+                    let v = Vector2::new(t.state[2], t.state[3]);
+                    t.coasting = t.updates >= cfg.min_updates && v.norm() >= cfg.coast_min_mps;
+                    if t.coasting {
+                        // The whole of it: the last view may be a sliver (half hidden).
+                        let r = t.recent.iter().map(|(_, c)| c.r).fold(t.circle.r, f64::max);
+                        t.circle = Circle {
+                            cx: t.circle.cx + v.x * dt,
+                            cy: t.circle.cy + v.y * dt,
+                            r,
+                        };
+                    }
                 }
                 t.remembered = true;
                 let unseen = time_s - t.last_seen_s;
@@ -405,6 +440,53 @@ mod tests {
         assert_eq!(tracker.tracks().len(), 1);
         tracker.update(5.1, &[], |_| false);
         assert!(tracker.tracks().is_empty());
+    }
+
+    /// Contract: a mover lost from view moves on at its last velocity for `coast_s`, its
+    /// outline the whole of it, then is held where it got to; a slow track is held at once.
+    #[test]
+    fn a_lost_mover_coasts_then_holds() {
+        let config = TrackerConfig::default();
+        let mut tracker = Tracker::new(config);
+        for k in 0..40 {
+            let t = k as f64 * 0.05;
+            let mut d = det(1.0 + 0.9 * t, 0.0);
+            // The last view is a sliver: half hidden against the robot's body.
+            if k == 39 {
+                d.circle.r = 0.05;
+            }
+            tracker.update(t, &[d], |_| false);
+        }
+        let seen_x = tracker.tracks()[0].circle.cx;
+        tracker.update(2.0, &[], |_| false);
+        tracker.update(2.5, &[], |_| false);
+        let t = &tracker.tracks()[0];
+        assert!(t.remembered && t.coasting);
+        assert!((t.velocity(3).x - 0.9).abs() < 0.1, "{:?}", t.velocity(3));
+        assert!(
+            (t.circle.cx - (seen_x + 0.9 * 0.55)).abs() < 0.1,
+            "{}",
+            t.circle.cx
+        );
+        assert!(t.circle.r >= 0.2, "the whole walker: {}", t.circle.r);
+        // Past the coasting time: held, not moving.
+        tracker.update(3.0, &[], |_| false);
+        let held_x = tracker.tracks()[0].circle.cx;
+        tracker.update(3.5, &[], |_| false);
+        let t = &tracker.tracks()[0];
+        assert!(!t.coasting && t.velocity(3) == Vector2::zeros());
+        assert_eq!(t.circle.cx, held_x);
+        // Slower than coast_min_mps: held where last seen.
+        let mut tracker = Tracker::new(config);
+        for k in 0..40 {
+            let t = k as f64 * 0.05;
+            tracker.update(t, &[det(1.0 + 0.3 * t, 0.0)], |_| false);
+        }
+        let seen_x = tracker.tracks()[0].circle.cx;
+        tracker.update(2.0, &[], |_| false);
+        tracker.update(2.5, &[], |_| false);
+        assert!(!tracker.tracks()[0].coasting);
+        assert_eq!(tracker.tracks()[0].circle.cx, seen_x);
     }
 
     #[test]

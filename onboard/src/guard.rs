@@ -10,7 +10,7 @@ use localmap::{LocalMap, MapConfig, MapDisc};
 use nalgebra::{Isometry2, Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, RobotDescription, SpeedLimits, Twist2};
 use safety::back_out::BackOut;
-use safety::contact::{without_closing, Touching, CONTACT_M};
+use safety::contact::{steered_no_faster_toward, without_closing, Touching, CONTACT_M};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
     KinematicBicycle, LookAhead, SafetyFilter, SweptPath,
@@ -424,12 +424,7 @@ impl Guard {
                             })
                         };
                         let side = *self.step_aside.get_or_insert_with(|| {
-                            let natural = nearest.side(&p, &u_nom).unwrap_or(1.0);
-                            if !room(natural) && room(-natural) {
-                                -natural
-                            } else {
-                                natural
-                            }
+                            nearest.choose_side(&p, &u_nom, room).unwrap_or(1.0)
                         });
                         for w in &comers {
                             self.constraints.extend(w.constraint_on_side(
@@ -501,6 +496,22 @@ impl Guard {
         // The infeasible policy's input moves nothing into what the footprint touches: in
         // charge, nothing within contact range; vetting, only what it actually touches (the
         // planner's tracks know what moves, and stopping beside a mover can be run into).
+        let holonomic = self.config.kinematics == Kinematics::SingleIntegrator;
+        let u = if holonomic {
+            result.u
+        } else {
+            let near: Vec<Touching> = self
+                .discs
+                .iter()
+                .map(|o| Touching {
+                    centre: o.centre_odom,
+                    contact_distance_m: o.radius_m + self.config.robot_radius_m,
+                })
+                .collect();
+            let reach_m = self.config.margin_m + self.config.lookahead_m;
+            let v = steered_no_faster_toward(result.u.y, u_nom.y, theta, &p, &near, reach_m);
+            Vector2::new(result.u.x, v)
+        };
         let u = if result.fell_back() {
             let reach = if passive { 0.0 } else { CONTACT_M };
             let touching: Vec<Touching> = self
@@ -511,8 +522,7 @@ impl Guard {
                     contact_distance_m: o.radius_m + self.config.robot_radius_m - reach,
                 })
                 .collect();
-            let holonomic = self.config.kinematics == Kinematics::SingleIntegrator;
-            without_closing(holonomic, &result.u, theta, &p, &touching)
+            without_closing(holonomic, &u, theta, &p, &touching)
         } else {
             result.u
         };

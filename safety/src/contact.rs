@@ -84,6 +84,33 @@ pub fn without_closing(
     }
 }
 
+/// A steered robot's speed `v_mps` (negative: backwards) as a filter may set it, given the
+/// speed `nominal_v_mps` it was asked for: toward an obstacle within `reach_m` of the body's
+/// contact it may slow, never speed up or turn round. Filtering on a look-ahead point, a
+/// filter swings the point off what came near by driving the body, and can drive it into
+/// that very thing (a walker reaching a car that stands).
+pub fn steered_no_faster_toward(
+    v_mps: f64,
+    nominal_v_mps: f64,
+    theta: f64,
+    p: &Point2<f64>,
+    obstacles: &[Touching],
+    reach_m: f64,
+) -> f64 {
+    let heading = Vector2::new(theta.cos(), theta.sin());
+    let toward = obstacles.iter().any(|o| {
+        let away = p - o.centre;
+        away.norm() - o.contact_distance_m < reach_m && away.dot(&(heading * v_mps)) < 0.0
+    });
+    if !toward {
+        v_mps
+    } else if v_mps * nominal_v_mps > 0.0 {
+        v_mps.signum() * v_mps.abs().min(nominal_v_mps.abs())
+    } else {
+        0.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -129,5 +156,27 @@ mod tests {
         assert!(!steered_closes(-0.3, 0.0, &p, &ahead));
         assert!(!steered_closes(0.3, std::f64::consts::PI, &p, &ahead));
         assert!(!steered_closes(0.3, 0.0, &p, &[pole(3.0, 0.0)]));
+    }
+
+    #[test]
+    fn a_filter_may_slow_a_car_toward_what_is_near_but_not_drive_it_there() {
+        let p = Point2::origin();
+        // Contact 0.5 m, the pole 0.2 m beyond it, ahead and to the right.
+        let near = [pole(0.5, -0.5)];
+        // Asked to stand: it stands, though the filter would drive forward.
+        assert_eq!(steered_no_faster_toward(0.4, 0.0, 0.0, &p, &near, 0.3), 0.0);
+        // Asked to drive on: the filter may slow it, not speed it up or reverse direction.
+        assert_eq!(steered_no_faster_toward(0.2, 0.5, 0.0, &p, &near, 0.3), 0.2);
+        assert_eq!(steered_no_faster_toward(0.6, 0.5, 0.0, &p, &near, 0.3), 0.5);
+        assert_eq!(
+            steered_no_faster_toward(0.4, -0.5, 0.0, &p, &near, 0.3),
+            0.0
+        );
+        // Away from it, or with it beyond reach, the filter has its way.
+        assert_eq!(
+            steered_no_faster_toward(-0.4, 0.0, 0.0, &p, &near, 0.3),
+            -0.4
+        );
+        assert_eq!(steered_no_faster_toward(0.4, 0.0, 0.0, &p, &near, 0.1), 0.4);
     }
 }

@@ -82,6 +82,29 @@ impl SweptPath {
         })
     }
 
+    /// The side the robot at `p` leaves by, once: its own side ([`SweptPath::side`]),
+    /// unless that side has no room and the other has (`room(side)`, for example the
+    /// [`SweptPath::escape_point`] free of walls) and crossing in front of the mover still
+    /// leaves time: the other side's barrier holds now (`h >= 0`). A robot already inside
+    /// the path is never sent across the mover's front.
+    pub fn choose_side(
+        &self,
+        p: &Point2<f64>,
+        toward: &Vector2<f64>,
+        room: impl Fn(f64) -> bool,
+    ) -> Option<f64> {
+        let natural = self.side(p, toward)?;
+        let across_in_time = || {
+            self.value_on_side(p, -natural)
+                .is_some_and(|v| v.h_m >= 0.0)
+        };
+        Some(if !room(natural) && room(-natural) && across_in_time() {
+            -natural
+        } else {
+            natural
+        })
+    }
+
     /// Where the robot at `p` stands once out of the path on `side`: moved square to the
     /// path until `radius_m` beside its centre line.
     pub fn escape_point(&self, p: &Point2<f64>, side: f64) -> Option<Point2<f64>> {
@@ -144,6 +167,28 @@ mod tests {
             radius_m: 0.5,
             escape_mps: 0.25,
         }
+    }
+
+    /// Contract: a robot whose own side is walled is sent to the other side only while
+    /// crossing the mover's front still leaves time; inside the path it keeps its side.
+    #[test]
+    fn the_far_side_is_taken_only_while_crossing_leaves_time() {
+        // The runner's left (+1) is -y; a robot 0.1 m to its left, with no room there.
+        let room = |side: f64| side < 0.0;
+        let far = runner();
+        let p = Point2::new(0.0, -0.1);
+        assert_eq!(far.side(&p, &Vector2::zeros()), Some(1.0));
+        // 2.5 s out: h on the far side = -0.1 - 0.5 + 0.625 > 0, so it crosses.
+        assert_eq!(far.choose_side(&p, &Vector2::zeros(), room), Some(-1.0));
+        // 0.8 s out: crossing would need 0.6 m in front of it; it keeps its own side.
+        let near = SweptPath {
+            centre_odom: Point2::new(1.0, 0.0),
+            ..runner()
+        };
+        assert!(near.value_on_side(&p, -1.0).unwrap().h_m < 0.0);
+        assert_eq!(near.choose_side(&p, &Vector2::zeros(), room), Some(1.0));
+        // Both sides open: its own.
+        assert_eq!(far.choose_side(&p, &Vector2::zeros(), |_| true), Some(1.0));
     }
 
     #[test]

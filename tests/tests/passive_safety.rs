@@ -209,9 +209,9 @@ fn campaign_trial(file: &str, seed: u64, lead_s: f64) -> sim_bridge::summary::Ro
 /// Contract (issue: never at fault): the planner avoids a pedestrian where it will be when
 /// the command acts (`mover_lead_s = 0.1`; off by default), not where the frame saw it. Fleeing a fast
 /// walker's lagging image, the robot stepped into the walker's true path: these campaign
-/// trials (pedestrians crossing at up to 1.2 m/s) were at fault with the lead at 0 (all
-/// three before the planner also stepped out of walkers' swept paths, `safety::sweep`;
-/// `no_obstacle` 2509, two walkers side by side, still is).
+/// trials (pedestrians crossing at up to 1.2 m/s) were at fault with the lead at 0 until the
+/// planner also stepped out of walkers' swept paths (`safety::sweep`) and kept walkers
+/// beside walls as walkers; with the lead they stay clear.
 #[test]
 fn a_pedestrian_is_avoided_where_it_will_be() {
     let trials = [
@@ -219,15 +219,11 @@ fn a_pedestrian_is_avoided_where_it_will_be() {
         ("humanoid/low_box_blind_zone.toml", 2635),
         ("humanoid/moving_on_goal.toml", 2380),
     ];
-    let mut at_fault_without = 0;
     for (file, seed) in trials {
-        let without = campaign_trial(file, seed, 0.0);
         let with = campaign_trial(file, seed, 0.1);
-        println!("{file} seed {seed}: lead 0 {without:?}\n lead 0.1 {with:?}");
-        at_fault_without += usize::from(without.collisions_at_fault > 0);
+        println!("{file} seed {seed}: lead 0.1 {with:?}");
         assert_eq!(with.collisions_at_fault, 0, "{file} seed {seed}: {with:?}");
     }
-    assert!(at_fault_without >= 1, "the trials no longer show the lag");
 }
 
 /// Contract (issue: never at fault): something faster than the robot coming at it is
@@ -263,4 +259,35 @@ fn pieces_of_a_corridor_wall_are_not_fled_from() {
     println!("{robot:?}");
     assert!(robot.reached_goal, "{robot:?}");
     assert_eq!(robot.collision_ticks, 0, "{robot:?}");
+}
+
+/// Contract (issue: never at fault): zero ticks at fault in these campaign trials, each at
+/// fault before (ticks in brackets):
+/// - a walker passing 0.35 m from a wall's end is a walker, though its ring holds the wall:
+///   it walked into space the map had seen free (`indoor/doorway` 2757 [64]; before, it
+///   stood for static map cells and walked into the robot; `humanoid/no_obstacle` 2509 [15]);
+/// - a robot already inside a walker's path is not sent across its front when its own side
+///   is walled (`indoor/pole_forest` 2601 [3], `humanoid/low_box_blind_zone` 2731 [14] and
+///   2987 [3]);
+/// - a walker that runs into a car at rest and is lost against its body coasts on, and
+///   neither the planner nor the guard (swinging its look-ahead point off the walker's
+///   returns) drives the car toward a walker reaching it (`car/approaching` 2033 [4]).
+#[test]
+fn walkers_beside_walls_and_against_the_body_are_not_driven_into() {
+    for (file, seed) in [
+        ("indoor/doorway.toml", 2757),
+        ("humanoid/no_obstacle.toml", 2509),
+        ("indoor/pole_forest.toml", 2601),
+        ("humanoid/low_box_blind_zone.toml", 2731),
+        ("humanoid/low_box_blind_zone.toml", 2987),
+        ("car/approaching.toml", 2033),
+    ] {
+        let robot = campaign_trial(file, seed, 0.0);
+        println!("{file} seed {seed}: {robot:?}");
+        assert_eq!(
+            robot.collisions_at_fault, 0,
+            "{file} seed {seed}: {robot:?}"
+        );
+        assert!(robot.reached_goal, "{file} seed {seed}: {robot:?}");
+    }
 }
