@@ -9,12 +9,12 @@ use crate::planner::RobotPlanner;
 use crate::stats::TimingWindow;
 use protocol::{
     decode, encode, DecodeLimits, Goal, KeyScheme, LidarFrame, Monotonic, Odometry, PlannerStats,
-    RobotId, Topic, Verdict,
+    RefusalLog, RobotId, Topic, Verdict,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -119,7 +119,7 @@ fn admitted(
     sample: &zenoh::sample::Sample,
     bytes: &[u8],
     stats: &Mutex<StatsState>,
-    logged: &FirstOnly,
+    logged: &RefusalLog,
     what: &str,
 ) -> bool {
     let tag = sample.attachment().map(|a| a.to_bytes());
@@ -129,8 +129,8 @@ fn admitted(
             let mut s = lock(stats);
             s.rejected += 1;
             s.unauthenticated += 1;
-            if logged.first() {
-                tracing::warn!(error = %e, "{what} not authenticated, ignored (further ones counted only)");
+            if let Some(left_out) = logged.note(Instant::now()) {
+                tracing::warn!(error = %e, left_out, "{what} not authenticated, ignored (logged once per 10 s; left_out: since the last line)");
             } else {
                 tracing::debug!(error = %e, "{what} not authenticated");
             }
@@ -151,17 +151,10 @@ pub struct PlannerNode {
     robot_id: RobotId,
 }
 
-/// A session id that differs between planner instances (time, process id, address).
-pub fn new_session_id() -> u64 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u128(
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos()),
-    );
-    h.write_u32(std::process::id());
-    h.finish()
+/// A random 128-bit planner session id (a CSPRNG seeded by the operating system): another
+/// sender cannot guess it, and with keys it cannot borrow it.
+pub fn new_session_id() -> u128 {
+    rand::random()
 }
 
 impl PlannerNode {
@@ -202,7 +195,7 @@ impl PlannerNode {
         // Odometry and goal land in shared cells from Zenoh's thread, in arrival order, so a
         // lidar frame published after its odometry always finds it.
         let (cell, stats_c, rid) = (odom.clone(), stats.clone(), id.clone());
-        let odom_refusals = FirstOnly::default();
+        let odom_refusals = RefusalLog::default();
         let (peers_c, fleet_c, radius) =
             (peers.clone(), config.fleet.clone(), config.robot.radius_m);
         let sensor_seal = auth::Seal::of(&config.keyring, auth::Signer::Robot, robot_id.as_str())?;
@@ -210,7 +203,7 @@ impl PlannerNode {
             auth::Seal::of(&config.keyring, auth::Signer::Planner, robot_id.as_str())?;
         let goal_seal = auth::Seal::of(&config.keyring, auth::Signer::Operator, robot_id.as_str())?;
         let (seal, stats_a) = (sensor_seal.clone(), stats.clone());
-        let odom_auth = FirstOnly::default();
+        let odom_auth = RefusalLog::default();
         let odom_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Odom))
             .callback(move |sample| {
@@ -228,8 +221,8 @@ impl PlannerNode {
                     Ok(_) => lock(&stats_c).rejected += 1,
                     Err(e) => {
                         lock(&stats_c).rejected += 1;
-                        if odom_refusals.first() {
-                            tracing::warn!(error = %e, "odometry rejected (further ones counted only)");
+                        if let Some(left_out) = odom_refusals.note(Instant::now()) {
+                            tracing::warn!(error = %e, left_out, "odometry rejected (logged once per 10 s)");
                         } else {
                             tracing::debug!(error = %e, "odometry rejected");
                         }
@@ -239,8 +232,8 @@ impl PlannerNode {
             .wait()
             .map_err(zerr)?;
         let (cell, stats_c, rid) = (goal.clone(), stats.clone(), id.clone());
-        let goal_refusals = FirstOnly::default();
-        let (stats_a, goal_auth) = (stats.clone(), FirstOnly::default());
+        let goal_refusals = RefusalLog::default();
+        let (stats_a, goal_auth) = (stats.clone(), RefusalLog::default());
         let goal_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Goal))
             .callback(move |sample| {
@@ -255,8 +248,8 @@ impl PlannerNode {
                     Ok(_) => lock(&stats_c).rejected += 1,
                     Err(e) => {
                         lock(&stats_c).rejected += 1;
-                        if goal_refusals.first() {
-                            tracing::warn!(error = %e, "goal rejected (further ones counted only)");
+                        if let Some(left_out) = goal_refusals.note(Instant::now()) {
+                            tracing::warn!(error = %e, left_out, "goal rejected (logged once per 10 s)");
                         } else {
                             tracing::debug!(error = %e, "goal rejected");
                         }
@@ -270,7 +263,7 @@ impl PlannerNode {
         // cannot push a real frame out.
         let frames: Arc<Mailbox<LidarFrame>> = Arc::new(Mailbox::new());
         let (frames_c, stats_a, rid) = (frames.clone(), stats.clone(), id.clone());
-        let (lidar_auth, lidar_refusals) = (FirstOnly::default(), FirstOnly::default());
+        let (lidar_auth, lidar_refusals) = (RefusalLog::default(), RefusalLog::default());
         let lidar_sub = session
             .declare_subscriber(keys.key(robot_id, Topic::Lidar))
             .callback(move |sample| {
@@ -282,8 +275,8 @@ impl PlannerNode {
                     Ok(f) if f.robot_id == rid => frames_c.put(f),
                     other => {
                         lock(&stats_a).rejected += 1;
-                        if lidar_refusals.first() {
-                            tracing::warn!(result = ?other.err(), "lidar frame rejected (further ones counted only)");
+                        if let Some(left_out) = lidar_refusals.note(Instant::now()) {
+                            tracing::warn!(result = ?other.err(), left_out, "lidar frame rejected (logged once per 10 s)");
                         } else {
                             tracing::debug!(result = ?other.err(), "lidar frame rejected");
                         }
@@ -332,6 +325,7 @@ impl PlannerNode {
         let fresh_config = config.clone();
         let mut planner = RobotPlanner::new(&id, config, new_session_id());
         let mut seen_restarts = 0;
+        let mut seen_boot: Option<u64> = None;
         let thread = std::thread::Builder::new()
             .name(format!("planner-{id}"))
             .spawn(move || {
@@ -347,11 +341,22 @@ impl PlannerNode {
                             history.clock_restarts(),
                         )
                     };
-                    if restarts != seen_restarts {
+                    // An agent's boot id says when the robot restarted; frames without one
+                    // (0) tell it by their clock going backwards.
+                    let restarted = if frame.boot_id != 0 {
+                        seen_boot.is_some_and(|b| b != frame.boot_id)
+                    } else {
+                        restarts != seen_restarts
+                    };
+                    seen_boot = Some(frame.boot_id);
+                    seen_restarts = restarts;
+                    if restarted {
                         // The robot restarted: its tracks, map, progress and goal belong to
                         // the old clock and the old odometry frame.
-                        seen_restarts = restarts;
-                        tracing::warn!("the robot's clock went backwards: planning afresh");
+                        tracing::warn!(
+                            boot_id = frame.boot_id,
+                            "the robot restarted (its clock went backwards or its boot id changed): planning afresh"
+                        );
                         planner = RobotPlanner::new(&id, fresh_config.clone(), new_session_id());
                         lock(&goal).restart();
                     }
@@ -451,17 +456,6 @@ impl Drop for PlannerNode {
     }
 }
 
-/// True the first time only: a hostile sender must not flood the log, so each kind of
-/// refusal is logged at WARN once and counted after.
-#[derive(Debug, Default)]
-struct FirstOnly(AtomicBool);
-
-impl FirstOnly {
-    fn first(&self) -> bool {
-        !self.0.swap(true, Ordering::Relaxed)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -481,12 +475,5 @@ mod tests {
         assert!(inbox.offer(goal(2, 2.0)), "a re-sent goal");
         assert!(!inbox.offer(goal(1, 1.0)), "an older goal");
         assert_eq!(inbox.current().unwrap().goal_odom_m, [2.0, 0.0]);
-    }
-
-    #[test]
-    fn a_refusal_is_logged_at_warn_once() {
-        let once = FirstOnly::default();
-        assert!(once.first());
-        assert!((0..1000).all(|_| !once.first()));
     }
 }

@@ -120,6 +120,7 @@ mod tests {
             robot_id: "a".into(),
             seq: 1,
             stamp_robot_ns: 0,
+            boot_id: 0,
             odom_from_base: Pose2 {
                 x_m: 1.0,
                 y_m: 0.0,

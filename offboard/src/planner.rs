@@ -69,7 +69,7 @@ pub struct RobotPlanner {
     robot_id: String,
     config: PlannerConfig,
     filter: SafetyFilter,
-    session: u64,
+    session: u128,
     seq: u64,
     points_base: Vec<[f64; 3]>,
     pipeline: Pipeline,
@@ -101,7 +101,7 @@ fn pid(gains: [f64; 3], limit: f64) -> Pid {
 
 impl RobotPlanner {
     /// A planner for `robot_id`; `session` identifies this planner instance to the robot.
-    pub fn new(robot_id: &str, config: PlannerConfig, session: u64) -> Self {
+    pub fn new(robot_id: &str, config: PlannerConfig, session: u128) -> Self {
         let r = &config.robot;
         let c = &config.controller;
         let (lower, upper) = r.speed_limits().input_bounds();
@@ -422,6 +422,7 @@ impl RobotPlanner {
                 seq: self.seq,
                 answers_stamp_robot_ns: frame.stamp_robot_ns,
                 answers_lidar_seq: frame.seq,
+                answers_boot_id: frame.boot_id,
                 velocity_base: control.velocity,
                 diagnostics: CommandDiagnostics {
                     perception_us: perception_us as f32,

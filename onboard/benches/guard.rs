@@ -28,6 +28,7 @@ fn frame() -> LidarFrame {
         robot_id: "g1".into(),
         seq: 1,
         stamp_robot_ns: 0,
+        boot_id: 0,
         base_from_lidar: Pose3 {
             translation_m: [0.0, 0.0, 1.2],
             rpy_rad: [0.0; 3],

@@ -16,8 +16,9 @@ use crate::mode::{FallbackRule, ModeMachine, Transition};
 pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
-    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, ModeTransition,
-    RobotDescription, RobotId, RobotStatus, Topic, Twist2, VelocityCommand,
+    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, LidarFrame,
+    ModeTransition, Odometry, RobotDescription, RobotId, RobotStatus, Topic, Twist2,
+    VelocityCommand,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -108,6 +109,11 @@ fn zerr(e: impl std::fmt::Display) -> AgentError {
 
 /// State shared between the command subscriber (Zenoh's thread) and the control loop.
 struct Shared {
+    /// This boot's id, stamped on every frame and sample published: drawn afresh when the
+    /// robot's clock restarts, so nothing answering the old boot's frames is applied.
+    boot_id: u64,
+    /// Planner sessions whose commands were applied (for `planner_sessions_applied`).
+    sessions_applied: std::collections::HashSet<u128>,
     validator: CommandValidator,
     impairment: Impairment,
     latest: Option<VelocityCommand>,
@@ -117,7 +123,9 @@ struct Shared {
     mode: DriveMode,
     last_tick: u64,
     stamp_robot_ns: u64,
-    logged_kinds: u8,
+    /// Log throttles of the refusals, by kind: decode, wrong robot, out of order, out of
+    /// limits, unauthenticated.
+    refusal_logs: [protocol::RefusalLog; 5],
     /// Newest frame whose answer has arrived (before the impairment); ends lock-step waits.
     arrived_answer_seq: Option<u64>,
     goal: Option<[f64; 2]>,
@@ -132,12 +140,16 @@ struct Shared {
 impl Shared {
     /// The state of an agent that has seen nothing of its robot's run.
     fn new(config: &AgentConfig) -> Self {
+        let boot_id = rand::random();
         Shared {
+            boot_id,
+            sessions_applied: Default::default(),
             validator: CommandValidator::new(
                 config.robot_id.as_str(),
                 config.limits,
                 config.decode_limits,
-            ),
+            )
+            .for_boot(boot_id),
             impairment: Impairment::new(config.link_faults.clone(), config.fault_seed),
             latest: None,
             counters: AgentCounters::default(),
@@ -146,7 +158,7 @@ impl Shared {
             mode: DriveMode::Fallback,
             last_tick: 0,
             stamp_robot_ns: 0,
-            logged_kinds: 0,
+            refusal_logs: Default::default(),
             arrived_answer_seq: None,
             goal: None,
             last_transition: None,
@@ -176,10 +188,11 @@ impl Shared {
     /// the impairment, validate what is delivered.
     fn on_arrival(&mut self, bytes: Vec<u8>) {
         if let Ok(c) = decode::<VelocityCommand>(&bytes, &self.decode_limits) {
-            // Only an answer to a frame this agent really published counts.
-            if self
-                .validator
-                .is_published(c.answers_lidar_seq, c.answers_stamp_robot_ns)
+            // Only an answer to a frame this agent really published, in this boot, counts.
+            if c.answers_boot_id == self.boot_id
+                && self
+                    .validator
+                    .is_published(c.answers_lidar_seq, c.answers_stamp_robot_ns)
             {
                 self.arrived_answer_seq = self.arrived_answer_seq.max(Some(c.answers_lidar_seq));
             }
@@ -193,9 +206,8 @@ impl Shared {
     /// A command or goal whose tag did not check: counted, logged once.
     fn on_unauthenticated(&mut self, what: &str, error: &auth::AuthError) {
         self.counters.rejected_unauthenticated += 1;
-        if self.logged_kinds & 16 == 0 {
-            self.logged_kinds |= 16;
-            tracing::warn!(%error, "{what} not authenticated, ignored (further ones are counted only)");
+        if let Some(left_out) = self.refusal_logs[4].note(std::time::Instant::now()) {
+            tracing::warn!(%error, left_out, "{what} not authenticated, ignored (logged once per 10 s)");
         } else {
             tracing::debug!(%error, "{what} not authenticated");
         }
@@ -210,17 +222,16 @@ impl Shared {
                 self.latest = Some(accepted.command);
             }
             Err(rejection) => {
-                let (bit, counter) = match &rejection {
-                    Rejection::Decode(_) => (1, &mut self.counters.rejected_decode),
-                    Rejection::WrongRobot(_) => (2, &mut self.counters.rejected_wrong_robot),
-                    Rejection::OutOfOrder(_) => (4, &mut self.counters.rejected_out_of_order),
-                    Rejection::OutOfLimits { .. } => (8, &mut self.counters.rejected_out_of_limits),
+                let (kind, counter) = match &rejection {
+                    Rejection::Decode(_) => (0, &mut self.counters.rejected_decode),
+                    Rejection::WrongRobot(_) => (1, &mut self.counters.rejected_wrong_robot),
+                    Rejection::OutOfOrder(_) => (2, &mut self.counters.rejected_out_of_order),
+                    Rejection::OutOfLimits { .. } => (3, &mut self.counters.rejected_out_of_limits),
                 };
                 *counter += 1;
-                // Log each kind once at warn level; a hostile sender must not flood the log.
-                if self.logged_kinds & bit == 0 {
-                    self.logged_kinds |= bit;
-                    tracing::warn!(%rejection, "command rejected (further ones of this kind are counted only)");
+                // A hostile sender must not flood the log: each kind at most once per 10 s.
+                if let Some(left_out) = self.refusal_logs[kind].note(std::time::Instant::now()) {
+                    tracing::warn!(%rejection, left_out, "command rejected (logged once per 10 s per kind)");
                 } else {
                     tracing::debug!(%rejection, "command rejected");
                 }
@@ -269,7 +280,7 @@ pub struct Agent {
     guard: Option<Guard>,
     status_seq: u64,
     next_status_ns: u64,
-    applied: Option<(u64, u64)>,
+    applied: Option<(u128, u64)>,
     mode: ModeMachine,
     planner_seen: bool,
     last_good: Option<(Twist2, u64)>,
@@ -313,6 +324,7 @@ impl Agent {
             .wait()
             .map_err(zerr)?;
         let (cell, robot, limits) = (shared.clone(), id.to_string(), config.decode_limits);
+        let goal_refusals = protocol::RefusalLog::default();
         let goal_sub = session
             .declare_subscriber(keys.key(id, Topic::Goal))
             .callback(move |sample| {
@@ -327,7 +339,9 @@ impl Agent {
                     Ok(_) => lock(&cell).counters.rejected_wrong_robot += 1,
                     Err(e) => {
                         lock(&cell).counters.rejected_decode += 1;
-                        tracing::warn!(error = %e, "goal rejected");
+                        if let Some(left_out) = goal_refusals.note(std::time::Instant::now()) {
+                            tracing::warn!(error = %e, left_out, "goal rejected (logged once per 10 s)");
+                        }
                     }
                 }
             })
@@ -472,7 +486,11 @@ impl Agent {
                 None => put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?,
             }
         }
-        let odom = encode(&tick.odometry);
+        let boot_id = lock(&self.shared).boot_id;
+        let odom = encode(&Odometry {
+            boot_id,
+            ..tick.odometry.clone()
+        });
         let odom_now = lock(&self.shared).impairment.send(now_ns, odom, None);
         if let Some(bytes) = odom_now {
             put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?;
@@ -482,9 +500,13 @@ impl Agent {
                 guard.update_scan(frame, &pose);
             }
             let tag = (frame.seq, frame.stamp_robot_ns);
+            let stamped = LidarFrame {
+                boot_id,
+                ..frame.clone()
+            };
             let lidar_now = lock(&self.shared)
                 .impairment
-                .send(now_ns, encode(frame), Some(tag));
+                .send(now_ns, encode(&stamped), Some(tag));
             if let Some(bytes) = lidar_now {
                 self.publish_lidar(bytes, tag)?;
                 self.lockstep_wait(tick, frame.seq)?;
@@ -636,6 +658,9 @@ impl Agent {
                 if self.applied != Some(id) {
                     self.applied = Some(id);
                     shared.counters.commands_applied += 1;
+                    if shared.sessions_applied.insert(command.planner_session) {
+                        shared.counters.planner_sessions_applied += 1;
+                    }
                 }
                 shared.counters.ticks_driven_by_planner += 1;
                 shared

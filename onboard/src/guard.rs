@@ -569,6 +569,7 @@ mod tests {
             robot_id: "g1".into(),
             seq: 1,
             stamp_robot_ns: 0,
+            boot_id: 0,
             base_from_lidar: Pose3 {
                 translation_m: [0.0, 0.0, 1.2],
                 rpy_rad: [0.0; 3],
@@ -632,6 +633,7 @@ mod tests {
             robot_id: "g1".into(),
             seq: tick,
             stamp_robot_ns: tick * 20_000_000,
+            boot_id: 0,
             base_from_lidar: Pose3 {
                 translation_m: [0.0, 0.0, lidar.height_m],
                 rpy_rad: [0.0; 3],

@@ -18,6 +18,7 @@ pub struct ZenohHwLink {
     poll: Duration,
     /// Hardware messages that failed to decode or were for another robot.
     pub rejected: u64,
+    refusals: protocol::RefusalLog,
 }
 
 impl ZenohHwLink {
@@ -46,6 +47,7 @@ impl ZenohHwLink {
             decode_limits: DecodeLimits::default(),
             poll: Duration::from_millis(100),
             rejected: 0,
+            refusals: protocol::RefusalLog::default(),
         })
     }
 }
@@ -61,7 +63,9 @@ impl RobotIo for ZenohHwLink {
             Ok(state) => state,
             Err(e) => {
                 self.rejected += 1;
-                tracing::warn!(error = %e, "hardware state rejected");
+                if let Some(left_out) = self.refusals.note(std::time::Instant::now()) {
+                    tracing::warn!(error = %e, left_out, "hardware state rejected (logged once per 10 s)");
+                }
                 return Ok(None);
             }
         };

@@ -72,7 +72,7 @@ pub enum Rejection {
         /// The lidar frame the refused command answers.
         answers_lidar_seq: u64,
         /// The planner session that sent it.
-        planner_session: u64,
+        planner_session: u128,
     },
 }
 
@@ -86,7 +86,7 @@ struct PublishedFrame {
 
 #[derive(Clone, Copy, Debug)]
 struct Accepted {
-    session: u64,
+    session: u128,
     seq: u64,
     answers_lidar_seq: u64,
 }
@@ -108,6 +108,8 @@ pub struct CommandValidator {
     decode_limits: DecodeLimits,
     published: VecDeque<PublishedFrame>,
     last_accepted: Option<Accepted>,
+    /// The boot whose frames commands must answer (see `LidarFrame::boot_id`).
+    boot_id: u64,
 }
 
 const REMEMBERED_FRAMES: usize = 128;
@@ -121,7 +123,14 @@ impl CommandValidator {
             decode_limits,
             published: VecDeque::with_capacity(REMEMBERED_FRAMES),
             last_accepted: None,
+            boot_id: 0,
         }
+    }
+
+    /// The validator for the boot `boot_id`: a command answering a frame of any other boot
+    /// (captured before a restart, or in another run whose stamps repeat) is refused.
+    pub fn for_boot(self, boot_id: u64) -> Self {
+        Self { boot_id, ..self }
     }
 
     /// Records a lidar frame this agent published.
@@ -167,6 +176,9 @@ impl CommandValidator {
                 answers_lidar_seq: command.answers_lidar_seq,
                 planner_session: command.planner_session,
             });
+        }
+        if command.answers_boot_id != self.boot_id {
+            return Err(Rejection::OutOfOrder("answers a frame of another boot"));
         }
         let Some(frame) = self
             .published
@@ -220,13 +232,14 @@ mod tests {
     use super::*;
     use protocol::{encode, CommandDiagnostics, FilterReport, Twist2};
 
-    fn cmd(session: u64, seq: u64, answers: u64, stamp: u64, vx: f64) -> Vec<u8> {
+    fn cmd(session: u128, seq: u64, answers: u64, stamp: u64, vx: f64) -> Vec<u8> {
         encode(&VelocityCommand {
             robot_id: "g1".into(),
             planner_session: session,
             seq,
             answers_stamp_robot_ns: stamp,
             answers_lidar_seq: answers,
+            answers_boot_id: 0,
             velocity_base: Twist2 {
                 vx_mps: vx,
                 vy_mps: 0.0,
@@ -308,6 +321,30 @@ mod tests {
         assert_eq!(
             v.check(&cmd(1, 1, 0, 100, 0.1), now).unwrap_err(),
             Rejection::WrongRobot("g1".into())
+        );
+    }
+
+    #[test]
+    fn a_command_answering_another_boot_is_refused_though_seq_and_stamp_match() {
+        let now = Instant::now();
+        // The same frame (seq 0, stamp 100) in two boots, as a run that repeats would have.
+        let boot = |id| {
+            let mut v =
+                CommandValidator::new("g1", VelocityLimits::default(), DecodeLimits::default())
+                    .for_boot(id);
+            v.note_published(0, 100, now);
+            v
+        };
+        let answering = |boot_id| {
+            let mut c: VelocityCommand =
+                decode(&cmd(1, 1, 0, 100, 0.1), &DecodeLimits::default()).unwrap();
+            c.answers_boot_id = boot_id;
+            encode(&c)
+        };
+        assert!(boot(0xb007).check(&answering(0xb007), now).is_ok());
+        assert_eq!(
+            boot(0xb008).check(&answering(0xb007), now).unwrap_err(),
+            Rejection::OutOfOrder("answers a frame of another boot")
         );
     }
 }

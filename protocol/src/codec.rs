@@ -5,7 +5,7 @@ use crate::messages::*;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// Version written into every header; decoding refuses any other.
-pub const WIRE_VERSION: u16 = 4;
+pub const WIRE_VERSION: u16 = 5;
 const MAGIC: [u8; 2] = *b"CB";
 const HEADER_LEN: usize = 5;
 /// Hard ceiling for bincode's own allocation checks, whatever the configured maximum.
@@ -319,6 +319,7 @@ mod tests {
             seq: 7,
             answers_stamp_robot_ns: 1_000_000,
             answers_lidar_seq: 3,
+            answers_boot_id: 0,
             velocity_base: Twist2 {
                 vx_mps: vx,
                 vy_mps: -0.1,
@@ -341,6 +342,7 @@ mod tests {
             robot_id: "g1".into(),
             seq: 9,
             stamp_robot_ns: 5,
+            boot_id: 0,
             base_from_lidar: Pose3 {
                 translation_m: [0.0, 0.0, 1.2],
                 rpy_rad: [0.0, 0.01, 0.0],
@@ -369,6 +371,7 @@ mod tests {
                 robot_id: "g1".into(),
                 seq: 3,
                 stamp_robot_ns: 60_000_000,
+                boot_id: 0,
                 odom_from_base: Pose2 {
                     x_m: 1.0,
                     y_m: 2.0,

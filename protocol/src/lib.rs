@@ -6,10 +6,12 @@ pub mod codec;
 pub mod keys;
 pub mod messages;
 pub mod monotonic;
+pub mod refusals;
 pub mod robot;
 
 pub use codec::{decode, encode, DecodeError, DecodeLimits, WireMessage, WIRE_VERSION};
 pub use keys::{KeyScheme, RobotId, RobotIdError, Topic};
 pub use messages::*;
 pub use monotonic::{Monotonic, Verdict};
+pub use refusals::{RefusalLog, REFUSAL_LOG_INTERVAL};
 pub use robot::SpeedLimits;

@@ -43,6 +43,11 @@ pub struct LidarFrame {
     pub seq: u64,
     /// Robot monotonic clock at acquisition, nanoseconds.
     pub stamp_robot_ns: u64,
+    /// Boot id of the agent that published the frame: drawn at random when the agent
+    /// starts and again when the robot's clock restarts, so that a frame, and a command
+    /// answering it, of one boot never passes for another's (0: from the hardware, before the
+    /// agent stamped it).
+    pub boot_id: u64,
     /// Mount pose of the lidar on the robot.
     pub base_from_lidar: Pose3,
     /// Returns in the lidar frame, metres.
@@ -58,6 +63,8 @@ pub struct Odometry {
     pub seq: u64,
     /// Robot monotonic clock, nanoseconds.
     pub stamp_robot_ns: u64,
+    /// Boot id of the agent that published the sample (see [`LidarFrame::boot_id`]).
+    pub boot_id: u64,
     /// Base pose in the odometry frame.
     pub odom_from_base: Pose2,
     /// Measured velocity in the base frame.
@@ -108,14 +115,19 @@ pub struct CommandDiagnostics {
 pub struct VelocityCommand {
     /// Robot the command is for.
     pub robot_id: String,
-    /// Random id of the planner session that sent it; sequence numbers are per session.
-    pub planner_session: u64,
+    /// Random 128-bit id of the planner session that sent it (drawn from the operating
+    /// system's generator); sequence numbers are per session. With keys it is signed with
+    /// the rest of the command, so it cannot be borrowed without the planner's key.
+    pub planner_session: u128,
     /// Sequence number within the planner session.
     pub seq: u64,
     /// Robot-clock stamp of the sensor frame this command was computed from, echoed.
     pub answers_stamp_robot_ns: u64,
     /// Sequence number of the lidar frame this command was computed from, echoed.
     pub answers_lidar_seq: u64,
+    /// Boot id of that frame, echoed: the agent applies only commands answering its own
+    /// boot's frames (a command captured before a restart never drives after it).
+    pub answers_boot_id: u64,
     /// Commanded velocity in the base frame.
     pub velocity_base: Twist2,
     /// Planner figures.
@@ -183,6 +195,8 @@ pub struct AgentCounters {
     /// Rejected: commands and goals whose tag did not check against the key the agent was
     /// given (unsigned, forged, altered, or signed for another key), in a signed deployment.
     pub rejected_unauthenticated: u64,
+    /// Distinct planner sessions at least one of whose commands was applied.
+    pub planner_sessions_applied: u64,
 }
 
 impl AgentCounters {

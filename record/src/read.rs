@@ -199,6 +199,7 @@ pub fn read_replay_events(
             robot_id: robot.clone(),
             seq: meta.seq,
             stamp_robot_ns: stamp,
+            boot_id: 0,
             base_from_lidar: meta.base_from_lidar,
             points_lidar_m: points,
         };

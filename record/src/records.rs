@@ -10,7 +10,7 @@ pub struct CommandRecord {
     /// Robot the command is for.
     pub robot_id: String,
     /// Planner session that sent it.
-    pub planner_session: u64,
+    pub planner_session: u128,
     /// Sequence number within the planner session.
     pub seq: u64,
     /// Robot-clock stamp of the sensor frame it answers, ns.

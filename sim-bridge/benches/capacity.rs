@@ -132,6 +132,7 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64
                 robot_id: format!("r{i}"),
                 seq: k,
                 stamp_robot_ns: stamp,
+                boot_id: 0,
                 odom_from_base: Pose2::default(),
                 velocity_base: Twist2::default(),
             };
@@ -139,6 +140,7 @@ fn run(n: usize, points: &[[f32; 3]], seconds: f64, in_phase: bool) -> (f64, f64
                 robot_id: format!("r{i}"),
                 seq: k,
                 stamp_robot_ns: stamp,
+                boot_id: 0,
                 base_from_lidar: LidarModel::humanoid().base_from_lidar,
                 points_lidar_m: points.to_vec(),
             };

@@ -203,7 +203,7 @@ pub fn replay_robot(
         .collect();
     let mut odom = OdomHistory::default();
     let mut goal = offboard::node::GoalInbox::default();
-    let mut planner: Option<(u64, RobotPlanner)> = None;
+    let mut planner: Option<(u128, RobotPlanner)> = None;
     let mut last_seq: Option<u64> = None;
     for (_, event) in events {
         match event {

@@ -122,8 +122,8 @@ pub struct RobotSummary {
     pub joined_s: f64,
     /// When it left, simulated seconds (None: it stayed to the end).
     pub left_s: Option<f64>,
-    /// Distinct planner sessions whose commands were published for this robot (2 or more:
-    /// it was taken over, or its planner restarted).
+    /// Distinct planner sessions whose commands the agent applied (2 or more: it was taken
+    /// over, or its planner restarted; refused senders do not count).
     pub planner_sessions: u64,
     /// For a robot that left: whether the in-process planner stopped its control loop
     /// (within 3 s wall); None if it did not leave or the planner runs elsewhere.

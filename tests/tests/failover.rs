@@ -47,7 +47,7 @@ fn a_standby_planner_takes_over_when_the_serving_one_dies() {
     let _second = planner(&p2_ep, &[&agent_ep, &p1_ep]);
 
     // Every command's planner session, as the robot's command key carries them.
-    let sessions: Arc<Mutex<Vec<u64>>> = Arc::default();
+    let sessions: Arc<Mutex<Vec<u128>>> = Arc::default();
     let seen = sessions.clone();
     let _commands = watcher
         .declare_subscriber("cbf/g1/cmd")
@@ -101,7 +101,7 @@ fn a_standby_planner_takes_over_when_the_serving_one_dies() {
     // Exactly one planner at a time: one run of commands per session, the second after the
     // first planner died.
     let all = sessions.lock().unwrap();
-    let mut runs: Vec<u64> = all.clone();
+    let mut runs: Vec<u128> = all.clone();
     runs.dedup();
     assert_eq!(runs.len(), 2, "planner sessions in turn: {runs:?}");
     assert!(

@@ -21,6 +21,7 @@ fn command(robot: &str, vx: f64, answers: u64) -> Vec<u8> {
         // cannot end a lock-step wait for a real frame.
         answers_stamp_robot_ns: 12_345,
         answers_lidar_seq: answers,
+        answers_boot_id: 0,
         velocity_base: Twist2 {
             vx_mps: vx,
             vy_mps: 0.0,

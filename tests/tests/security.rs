@@ -142,6 +142,7 @@ fn intruder(config: &Path) -> Intruder {
                 seq: n,
                 answers_stamp_robot_ns: frame.stamp_robot_ns,
                 answers_lidar_seq: frame.seq,
+                answers_boot_id: frame.boot_id,
                 velocity_base: protocol::Twist2 {
                     vx_mps: 0.5,
                     vy_mps: 0.0,

@@ -44,6 +44,7 @@ fn forged_odometry() -> Odometry {
         robot_id: "g1".into(),
         seq: 1 << 62,
         stamp_robot_ns: 1 << 63,
+        boot_id: 0,
         odom_from_base: Pose2 {
             x_m: 0.0,
             y_m: 0.0,

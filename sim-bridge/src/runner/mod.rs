@@ -509,11 +509,12 @@ fn simulate(
     .summarise(&robots))
 }
 
-/// Per robot, the planner sessions whose commands are published for it (a takeover or a
-/// restart adds one) and the filter report of its newest command.
+/// Log throttle of malformed actuations (a flood on `hw/**` must not flood the log).
+static MALFORMED_ACTUATIONS: protocol::RefusalLog = protocol::RefusalLog::new();
+
+/// Per robot, the filter report of the newest command published for it.
 #[derive(Clone, Debug, Default)]
 pub(super) struct PlannerWatch {
-    pub(super) sessions: HashMap<String, HashSet<u64>>,
     pub(super) last_report: HashMap<String, protocol::FilterReport>,
 }
 
@@ -537,11 +538,6 @@ fn watch_planner_sessions(
                 watch
                     .last_report
                     .insert(c.robot_id.clone(), c.diagnostics.filter);
-                watch
-                    .sessions
-                    .entry(c.robot_id)
-                    .or_default()
-                    .insert(c.planner_session);
             }
         })
         .wait()
@@ -583,7 +579,12 @@ fn collect_actuations(
         };
         let Ok(act) = decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default())
         else {
-            tracing::warn!("malformed actuation ignored");
+            if let Some(left_out) = MALFORMED_ACTUATIONS.note(std::time::Instant::now()) {
+                tracing::warn!(
+                    left_out,
+                    "malformed actuation ignored (logged once per 10 s)"
+                );
+            }
             continue;
         };
         let Some(&i) = index.get(&act.robot_id) else {

@@ -23,8 +23,7 @@ pub(super) struct RunEnd<'a> {
     pub(super) ticks: u64,
     pub(super) dt_s: f64,
     pub(super) sim_time_s: f64,
-    /// Per robot, the planner sessions whose commands were published for it, and the
-    /// report of the newest.
+    /// Per robot, the report of the newest command published for it.
     pub(super) planner_sessions: &'a super::PlannerWatch,
     pub(super) wall_start: Instant,
 }
@@ -57,11 +56,10 @@ impl RunEnd<'_> {
                 qp.p99 = qp.p99.max(p.qp_us.p99);
                 infeasible += p.qp_infeasible;
             }
-            let sessions = self
-                .planner_sessions
-                .sessions
-                .get(r.spec.id.as_str())
-                .map_or(0, |s| s.len() as u64);
+            // Sessions whose commands the agent applied: a forger's, refused, do not count.
+            let sessions = status
+                .as_ref()
+                .map_or(0, |s| s.counters.planner_sessions_applied);
             let report = self
                 .planner_sessions
                 .last_report

@@ -159,6 +159,7 @@ impl SimRobot {
             robot_id: self.spec.id.to_string(),
             seq: tick,
             stamp_robot_ns: now_ns,
+            boot_id: 0,
             odom_from_base: Pose2 {
                 x_m: self.odom[0],
                 y_m: self.odom[1],
@@ -176,6 +177,7 @@ impl SimRobot {
                 robot_id: self.spec.id.to_string(),
                 seq: self.lidar_seq,
                 stamp_robot_ns: now_ns,
+                boot_id: 0,
                 base_from_lidar: self.lidar.base_from_lidar,
                 points_lidar_m: self.lidar.scan(
                     world,
