@@ -174,12 +174,30 @@ fn difference(replayed: &CommandRecord, recorded: &CommandRecord) -> Option<Stri
     })
 }
 
-/// Replays one robot's events with `config`.
+/// Replays one robot's events with `config`, alone.
 pub fn replay_robot(
     robot: &str,
     events: &[(u64, ReplayEvent)],
     config: &PlannerConfig,
 ) -> RobotReplay {
+    replay_robot_among(robot, events, config, &[])
+}
+
+/// One robot's odometry as its fleet's planner process heard it: the recording's time, the
+/// robot, its footprint radius (metres) and the sample.
+pub type FleetOdometry<'a> = (u64, &'a str, f64, &'a protocol::Odometry);
+
+/// Replays one robot's events with `config`, among the fleet whose odometry `fleet` holds
+/// (sorted by time; the robot's own is skipped): before each frame, the peers are what the
+/// recording had heard of them by the frame's time, as the live planner process had.
+pub fn replay_robot_among(
+    robot: &str,
+    events: &[(u64, ReplayEvent)],
+    config: &PlannerConfig,
+    fleet: &[FleetOdometry<'_>],
+) -> RobotReplay {
+    let peers = offboard::Peers::new();
+    let mut heard = 0;
     let mut out = RobotReplay {
         robot: robot.to_owned(),
         ..RobotReplay::default()
@@ -205,7 +223,7 @@ pub fn replay_robot(
     let mut goal = offboard::node::GoalInbox::default();
     let mut planner: Option<(u128, RobotPlanner)> = None;
     let mut last_seq: Option<u64> = None;
-    for (_, event) in events {
+    for (at_ns, event) in events {
         match event {
             ReplayEvent::Odometry(o) => {
                 odom.push(o.stamp_robot_ns, o.odom_from_base);
@@ -215,6 +233,12 @@ pub fn replay_robot(
             }
             ReplayEvent::Lidar(frame) => {
                 out.frames_recorded += 1;
+                while let Some((_, peer, radius_m, o)) =
+                    fleet.get(heard).filter(|(t, ..)| *t <= *at_ns)
+                {
+                    peers.update(peer, &config.fleet, *radius_m, o);
+                    heard += 1;
+                }
                 let Some(expected) = recorded.get(&frame.seq) else {
                     out.frames_without_command += 1;
                     continue;
@@ -252,7 +276,9 @@ pub fn replay_robot(
                     0 => None,
                     seq => goals.get(&seq).copied().or(goal.current()),
                 };
-                let replayed = CommandRecord::from(&p.plan(frame, &pose, planned_goal).command);
+                let others = peers.obstacles_for(robot, &config.fleet);
+                let replayed =
+                    CommandRecord::from(&p.plan_among(frame, &pose, planned_goal, &others).command);
                 out.frames_replayed += 1;
                 out.commands_compared += 1;
                 let d = twist_diff(&replayed.velocity_base, &expected.velocity_base);
@@ -287,6 +313,7 @@ pub fn replay_file(path: &Path, scenario: Option<&Scenario>) -> Result<ReplayRep
         recording: path.display().to_string(),
         robots: Vec::new(),
     };
+    let mut configs = Vec::new();
     for (robot, list) in &events {
         let config = match scenario {
             Some(s) => s
@@ -313,7 +340,24 @@ pub fn replay_file(path: &Path, scenario: Option<&Scenario>) -> Result<ReplayRep
                 })?
             }
         };
-        report.robots.push(replay_robot(robot, list, &config));
+        configs.push((robot, list, config));
+    }
+    // The planner process served every robot of the recording (the simulator's in-process
+    // planner): each knew the others from their odometry.
+    let mut fleet: Vec<FleetOdometry<'_>> = configs
+        .iter()
+        .flat_map(|(robot, list, config)| {
+            list.iter().filter_map(|(t, e)| match e {
+                ReplayEvent::Odometry(o) => Some((*t, robot.as_str(), config.robot.radius_m, o)),
+                _ => None,
+            })
+        })
+        .collect();
+    fleet.sort_by_key(|(t, ..)| *t);
+    for (robot, list, config) in &configs {
+        report
+            .robots
+            .push(replay_robot_among(robot, list, config, &fleet));
     }
     Ok(report)
 }
