@@ -126,6 +126,9 @@ pub struct Guard {
     /// The carrot of the newest scan: (scan stamp, goal, carrot).
     carrot: Option<(f64, [f64; 2], Point2<f64>)>,
     constraints: Vec<InputConstraint>,
+    /// In charge, when backing away from what comes at the robot cannot keep every barrier:
+    /// the barriers of stepping aside instead (what came, as it stands, and its path).
+    aside: Vec<InputConstraint>,
     /// A car with reverse, the guard in charge, backs out when its barriers hold it facing
     /// an obstacle.
     back_out: Option<(BackOut, SafetyFilter)>,
@@ -197,6 +200,7 @@ impl Guard {
             path: localmap::PathFinder::default(),
             carrot: None,
             constraints: Vec::new(),
+            aside: Vec::new(),
             back_out,
             last_aim: None,
             step_aside: None,
@@ -352,6 +356,7 @@ impl Guard {
         let theta = pose.yaw_rad;
         let keep_out = self.config.robot_radius_m + self.config.margin_m;
         self.constraints.clear();
+        self.aside.clear();
         self.discs.clear();
         self.map
             .nearest_per_sector(&p, self.scan_s, |_| false, &mut self.discs);
@@ -426,12 +431,23 @@ impl Guard {
                         let side = *self.step_aside.get_or_insert_with(|| {
                             nearest.choose_side(&p, &u_nom, room).unwrap_or(1.0)
                         });
-                        for w in &comers {
-                            self.constraints.extend(w.constraint_on_side(
+                        // What comes faster than the robot can back away cannot be outrun:
+                        // if backing away cannot keep every barrier, stepping aside must.
+                        for o in &self.discs {
+                            let b = CircleBarrier {
+                                centre_odom: o.centre_odom,
+                                radius_m: keep_out + o.radius_m,
+                            };
+                            self.aside.push(b.single_integrator_moving_constraint(
                                 &p,
-                                side,
+                                &Vector2::zeros(),
                                 self.config.alpha,
                             ));
+                        }
+                        for w in &comers {
+                            let c = w.constraint_on_side(&p, side, self.config.alpha);
+                            self.constraints.extend(c);
+                            self.aside.extend(c);
                         }
                     }
                 }
@@ -470,6 +486,16 @@ impl Guard {
                 backing_filter.filter(&u_nom, &self.constraints)
             }
             _ => self.filter.filter(&u_nom, &self.constraints),
+        };
+        let result = if result.fell_back() && !self.aside.is_empty() {
+            let aside = self.filter.filter(&u_nom, &self.aside);
+            if aside.fell_back() {
+                result
+            } else {
+                aside
+            }
+        } else {
+            result
         };
         if let (true, Some((b, _))) = (passive, self.back_out.as_mut()) {
             let ahead = self

@@ -269,6 +269,9 @@ fn pieces_of_a_corridor_wall_are_not_fled_from() {
 /// - a robot already inside a walker's path is not sent across its front when its own side
 ///   is walled (`indoor/pole_forest` 2601 [3], `humanoid/low_box_blind_zone` 2731 [14] and
 ///   2987 [3]);
+/// - the guard in FALLBACK, an obstacle close behind it and a walker coming faster than it
+///   can back away, steps out of the walker's path rather than backing along it
+///   (`link/lossy_wifi` 2909 [9]);
 /// - a walker that runs into a car at rest and is lost against its body coasts on, and
 ///   neither the planner nor the guard (swinging its look-ahead point off the walker's
 ///   returns) drives the car toward a walker reaching it (`car/approaching` 2033 [4]).
@@ -281,6 +284,7 @@ fn walkers_beside_walls_and_against_the_body_are_not_driven_into() {
         ("humanoid/low_box_blind_zone.toml", 2731),
         ("humanoid/low_box_blind_zone.toml", 2987),
         ("car/approaching.toml", 2033),
+        ("link/lossy_wifi.toml", 2909),
     ] {
         let robot = campaign_trial(file, seed, 0.0);
         println!("{file} seed {seed}: {robot:?}");
