@@ -16,17 +16,22 @@ pub struct ZenohHwLink {
     actuation_pub: zenoh::pubsub::Publisher<'static>,
     decode_limits: DecodeLimits,
     poll: Duration,
-    /// Hardware messages that failed to decode or were for another robot.
+    /// The robot's seal on the hardware link (state believed, actuations tagged).
+    seal: auth::Seal,
+    /// Hardware messages that failed to decode, were for another robot or were not
+    /// authenticated.
     pub rejected: u64,
     refusals: protocol::RefusalLog,
 }
 
 impl ZenohHwLink {
-    /// Subscribes to the robot's hardware state and declares its actuation publisher.
+    /// Subscribes to the robot's hardware state and declares its actuation publisher; with
+    /// a signed `seal` (the robot's key) it believes only tagged state and tags actuations.
     pub fn new(
         session: &zenoh::Session,
         keys: &KeyScheme,
         robot_id: &RobotId,
+        seal: auth::Seal,
     ) -> Result<Self, RobotIoError> {
         let t = |e: zenoh::Error| RobotIoError::Transport(e.to_string());
         let state_sub = session
@@ -46,6 +51,7 @@ impl ZenohHwLink {
             actuation_pub,
             decode_limits: DecodeLimits::default(),
             poll: Duration::from_millis(100),
+            seal,
             rejected: 0,
             refusals: protocol::RefusalLog::default(),
         })
@@ -59,7 +65,19 @@ impl RobotIo for ZenohHwLink {
             Ok(None) => return Ok(None),
             Err(e) => return Err(RobotIoError::Transport(e.to_string())),
         };
-        let state: HwState = match decode(&sample.payload().to_bytes(), &self.decode_limits) {
+        let bytes = sample.payload().to_bytes();
+        let tag = sample.attachment().map(|a| a.to_bytes());
+        if let Err(e) = self
+            .seal
+            .admit(sample.key_expr().as_str(), &bytes, tag.as_deref())
+        {
+            self.rejected += 1;
+            if let Some(left_out) = self.refusals.note(std::time::Instant::now()) {
+                tracing::warn!(error = %e, left_out, "hardware state not authenticated, ignored (logged once per 10 s)");
+            }
+            return Ok(None);
+        }
+        let state: HwState = match decode(&bytes, &self.decode_limits) {
             Ok(state) => state,
             Err(e) => {
                 self.rejected += 1;
@@ -91,9 +109,18 @@ impl RobotIo for ZenohHwLink {
             mode: actuation.mode,
             answers_lidar_seq: actuation.answers_lidar_seq,
         };
-        self.actuation_pub
-            .put(encode(&message))
-            .wait()
-            .map_err(|e| RobotIoError::Transport(e.to_string()))
+        let bytes = encode(&message);
+        match self
+            .seal
+            .attachment(self.actuation_pub.key_expr().as_str(), &bytes)
+        {
+            Some(tag) => self
+                .actuation_pub
+                .put(bytes)
+                .attachment(tag.to_vec())
+                .wait(),
+            None => self.actuation_pub.put(bytes).wait(),
+        }
+        .map_err(|e| RobotIoError::Transport(e.to_string()))
     }
 }

@@ -152,7 +152,9 @@ fn main() -> anyhow::Result<()> {
     });
     config.description = Some(description);
     let recording = start_recording(&session, &config.keys, &a)?;
-    let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot)?;
+    let hw_seal =
+        auth::Seal::of(&config.keyring, auth::Signer::Robot, a.robot.as_str()).context("--keys")?;
+    let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot, hw_seal)?;
     let mut agent = Agent::new(&session, config)?;
     let stop = Arc::new(AtomicBool::new(false));
     let on_signal = stop.clone();

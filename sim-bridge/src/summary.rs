@@ -96,6 +96,10 @@ pub struct RobotSummary {
     pub lockstep_timeouts: u64,
     /// Ticks for which no actuation came back from the agent in time.
     pub missing_actuations: u64,
+    /// Actuations for this robot that the simulator refused because their tag did not check
+    /// against the robot's key (signed runs): forged on `hw/actuate`.
+    #[serde(default)]
+    pub refused_actuations: u64,
     /// Short of its goal and stopped: its planner found no progress (`stuck_reason`
     /// `no_progress`, or `goal_occupied` when the goal lies in what the map holds), or it
     /// moved less than 5 cm over the last 3 s (`not_moving`, e.g. in a trap).

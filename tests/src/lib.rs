@@ -1,6 +1,7 @@
 //! Helpers for the end-to-end tests: repository paths, the workspace's built binaries,
 //! child processes that are killed when a test ends, bounded waits, and a TCP fault proxy.
 
+pub mod forge;
 pub mod proxy;
 
 use std::path::PathBuf;

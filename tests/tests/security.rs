@@ -83,12 +83,41 @@ impl Secrets {
         std::fs::write(&path, text).unwrap();
         path
     }
+
+    /// The same user as a Zenoh client: the session it connects to routes for it, as the
+    /// robot's session does for an outside client such as the Python binding's default.
+    fn client(&self, user: (&str, &str), connect: &str, name: &str) -> PathBuf {
+        let text = std::fs::read_to_string(self.user(Some(user), &[connect], &[]))
+            .unwrap()
+            .replace(r#"mode: "peer""#, r#"mode: "client""#);
+        let path = self.dir.path().join(format!("{name}-client.json5"));
+        std::fs::write(&path, text).unwrap();
+        path
+    }
 }
 
 fn open(path: &Path) -> zenoh::Session {
     zenoh::open(zenoh::Config::from_file(path).unwrap())
         .wait()
         .unwrap()
+}
+
+/// A client's session, once the session it connects to listens (a client cannot open
+/// without one).
+fn open_client(path: &Path) -> zenoh::Session {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        match zenoh::open(zenoh::Config::from_file(path).unwrap()).wait() {
+            Ok(session) => return session,
+            Err(e) => {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "no robot to connect to: {e}"
+                );
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    }
 }
 
 fn scenario() -> Scenario {
@@ -247,5 +276,90 @@ fn only_the_authenticated_planner_drives_the_robot() {
         "{} commands applied alone, {} intruded\n{both}",
         a.commands_applied,
         b.commands_applied
+    );
+}
+
+/// Contract: the hardware keys (`hw/**`, which go around the agent and its guard) are the
+/// hardware user's alone. Through the secured robot's session, the user `sim` (standing in
+/// for the hardware) reaches another hardware session on `hw/actuate`, while an
+/// authenticated user without the right can neither actuate nor hear the hardware state;
+/// it still hears odometry, so the refusal is the rule's, not a broken route. (Before the
+/// hardware rule, every authenticated user's actuation reached the simulator and drove the
+/// robot through the pole.)
+#[test]
+fn only_the_hardware_user_reaches_the_hardware_keys() {
+    let secrets = Secrets::new("hardware");
+    let robot_ep = zconfig::free_local_endpoint().unwrap();
+    let mut agent = Command::new(binary("onboard"));
+    agent
+        .args(["run", "--robot", "g1", "--zenoh-config"])
+        .arg(secrets.robot(&robot_ep));
+    let _agent = ChildGuard::spawn(agent);
+    let sim = ("sim", "sim-secret");
+    let hardware = open_client(&secrets.client(sim, &robot_ep, "hardware"));
+    let hardware_peer = open_client(&secrets.client(sim, &robot_ep, "hardware-peer"));
+    let rogue = open_client(&secrets.client(("rogue", "rogue-secret"), &robot_ep, "rogue"));
+
+    let actuations = hardware
+        .declare_subscriber("cbf/g1/hw/actuate")
+        .wait()
+        .unwrap();
+    let heard = |session: &zenoh::Session, key: &str| {
+        let count = Arc::new(AtomicU64::new(0));
+        let c = count.clone();
+        let sub = session
+            .declare_subscriber(key)
+            .callback(move |_| {
+                c.fetch_add(1, Ordering::Relaxed);
+            })
+            .wait()
+            .unwrap();
+        (sub, count)
+    };
+    let (_state_sub, rogue_heard_state) = heard(&rogue, "cbf/g1/hw/state");
+    let (_odom_sub, rogue_heard_odom) = heard(&rogue, "cbf/g1/odom");
+
+    // Until the hardware user's actuation has come through the robot's session, and some
+    // time after, both put; the hardware peer publishes state and odometry as it goes.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let (mut from_hardware, mut from_rogue, mut after) = (0u64, 0u64, 0u32);
+    while after < 50 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the hardware user's actuation never came through"
+        );
+        rogue.put("cbf/g1/hw/actuate", "rogue").wait().unwrap();
+        hardware_peer
+            .put("cbf/g1/hw/actuate", "hardware")
+            .wait()
+            .unwrap();
+        hardware_peer
+            .put("cbf/g1/hw/state", "state")
+            .wait()
+            .unwrap();
+        hardware_peer.put("cbf/g1/odom", "odom").wait().unwrap();
+        while let Ok(Some(sample)) = actuations.try_recv() {
+            match sample.payload().to_bytes().as_ref() {
+                b"rogue" => from_rogue += 1,
+                _ => from_hardware += 1,
+            }
+        }
+        if from_hardware > 0 {
+            after += 1;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (state, odom) = (
+        rogue_heard_state.load(Ordering::Relaxed),
+        rogue_heard_odom.load(Ordering::Relaxed),
+    );
+    println!(
+        "through the secured robot: {from_hardware} hardware actuations and {from_rogue} of the rogue's arrived; the rogue heard {state} hardware states and {odom} odometry samples"
+    );
+    assert_eq!(from_rogue, 0, "a forged actuation reached the hardware");
+    assert_eq!(state, 0, "the rogue heard the hardware state");
+    assert!(
+        odom > 0,
+        "the rogue heard no odometry: the route itself is broken"
     );
 }

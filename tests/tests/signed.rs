@@ -2,7 +2,8 @@
 //! endpoints (as any user allowed on the transport, or any hop in between, would have)
 //! copies every real command with its session id, a sequence number 2^40 ahead and its own
 //! velocity (and the real tag), redirects the goal with sequence 2^62, and poisons the
-//! planner's odometry with a stamp of 2^63. Unsigned, that takes the robot; with keys, none
+//! planner's odometry with a stamp of 2^63, and answers each tick of the hardware link
+//! (`hw/actuate`, around the agent and its guard) with its own actuation. Unsigned, that takes the robot; with keys, none
 //! of it is believed and the run is the planner's.
 
 use protocol::{decode, encode, DecodeLimits, Goal, KeyScheme, Odometry, Pose2, RobotId, Topic};
@@ -57,10 +58,36 @@ fn forged_odometry() -> Odometry {
 struct Attack {
     forged_commands: u64,
     forged_other: u64,
+    /// Actuations forged on hw/actuate (they go around the agent and its guard).
+    forged_actuations: u64,
+    /// The planner's last stats during a flood: (rejected, of them unauthenticated, frames
+    /// processed).
+    planner_rejected: Option<(u64, u64, u64)>,
 }
 
 /// Attacks g1 through `agent_ep` and `planner_ep` until `stop`.
 fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack {
+    // On the hardware keys as a client of the robot's session, which routes for it.
+    let hw_config = zconfig::ZenohArgs {
+        mode: Some("client".into()),
+        ..zconfig::ZenohArgs::endpoints(&[], std::slice::from_ref(&agent_ep))
+    }
+    .to_config()
+    .unwrap();
+    // A client opens only once the robot's session listens: the run may not be up yet.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let hw_session = loop {
+        match zenoh::open(hw_config.clone()).wait() {
+            Ok(s) => break s,
+            Err(e) => {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "no robot session: {e}"
+                );
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    };
     let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep, planner_ep])
         .to_config()
         .unwrap();
@@ -111,6 +138,17 @@ fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack
         .wait()
         .unwrap();
     let _ = alive.recv_timeout(Duration::from_secs(30));
+    // Every tick's hardware state is answered with a sideways actuation, as the agent would.
+    let hw = tests::forge::HwForger::start(
+        &hw_session,
+        keys.prefix(),
+        "g1",
+        Twist2 {
+            vx_mps: 0.0,
+            vy_mps: 0.6,
+            omega_radps: 0.0,
+        },
+    );
     let mut other = 0;
     while !stop.load(Ordering::Relaxed) {
         let goal = forged_goal();
@@ -124,6 +162,8 @@ fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack
     Attack {
         forged_commands: forged.load(Ordering::Relaxed),
         forged_other: other,
+        forged_actuations: hw.sent(),
+        planner_rejected: None,
     }
 }
 
@@ -160,6 +200,89 @@ fn forge_once(agent_ep: String, planner_ep: String, _stop: Arc<AtomicBool>) -> A
     Attack {
         forged_commands: 0,
         forged_other: if sent { 2 } else { 0 },
+        forged_actuations: 0,
+        planner_rejected: None,
+    }
+}
+
+/// Floods the planner's lidar key from `planner_ep` until `stop`: garbage of every length,
+/// and well-formed frames copied from the robot's with a wall 0.5 m ahead, newer sequence
+/// numbers and no tag, about 1000 messages a second; the planner's stats are read as it goes.
+fn flood(_agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack {
+    use protocol::{LidarFrame, PlannerStats};
+    use rand::{Rng, SeedableRng};
+    let config = zconfig::ZenohArgs::endpoints(&[], &[planner_ep])
+        .to_config()
+        .unwrap();
+    let session = zenoh::open(config).wait().unwrap();
+    let keys = KeyScheme::default();
+    let id = RobotId::new("g1").unwrap();
+    let lidar_key = keys.key(&id, Topic::Lidar);
+    let frames = session
+        .declare_subscriber(lidar_key.clone())
+        .wait()
+        .unwrap();
+    let publisher = session.declare_publisher(lidar_key).wait().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let (mut real, mut sent, mut stats): (Option<LidarFrame>, u64, Option<PlannerStats>) =
+        (None, 0, None);
+    let mut next_stats = std::time::Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        while let Ok(Some(sample)) = frames.try_recv() {
+            if let Ok(f) =
+                decode::<LidarFrame>(&sample.payload().to_bytes(), &DecodeLimits::default())
+            {
+                if f.seq < 1 << 40 {
+                    real = Some(f);
+                }
+            }
+        }
+        for _ in 0..5 {
+            let len = rng.random_range(1..400);
+            let garbage: Vec<u8> = (0..len).map(|_| rng.random()).collect();
+            let _ = publisher.put(garbage).wait();
+            sent += 1;
+            if let Some(r) = &real {
+                let wall = (0..1500)
+                    .map(|k| [0.5, -1.5 + 3.0 * k as f32 / 1500.0, 0.3])
+                    .collect();
+                let forged = LidarFrame {
+                    seq: r.seq + (1 << 40) + sent,
+                    stamp_robot_ns: r.stamp_robot_ns + 1_000_000,
+                    points_lidar_m: wall,
+                    ..r.clone()
+                };
+                let _ = publisher.put(encode(&forged)).wait();
+                sent += 1;
+            }
+        }
+        if std::time::Instant::now() >= next_stats {
+            next_stats += Duration::from_millis(500);
+            if let Ok(replies) = session
+                .get(keys.key(&id, Topic::PlannerStats))
+                .timeout(Duration::from_millis(400))
+                .wait()
+            {
+                while let Ok(reply) = replies.recv() {
+                    if let Ok(sample) = reply.result() {
+                        if let Ok(s) = decode::<PlannerStats>(
+                            &sample.payload().to_bytes(),
+                            &DecodeLimits::default(),
+                        ) {
+                            stats = Some(s);
+                        }
+                    }
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let s = stats.expect("the planner answered its stats");
+    Attack {
+        forged_commands: 0,
+        forged_other: sent,
+        forged_actuations: 0,
+        planner_rejected: Some((s.rejected_frames, s.rejected_unauthenticated, s.frames)),
     }
 }
 
@@ -214,8 +337,8 @@ fn forged_commands_goals_and_odometry_are_not_believed_with_keys() {
     let (signed, attack_signed) = attacked_run(keyring);
     let r = &signed.robots[0];
     println!(
-        "signed: {} forged commands and {} forged goals and odometry sent; rejected unauthenticated {}, planner share {:.3}, reached {}",
-        attack_signed.forged_commands, attack_signed.forged_other, r.rejected.unauthenticated, r.planner_share, r.reached_goal
+        "signed: {} forged commands, {} forged goals and odometry, {} forged actuations sent; rejected unauthenticated {}, actuations refused {}, planner share {:.3}, reached {}",
+        attack_signed.forged_commands, attack_signed.forged_other, attack_signed.forged_actuations, r.rejected.unauthenticated, r.refused_actuations, r.planner_share, r.reached_goal
     );
     assert!(signed.signed);
     assert!(attack_signed.forged_commands > 50, "the attack ran");
@@ -232,14 +355,30 @@ fn forged_commands_goals_and_odometry_are_not_believed_with_keys() {
         r.rejected
     );
     assert_eq!(r.rejected.out_of_order, 0, "{:?}", r.rejected);
+    // Every forged actuation reached the simulator (standing in for the hardware) and was
+    // refused: only the agent holds the robot's key.
+    assert!(
+        attack_signed.forged_actuations > 50,
+        "{} actuations forged",
+        attack_signed.forged_actuations
+    );
+    assert!(
+        r.refused_actuations >= attack_signed.forged_actuations / 2,
+        "{} of {} forged actuations refused",
+        r.refused_actuations,
+        attack_signed.forged_actuations
+    );
     assert_eq!(r.fallback_engagements, 0, "{}", signed.human());
     assert!(r.planner_share >= 0.95, "{}", signed.human());
 
     let (unsigned, attack_unsigned) = attacked_run(auth::Keyring::unsigned());
     let u = &unsigned.robots[0];
     println!(
-        "unsigned: {} forged commands sent; reached {}, {:.2} m off its goal",
-        attack_unsigned.forged_commands, u.reached_goal, u.final_distance_to_goal_m
+        "unsigned: {} forged commands, {} forged actuations sent; reached {}, {:.2} m off its goal",
+        attack_unsigned.forged_commands,
+        attack_unsigned.forged_actuations,
+        u.reached_goal,
+        u.final_distance_to_goal_m
     );
     assert!(!unsigned.signed);
     assert!(!u.reached_goal, "{}", unsigned.human());
@@ -357,5 +496,46 @@ fn a_missing_key_is_named_at_start() {
     assert!(
         stderr.contains("planner-g1.key") && stderr.contains("planner.key"),
         "{stderr}"
+    );
+}
+
+/// Contract: with keys, a flood on the planner's lidar key (garbage, and well-formed frames
+/// without a tag that show a wall 0.5 m ahead) neither pushes real frames out nor costs the
+/// robot its planner: forged frames are refused by their tag before the planner's one-slot
+/// queue, so every real frame is still answered, the guard never engages and the run passes.
+/// (Before, the queue sat before decoding: garbage at 2k messages/s pushed out 15% of the
+/// real frames, well-formed frames caused fallback engagements.)
+#[test]
+fn a_flood_on_the_lidar_key_pushes_out_no_real_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    write_keys(dir.path());
+    let keyring = auth::Keyring::load(dir.path()).unwrap();
+    let (s, a) = attacked_run_by(keyring, flood);
+    let r = &s.robots[0];
+    let (rejected, unauthenticated, frames) = a.planner_rejected.unwrap();
+    println!(
+        "flood: {} messages sent; planner: {frames} frames processed, {rejected} rejected ({unauthenticated} unauthenticated); agent: {} frames published, {} commands applied, {} engagements, planner share {:.3}",
+        a.forged_other, r.lidar_frames_published, r.commands_applied, r.fallback_engagements, r.planner_share
+    );
+    assert!(a.forged_other > 2000, "the flood ran");
+    assert!(s.passed, "{}", s.human());
+    assert_eq!(r.fallback_engagements, 0, "{}", s.human());
+    assert!(r.planner_share >= 0.95, "{}", s.human());
+    // The planner saw the flood, refused it, and processed no forged frame.
+    assert!(
+        rejected * 2 >= a.forged_other,
+        "{rejected} of {} refused",
+        a.forged_other
+    );
+    assert!(unauthenticated > 0);
+    assert!(
+        frames <= r.lidar_frames_published,
+        "{frames} frames processed"
+    );
+    assert!(
+        r.commands_applied * 100 >= r.lidar_frames_published * 95,
+        "{} commands for {} frames",
+        r.commands_applied,
+        r.lidar_frames_published
     );
 }

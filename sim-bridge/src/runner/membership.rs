@@ -88,6 +88,8 @@ pub(super) fn attach(
 ) -> Result<SimLink, RunError> {
     let goal_seal = auth::Seal::of(keyring, auth::Signer::Operator, spec.id.as_str())
         .map_err(|e| RunError::Setup(e.to_string()))?;
+    let hw_seal = auth::Seal::of(keyring, auth::Signer::Robot, spec.id.as_str())
+        .map_err(|e| RunError::Setup(e.to_string()))?;
     let state_pub = session
         .declare_publisher(keys.key(&spec.id, Topic::HwState))
         .congestion_control(CongestionControl::Drop)
@@ -116,6 +118,7 @@ pub(super) fn attach(
         state_pub,
         goal_pub,
         goal_seal,
+        hw_seal,
     })
 }
 

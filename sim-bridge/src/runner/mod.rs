@@ -12,8 +12,8 @@ use onboard::guard::GuardConfig;
 use onboard::link::{FaultKind, LinkFault};
 use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
 use protocol::{
-    decode, encode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry,
-    PlannerStats, Pose2, RobotStatus, Topic, Twist2,
+    decode, DecodeLimits, DriveMode, Goal, HwActuation, HwState, KeyScheme, Odometry, PlannerStats,
+    Pose2, RobotStatus, Topic, Twist2,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -430,7 +430,7 @@ fn simulate(
             };
             let state = r.hw_state(scan_world, tick, now_ns, lidar_due, lockstep, final_tick);
             if let Some(link) = &r.link {
-                link.state_pub.put(encode(&state)).wait().map_err(zerr)?;
+                link.send_state(&state)?;
             }
         }
         // Collect this tick's actuations: simulated clock waits (the agent bounds its own
@@ -511,6 +511,8 @@ fn simulate(
 
 /// Log throttle of malformed actuations (a flood on `hw/**` must not flood the log).
 static MALFORMED_ACTUATIONS: protocol::RefusalLog = protocol::RefusalLog::new();
+/// Log throttle of actuations whose tag did not check.
+static FORGED_ACTUATIONS: protocol::RefusalLog = protocol::RefusalLog::new();
 
 /// Per robot, the filter report of the newest command published for it.
 #[derive(Clone, Debug, Default)]
@@ -577,8 +579,8 @@ fn collect_actuations(
             Ok(None) => break,
             Err(e) => return Err(zerr(e)),
         };
-        let Ok(act) = decode::<HwActuation>(&sample.payload().to_bytes(), &DecodeLimits::default())
-        else {
+        let bytes = sample.payload().to_bytes();
+        let Ok(act) = decode::<HwActuation>(&bytes, &DecodeLimits::default()) else {
             if let Some(left_out) = MALFORMED_ACTUATIONS.note(std::time::Instant::now()) {
                 tracing::warn!(
                     left_out,
@@ -590,6 +592,21 @@ fn collect_actuations(
         let Some(&i) = index.get(&act.robot_id) else {
             continue;
         };
+        // hw/** goes around the agent and its guard: in a signed run only the robot's own
+        // agent (its key) may actuate it, whoever else can reach the key.
+        let tag = sample.attachment().map(|a| a.to_bytes());
+        if let Some(link) = &robots[i].link {
+            if let Err(e) = link
+                .hw_seal
+                .admit(sample.key_expr().as_str(), &bytes, tag.as_deref())
+            {
+                robots[i].refused_actuations += 1;
+                if let Some(left_out) = FORGED_ACTUATIONS.note(std::time::Instant::now()) {
+                    tracing::warn!(error = %e, left_out, "actuation not authenticated, ignored (logged once per 10 s)");
+                }
+                continue;
+            }
+        }
         if robots[i].link.is_some() && (act.tick == tick || (!lockstep && act.tick + 1 == tick)) {
             let r = &mut robots[i];
             r.set_velocity(act.velocity_base, now_ns);

@@ -90,7 +90,9 @@ impl LocalAgent {
             robot_seed(seed, index) ^ 0x5eed,
         );
         config.keyring = options.keyring.clone();
-        let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id)
+        let hw_seal = auth::Seal::of(&options.keyring, auth::Signer::Robot, robot.id.as_str())
+            .map_err(|e| RunError::Setup(e.to_string()))?;
+        let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id, hw_seal)
             .map_err(|e| RunError::Setup(e.to_string()))?;
         let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
         let stop = Arc::new(AtomicBool::new(false));

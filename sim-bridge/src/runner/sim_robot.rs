@@ -46,6 +46,8 @@ pub(super) struct SimRobot {
     pub(super) closed_in_last_tick: bool,
     pub(super) time_to_goal_s: Option<f64>,
     pub(super) missing_actuations: u64,
+    /// Actuations for this robot the simulator refused: not tagged with the robot's key.
+    pub(super) refused_actuations: u64,
     pub(super) recent_positions: VecDeque<[f64; 2]>,
     pub(super) mode: DriveMode,
     pub(super) ever_nominal: bool,
@@ -76,9 +78,25 @@ pub(super) struct SimLink {
     pub(super) goal_pub: zenoh::pubsub::Publisher<'static>,
     /// The operator's seal on the goals.
     pub(super) goal_seal: auth::Seal,
+    /// The robot's seal on the hardware link: the state the simulator sends and the
+    /// actuations it believes (hw/** go around the agent and its guard).
+    pub(super) hw_seal: auth::Seal,
 }
 
 impl SimLink {
+    /// Publishes the robot's hardware state, tagged with the robot's key when signed.
+    pub(super) fn send_state(&self, state: &protocol::HwState) -> Result<(), RunError> {
+        let bytes = protocol::encode(state);
+        match self
+            .hw_seal
+            .attachment(self.state_pub.key_expr().as_str(), &bytes)
+        {
+            Some(tag) => self.state_pub.put(bytes).attachment(tag.to_vec()).wait(),
+            None => self.state_pub.put(bytes).wait(),
+        }
+        .map_err(|e| RunError::Zenoh(e.to_string()))
+    }
+
     /// Publishes `goal`, tagged as the operator's when the run is signed.
     pub(super) fn send_goal(&self, goal: &Goal) -> Result<(), RunError> {
         let bytes = protocol::encode(goal);
@@ -126,6 +144,7 @@ impl SimRobot {
             closed_in_last_tick: false,
             time_to_goal_s: None,
             missing_actuations: 0,
+            refused_actuations: 0,
             recent_positions: VecDeque::with_capacity(STUCK_WINDOW_TICKS),
             mode: DriveMode::Fallback,
             ever_nominal: false,
@@ -412,6 +431,7 @@ impl SimRobot {
             stale_nominal_ticks: self.stale_nominal_ticks,
             lockstep_timeouts: c.lockstep_timeouts,
             missing_actuations: self.missing_actuations,
+            refused_actuations: self.refused_actuations,
             stuck: stuck_reason.is_some(),
             stuck_reason: stuck_reason.map(str::to_owned),
             max_engage_delay_ms: c.max_engage_delay_ns as f64 / 1e6,
