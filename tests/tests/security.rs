@@ -363,3 +363,23 @@ fn only_the_hardware_user_reaches_the_hardware_keys() {
         "the rogue heard no odometry: the route itself is broken"
     );
 }
+
+/// Contract: the secured robot's access control has a rule for every key the system uses
+/// (a topic added without one would be denied to everyone, or, under a wider rule, open to
+/// the wrong users): each topic's key, or a `**` rule above it, is named in the template.
+#[test]
+fn the_secured_robot_names_every_topic() {
+    let template =
+        std::fs::read_to_string(repo_root().join("config/zenoh/secure-robot.json5")).unwrap();
+    for topic in protocol::Topic::ALL {
+        let suffix = topic.suffix();
+        let covered = std::iter::once(suffix.to_owned())
+            .chain(
+                suffix
+                    .match_indices('/')
+                    .map(|(i, _)| format!("{}/**", &suffix[..i])),
+            )
+            .any(|s| template.contains(&format!("\"cbf/*/{s}\"")));
+        assert!(covered, "no access-control rule names cbf/*/{suffix}");
+    }
+}
