@@ -9,9 +9,11 @@ pub mod io;
 pub mod latency;
 pub mod link;
 pub mod mode;
+pub mod ros2_io;
 pub mod validate;
 
 pub use agent::{Agent, AgentConfig, AgentError, VelocityLimits};
 pub use hw_link::ZenohHwLink;
 pub use io::{Actuation, RobotIo, RobotIoError, RobotTick};
 pub use latency::LatencyWindow;
+pub use ros2_io::{Ros2Counters, Ros2Io};

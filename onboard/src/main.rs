@@ -1,11 +1,12 @@
 //! `onboard run`: the robot agent as its own process, driving a simulated robot reached
-//! over Zenoh (`hw/state`, `hw/actuate`) and talking to the planner over Zenoh.
+//! over Zenoh (`hw/state`, `hw/actuate`) or a ROS 2 robot's topics (`--io ros2`), and
+//! talking to the planner over Zenoh.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use onboard::guard::{GuardConfig, GuardNominal};
 use onboard::link::LinkFault;
-use onboard::{Agent, AgentConfig, VelocityLimits, ZenohHwLink};
+use onboard::{Agent, AgentConfig, RobotIo, Ros2Io, VelocityLimits, ZenohHwLink};
 use protocol::{KeyScheme, Kinematics, RobotId};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -23,6 +24,15 @@ enum FallbackNominal {
     Stop,
     DecayLast,
     Goal,
+}
+
+/// Which robot the agent drives.
+#[derive(Clone, Copy, ValueEnum)]
+enum Io {
+    /// The simulator's hardware link over Zenoh (`hw/state`, `hw/actuate`).
+    Hw,
+    /// A ROS 2 robot: PointCloud2 and Odometry in, Twist out (`--ros2-config`).
+    Ros2,
 }
 
 #[derive(clap::Args)]
@@ -92,6 +102,13 @@ struct RunArgs {
     /// lidar go out with the robot's. Without it nothing is signed or checked.
     #[arg(long, value_name = "DIR")]
     keys: Option<std::path::PathBuf>,
+    /// The robot's I/O: the simulator's hardware link, or a ROS 2 robot's topics.
+    #[arg(long, value_enum, default_value = "hw")]
+    io: Io,
+    /// Topics, form (rmw_zenoh or bridge) and lidar mount of a ROS 2 robot (`--io ros2`);
+    /// without it, the defaults (rmw_zenoh, domain 0, /points, /odom, /cmd_vel, /goal_pose).
+    #[arg(long, value_name = "FILE.toml")]
+    ros2_config: Option<std::path::PathBuf>,
     #[command(flatten)]
     zenoh: zconfig::ZenohArgs,
 }
@@ -152,16 +169,44 @@ fn main() -> anyhow::Result<()> {
     });
     config.description = Some(description);
     let recording = start_recording(&session, &config.keys, &a)?;
-    let hw_seal =
-        auth::Seal::of(&config.keyring, auth::Signer::Robot, a.robot.as_str()).context("--keys")?;
-    let mut link = ZenohHwLink::new(&session, &config.keys, &a.robot, hw_seal)?;
+    let mut ros2_counters = None;
+    let mut link: Box<dyn RobotIo> = match a.io {
+        Io::Hw => {
+            let hw_seal = auth::Seal::of(&config.keyring, auth::Signer::Robot, a.robot.as_str())
+                .context("--keys")?;
+            Box::new(ZenohHwLink::new(&session, &config.keys, &a.robot, hw_seal)?)
+        }
+        Io::Ros2 => {
+            let ros2_config = match &a.ros2_config {
+                Some(path) => ros2::Ros2Config::from_file(path)?,
+                None => ros2::Ros2Config::default(),
+            };
+            // Goals from the robot's goal topic reach the planner as the operator's.
+            let goal_seal =
+                auth::Seal::of(&config.keyring, auth::Signer::Operator, a.robot.as_str())
+                    .context("--keys")?;
+            let io = Ros2Io::new(&session, &config.keys, &a.robot, ros2_config, goal_seal)?;
+            ros2_counters = Some(io.counters());
+            Box::new(io)
+        }
+    };
     let mut agent = Agent::new(&session, config)?;
     let stop = Arc::new(AtomicBool::new(false));
     let on_signal = stop.clone();
     ctrlc::set_handler(move || on_signal.store(true, Ordering::Relaxed))
         .context("installing the signal handler")?;
     eprintln!("onboard: robot {} ready", a.robot);
-    agent.run(&mut link, &stop)?;
+    agent.run(link.as_mut(), &stop)?;
+    drop(link);
+    if let Some(c) = ros2_counters {
+        let n = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
+        eprintln!(
+            "onboard: ros2: {} clouds, {} odometry, {} goals in, {} commands out; refused: {} malformed, {} oversized, {} bad layout, {} bad values; {} invalid points skipped, {} clouds replaced unread",
+            n(&c.clouds), n(&c.odometry), n(&c.goals), n(&c.commands), n(&c.malformed),
+            n(&c.oversized), n(&c.bad_layout), n(&c.refused_values), n(&c.invalid_points),
+            n(&c.clouds_replaced)
+        );
+    }
     if let Some(recording) = recording {
         recording.finish()?;
     }
