@@ -99,3 +99,42 @@ expected["hashes"] = {n: ts.hash_rihs01(n) for n in (
     "geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/PoseStamped")}
 (out / "expected.json").write_text(json.dumps(expected, indent=1) + "\n")
 print(f"wrote {out}")
+
+# A rosbag2 MCAP recording: the perception fixture's reference frame (base frame, x y z as
+# float64 so the values are the CSV's exactly) on /points twice, little and big endian
+# with an intensity field, odometry on /odom and a goal on /goal_pose.
+import shutil
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+root = pathlib.Path(__file__).resolve().parent.parent
+csv = [tuple(float(v) for v in line.split(",")) for line in
+       (root / "tests/fixtures/perception/frame_0000.csv").read_text().split()]
+bag_dir = root / "tests" / "fixtures" / "ros2_bag"
+if bag_dir.exists():
+    shutil.rmtree(bag_dir)
+
+
+def f64_cloud(points, big_endian):
+    fmt = ">dddf" if big_endian else "<dddf"
+    data = b"".join(struct.pack(fmt, x, y, z, 7.0) for x, y, z in points)
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=header("base_link"), height=1, width=len(points),
+        fields=[field("x", 0, 8), field("y", 8, 8), field("z", 16, 8), field("intensity", 24, 7)],
+        is_bigendian=big_endian, point_step=28, row_step=28 * len(points),
+        data=np.frombuffer(data, dtype=np.uint8), is_dense=True)
+
+
+with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    pc = w.add_connection("/points", "sensor_msgs/msg/PointCloud2", typestore=ts)
+    od = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
+    gp = w.add_connection("/goal_pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+    t0 = 1_750_000_000_000_000_000
+    w.write(gp, t0, ts.serialize_cdr(goal, "geometry_msgs/msg/PoseStamped"))
+    for k in range(4):
+        w.write(od, t0 + k * 50_000_000, ts.serialize_cdr(odom, "nav_msgs/msg/Odometry"))
+    w.write(pc, t0 + 100_000_000, ts.serialize_cdr(f64_cloud(csv, False), "sensor_msgs/msg/PointCloud2"))
+    w.write(pc, t0 + 200_000_000, ts.serialize_cdr(f64_cloud(csv, True), "sensor_msgs/msg/PointCloud2", little_endian=False))
+mcap = next(bag_dir.glob("*.mcap"))
+mcap.rename(root / "tests" / "fixtures" / "ros2_bag.mcap")
+shutil.rmtree(bag_dir)
+print("wrote tests/fixtures/ros2_bag.mcap")

@@ -8,6 +8,8 @@ use protocol::{KeyScheme, RobotId};
 use std::path::PathBuf;
 use zenoh::Wait;
 
+mod perceive_cli;
+
 #[derive(Parser)]
 #[command(name = "offboard", about = "The offboard CBF/CLF planner")]
 struct Cli {
@@ -20,8 +22,24 @@ enum Command {
     /// Run the perception pipeline on one frame (CSV `x,y,z` or PCD, base frame) and print what it found.
     Perceive {
         /// The frame.
-        #[arg(long, value_name = "FILE")]
-        frame: PathBuf,
+        #[arg(
+            long,
+            value_name = "FILE",
+            required_unless_present = "mcap",
+            conflicts_with = "mcap"
+        )]
+        frame: Option<PathBuf>,
+        /// A ROS 2 recording (rosbag2 MCAP): every PointCloud2 on --topic, one result per
+        /// frame (one JSON object per line with --json).
+        #[arg(long, value_name = "FILE.mcap")]
+        mcap: Option<PathBuf>,
+        /// The recording's PointCloud2 topic.
+        #[arg(long, default_value = "/points", requires = "mcap")]
+        topic: String,
+        /// Where the recording's lidar sits in the base frame: x y z (m) roll pitch yaw
+        /// (rad); default: the clouds are in the base frame already.
+        #[arg(long, num_args = 6, value_names = ["X", "Y", "Z", "ROLL", "PITCH", "YAW"], allow_negative_numbers = true, requires = "mcap")]
+        lidar_mount: Option<Vec<f64>>,
         /// Planner configuration whose `[perception]` section is used.
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
@@ -68,10 +86,26 @@ fn main() -> anyhow::Result<()> {
         match Cli::parse().command {
             Command::Perceive {
                 frame,
+                mcap,
+                topic,
+                lidar_mount,
                 config,
                 repeat,
                 json,
-            } => return perceive(&frame, config.as_deref(), repeat, json),
+            } => {
+                let options = perceive_cli::Options {
+                    config,
+                    repeat,
+                    json,
+                };
+                return match (frame, mcap) {
+                    (Some(frame), _) => perceive_cli::frame_file(&frame, &options),
+                    (None, Some(mcap)) => {
+                        perceive_cli::recording(&mcap, &topic, lidar_mount.as_deref(), &options)
+                    }
+                    (None, None) => Err(anyhow::anyhow!("give --frame FILE or --mcap FILE.mcap")),
+                };
+            }
             Command::Run {
                 robot,
                 discover,
@@ -125,125 +159,6 @@ fn main() -> anyhow::Result<()> {
     match serving {
         Serving::One(node) => node.stop(),
         Serving::Fleet(fleet) => fleet.stop(),
-    }
-    Ok(())
-}
-
-/// `offboard perceive`: the pipeline on one frame, as text or as fixture-shaped JSON.
-fn perceive(
-    frame: &std::path::Path,
-    config: Option<&std::path::Path>,
-    repeat: usize,
-    json: bool,
-) -> anyhow::Result<()> {
-    use offboard::perception::{read_frame, Pipeline};
-    let perception = match config {
-        Some(path) => PlannerConfig::from_file(path)?.perception,
-        None => PlannerConfig::default().perception,
-    };
-    let points = read_frame(frame)?;
-    let mut pipeline = Pipeline::new(perception);
-    // The frame is in the base frame with the lidar above its origin (the fixture's
-    // convention).
-    let sensor_xy = [0.0, 0.0];
-    let runs = repeat.max(1);
-    let mut times_us = Vec::with_capacity(runs);
-    let mut stage_ns: [Vec<u64>; 4] = Default::default();
-    let mut out = pipeline.process(&points, sensor_xy);
-    for _ in 0..runs {
-        let t0 = std::time::Instant::now();
-        out = pipeline.process(std::hint::black_box(&points), sensor_xy);
-        times_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        let t = out.times_ns;
-        for (v, x) in stage_ns
-            .iter_mut()
-            .zip([t.voxel_crop, t.floor, t.cluster, t.wrap])
-        {
-            v.push(x);
-        }
-    }
-    times_us.sort_by(f64::total_cmp);
-    let pick = |pct: f64| {
-        times_us
-            [((pct / 100.0 * times_us.len() as f64).ceil() as usize).clamp(1, times_us.len()) - 1]
-    };
-    let stage_p50_us: Vec<f64> = stage_ns
-        .iter_mut()
-        .map(|v| {
-            v.sort_unstable();
-            v[v.len() / 2] as f64 / 1e3
-        })
-        .collect();
-    let circle = |c: &offboard::Circle| [c.cx, c.cy, c.r];
-    if json {
-        let clusters: Vec<serde_json::Value> = out
-            .clusters
-            .iter()
-            .map(|c| {
-                serde_json::json!({
-                    "n": c.n,
-                    "outliers": c.outliers,
-                    "centroid": c.centroid,
-                    "box_circle": circle(&c.box_circle),
-                    "mec": circle(&c.mec),
-                    "obstacle": circle(&c.obstacle),
-                    "hull": c.hull,
-                })
-            })
-            .collect();
-        let value = serde_json::json!({
-            "counts": out.counts,
-            "floor_plane": out.floor_plane.map(|p| serde_json::json!({"normal": p.normal, "d": p.d})),
-            "clusters": clusters,
-            "time_us": {
-                "p50": pick(50.0),
-                "p99": pick(99.0),
-                "runs": runs,
-                "stages_p50": {
-                    "voxel_crop": stage_p50_us[0],
-                    "floor": stage_p50_us[1],
-                    "cluster": stage_p50_us[2],
-                    "wrap": stage_p50_us[3],
-                },
-            },
-        });
-        println!("{}", serde_json::to_string_pretty(&value)?);
-    } else {
-        let c = out.counts;
-        println!(
-            "{}: {} points ({} invalid) -> voxel {} -> crop {} -> non-floor {} -> {} clusters",
-            frame.display(),
-            c.input,
-            c.invalid,
-            c.voxel,
-            c.crop,
-            c.nonfloor,
-            c.clusters
-        );
-        match out.floor_plane {
-            Some(p) => println!(
-                "floor plane: normal [{:.5}, {:.5}, {:.5}], d {:.5}",
-                p.normal[0], p.normal[1], p.normal[2], p.d
-            ),
-            None => println!("floor plane: none found (z = 0 assumed)"),
-        }
-        for k in &out.clusters {
-            println!(
-                "  cluster n {:3}  centroid ({:.3}, {:.3}, {:.3})  box ({:.3}, {:.3}) r {:.3}  mec ({:.3}, {:.3}) r {:.3}  obstacle ({:.3}, {:.3}) r {:.3}",
-                k.n, k.centroid[0], k.centroid[1], k.centroid[2], k.box_circle.cx, k.box_circle.cy, k.box_circle.r, k.mec.cx, k.mec.cy, k.mec.r, k.obstacle.cx, k.obstacle.cy, k.obstacle.r
-            );
-        }
-        if repeat > 1 {
-            println!(
-                "time per frame over {repeat} runs: p50 {:.1} us, p99 {:.1} us (stages p50: voxel+crop {:.1}, floor {:.1}, cluster {:.1}, wrap {:.1} us)",
-                pick(50.0),
-                pick(99.0),
-                stage_p50_us[0],
-                stage_p50_us[1],
-                stage_p50_us[2],
-                stage_p50_us[3]
-            );
-        }
     }
     Ok(())
 }

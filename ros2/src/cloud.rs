@@ -72,8 +72,29 @@ fn read(point: &[u8], c: Coordinate, big_endian: bool) -> f64 {
     }
 }
 
-/// The cloud's x, y, z, at most `max_points` of them.
+/// The cloud's x, y, z, at most `max_points` of them (float32, as the agent sends them).
 pub fn points(cloud: &PointCloud2, max_points: usize) -> Result<CloudPoints, CloudError> {
+    let (points_m, skipped_invalid) = collect(cloud, max_points, |p| p.map(|v| v as f32))?;
+    Ok(CloudPoints {
+        points_m,
+        skipped_invalid,
+    })
+}
+
+/// The cloud's x, y, z at full precision, and how many invalid returns were skipped.
+pub fn points_f64(
+    cloud: &PointCloud2,
+    max_points: usize,
+) -> Result<(Vec<[f64; 3]>, usize), CloudError> {
+    collect(cloud, max_points, |p| p)
+}
+
+/// Checks the layout, then converts each finite return; returns them and the skipped count.
+fn collect<T>(
+    cloud: &PointCloud2,
+    max_points: usize,
+    convert: impl Fn([f64; 3]) -> T,
+) -> Result<(Vec<T>, usize), CloudError> {
     let xyz = [
         coordinate(&cloud.fields, "x")?,
         coordinate(&cloud.fields, "y")?,
@@ -98,7 +119,7 @@ pub fn points(cloud: &PointCloud2, max_points: usize) -> Result<CloudPoints, Clo
         });
     }
     if total == 0 {
-        return Ok(CloudPoints::default());
+        return Ok((Vec::new(), 0));
     }
     if step == 0
         || width.saturating_mul(step) > row_step
@@ -110,23 +131,21 @@ pub fn points(cloud: &PointCloud2, max_points: usize) -> Result<CloudPoints, Clo
             cloud.data.len()
         )));
     }
-    let mut out = CloudPoints {
-        points_m: Vec::with_capacity(total),
-        skipped_invalid: 0,
-    };
+    let mut out = Vec::with_capacity(total);
+    let mut skipped = 0;
     let big = cloud.is_bigendian;
     for row in 0..height {
         let row_bytes = &cloud.data[row * row_step..row * row_step + width * step];
         for point in row_bytes.chunks_exact(step) {
             let [x, y, z] = xyz.map(|c| read(point, c, big));
             if x.is_finite() && y.is_finite() && z.is_finite() {
-                out.points_m.push([x as f32, y as f32, z as f32]);
+                out.push(convert([x, y, z]));
             } else {
-                out.skipped_invalid += 1;
+                skipped += 1;
             }
         }
     }
-    Ok(out)
+    Ok((out, skipped))
 }
 
 /// A cloud of `points` as float32 x, y, z (and a float32 intensity after them), little

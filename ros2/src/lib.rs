@@ -3,12 +3,14 @@
 //!
 //! Pure and synchronous: the agent's ROS 2 robot I/O (`onboard`) does the Zenoh side.
 
+pub mod bag;
 pub mod cloud;
 pub mod config;
 pub mod msgs;
 pub mod wire;
 
-pub use cloud::{points, CloudError, CloudPoints};
+pub use bag::{read_topic, BagError, BagMessage};
+pub use cloud::{points, points_f64, CloudError, CloudPoints};
 pub use config::{CmdType, Ros2Config, Ros2ConfigError};
 pub use msgs::{decode, encode, CdrError};
 pub use wire::{Attachment, AttachmentForm, Format};

@@ -134,3 +134,48 @@ fn pcd_frames_match_the_csv() {
     assert_eq!(run(&dir.join("frame.pcd")), reference);
     assert_eq!(run(&dir.join("frame_bin.pcd")), reference);
 }
+
+/// Contract: `offboard perceive --mcap` on a rosbag2 MCAP recording (written by `rosbags`:
+/// the reference frame as PointCloud2, x y z float64, once little and once big endian)
+/// gives for each cloud the JSON the CSV frame gives (timings aside), one object per line.
+#[test]
+fn a_ros2_recording_gives_the_json_of_the_same_frames_as_csv() {
+    let fixtures = repo_root().join("tests/fixtures");
+    let mut csv = perceive_json(&fixtures.join("perception/frame_0000.csv"));
+    let out = Command::new(binary("offboard"))
+        .args(["perceive", "--json", "--topic", "/points", "--mcap"])
+        .arg(fixtures.join("ros2_bag.mcap"))
+        .arg("--config")
+        .arg(repo_root().join("config/perception/reference.toml"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("2 clouds of /points"), "{stderr}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    csv.as_object_mut().unwrap().remove("time_us");
+    for (i, mut frame) in lines.into_iter().enumerate() {
+        assert_eq!(frame["frame"], i);
+        assert!(frame["time_us"]["p50"].as_f64().unwrap() > 0.0);
+        let frame = frame.as_object_mut().unwrap();
+        for extra in ["time_us", "frame", "log_time_ns", "skipped_invalid"] {
+            frame.remove(extra);
+        }
+        assert_eq!(serde_json::Value::Object(frame.clone()), csv, "frame {i}");
+    }
+    // A topic of another type, or none, is a clear error.
+    for (topic, says) in [("/odom", "nav_msgs/msg/Odometry"), ("/nope", "no topic")] {
+        let out = Command::new(binary("offboard"))
+            .args(["perceive", "--topic", topic, "--mcap"])
+            .arg(fixtures.join("ros2_bag.mcap"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(says), "{stderr}");
+    }
+}
