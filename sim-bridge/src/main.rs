@@ -87,8 +87,17 @@ struct RunArgs {
 
 #[derive(clap::Args)]
 struct ReplayArgs {
-    /// A recording made with `run --record`.
+    /// A recording made with `run --record`, or a ROS 2 recording (rosbag2 MCAP with CDR
+    /// PointCloud2, Odometry and PoseStamped goals) of a robot of your own.
     recording: PathBuf,
+    /// For a ROS 2 recording: its topics and lidar mount, the `[ros2]` table the agent
+    /// takes (default: /points, /odom, /goal_pose, the lidar 1.2 m above the base).
+    #[arg(long, value_name = "FILE.toml")]
+    ros2_config: Option<PathBuf>,
+    /// For a ROS 2 recording: plan for this goal (odometry frame, m) instead of the
+    /// recorded ones.
+    #[arg(long, num_args = 2, value_names = ["X", "Y"], allow_negative_numbers = true)]
+    goal: Option<Vec<f64>>,
     /// Replay with this planner configuration (TOML `[planner]` section of a scenario)
     /// instead of the recorded one.
     #[arg(long, value_name = "SCENARIO.toml")]
@@ -239,6 +248,66 @@ fn main() -> ExitCode {
     }
 }
 
+/// `sim-bridge replay` of a ROS 2 recording: every cloud planned, exit 0 when all were.
+fn replay_ros2(args: &ReplayArgs, bytes: &[u8]) -> ExitCode {
+    let ros2 = match &args.ros2_config {
+        Some(path) => match ros2::Ros2Config::from_file(path) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => ros2::Ros2Config::default(),
+    };
+    // The robot model and controller: the given scenario's first robot, else the defaults.
+    let planner = match &args.config {
+        Some(path) => match Scenario::from_file(path) {
+            Ok(s) => match s.robots.first() {
+                Some(r) => sim_bridge::runner::planner_config_for(&s, r),
+                None => {
+                    eprintln!("error: {}: no robot", path.display());
+                    return ExitCode::from(2);
+                }
+            },
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => offboard::PlannerConfig::default(),
+    };
+    let goal = match args.goal.as_deref() {
+        Some([x, y]) if x.is_finite() && y.is_finite() => Some([*x, *y]),
+        Some(g) => {
+            eprintln!("error: --goal needs two finite numbers, got {g:?}");
+            return ExitCode::from(2);
+        }
+        None => None,
+    };
+    let name = args.recording.display().to_string();
+    match sim_bridge::ros2_replay::replay_ros2(&name, bytes, &ros2, planner, goal) {
+        Ok(report) => {
+            if args.json {
+                if let Err(code) = print_json(&report) {
+                    return code;
+                }
+            } else {
+                print!("{}", report.human());
+            }
+            if report.complete() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {name}: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 /// `sim-bridge run`.
 fn run_one(args: Box<RunArgs>) -> ExitCode {
     let mut scenario = match Scenario::from_file(&args.scenario) {
@@ -361,6 +430,16 @@ fn run_one(args: Box<RunArgs>) -> ExitCode {
 
 /// `sim-bridge replay`: exit code 0 exactly when every compared command is identical.
 fn replay(args: ReplayArgs) -> ExitCode {
+    match std::fs::read(&args.recording) {
+        Ok(bytes) if sim_bridge::ros2_replay::is_ros2_recording(&bytes) => {
+            return replay_ros2(&args, &bytes)
+        }
+        Ok(_) => {}
+        Err(e) => {
+            eprintln!("error: {}: {e}", args.recording.display());
+            return ExitCode::from(2);
+        }
+    }
     let config = match &args.config {
         Some(path) => match Scenario::from_file(path) {
             Ok(s) => Some(s),

@@ -179,3 +179,62 @@ fn a_ros2_recording_gives_the_json_of_the_same_frames_as_csv() {
         assert!(stderr.contains(says), "{stderr}");
     }
 }
+
+/// Contract: `sim-bridge replay` on a ROS 2 recording (rosbags-written rosbag2 MCAP) plans
+/// every cloud with the recorded odometry and goal: the same cloud in either byte order
+/// gives the same obstacles, the command heads for the recorded goal (ahead and to the
+/// left of the robot), and a goal given on the command line replaces it.
+#[test]
+fn sim_bridge_replays_a_ros2_recording_through_the_planner() {
+    let bag = repo_root().join("tests/fixtures/ros2_bag.mcap");
+    let tmp = tempfile::tempdir().unwrap();
+    let ros2 = tmp.path().join("ros2.toml");
+    // The fixture's clouds are in the base frame.
+    std::fs::write(
+        &ros2,
+        "[ros2]\nlidar_mount = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n",
+    )
+    .unwrap();
+    let replay = |extra: &[&str]| -> serde_json::Value {
+        let out = Command::new(binary("sim-bridge"))
+            .args(["replay", "--json", "--ros2-config"])
+            .arg(&ros2)
+            .arg(&bag)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let r = replay(&[]);
+    assert_eq!(
+        (r["clouds"].as_u64(), r["planned"].as_u64()),
+        (Some(2), Some(2)),
+        "{r}"
+    );
+    assert_eq!(r["goals"], 1);
+    let frames = r["frames"].as_array().unwrap();
+    assert_eq!(frames[0]["points"], 1501);
+    assert!(frames[0]["obstacles"].as_u64().unwrap() > 0);
+    assert_eq!(frames[0]["obstacles"], frames[1]["obstacles"]);
+    assert!((frames[0]["pose"]["yaw_rad"].as_f64().unwrap() - 0.75).abs() < 1e-9);
+    // The goal (3, 0.5) from (1.5, -0.5) heading 0.75 rad lies ahead of the robot.
+    assert!(
+        frames[0]["velocity_base"]["vx_mps"].as_f64().unwrap() > 0.0,
+        "{r}"
+    );
+    assert!(frames[0]["perception_us"].as_f64().unwrap() > 0.0);
+    // A goal given behind the robot replaces the recorded one.
+    let back = replay(&["--goal", "0.0", "-1.5"]);
+    assert!(
+        back["frames"][0]["velocity_base"]["vx_mps"]
+            .as_f64()
+            .unwrap()
+            < 0.0,
+        "{back}"
+    );
+}
