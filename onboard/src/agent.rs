@@ -16,9 +16,8 @@ use crate::mode::{FallbackRule, ModeMachine, Transition};
 pub use crate::validate::VelocityLimits;
 use crate::validate::{CommandValidator, Rejection};
 use protocol::{
-    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, LidarFrame,
-    ModeTransition, Odometry, RobotDescription, RobotId, RobotStatus, Topic, Twist2,
-    VelocityCommand,
+    decode, encode, AgentCounters, DecodeLimits, DriveMode, Goal, KeyScheme, ModeTransition,
+    Odometry, RobotDescription, RobotId, RobotStatus, Topic, Twist2, VelocityCommand,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -496,20 +495,17 @@ impl Agent {
             put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?;
         }
         if let Some(frame) = &tick.lidar {
-            if let Some(guard) = self.guard.as_mut() {
-                guard.update_scan(frame, &pose);
-            }
             let tag = (frame.seq, frame.stamp_robot_ns);
-            let stamped = LidarFrame {
-                boot_id,
-                ..frame.clone()
-            };
-            let lidar_now = lock(&self.shared)
-                .impairment
-                .send(now_ns, encode(&stamped), Some(tag));
+            let bytes = protocol::encode_lidar_for_boot(frame, boot_id);
+            let lidar_now = lock(&self.shared).impairment.send(now_ns, bytes, Some(tag));
             if let Some(bytes) = lidar_now {
                 self.publish_lidar(bytes, tag)?;
                 self.lockstep_wait(tick, frame.seq)?;
+            }
+            // After the frame left: the planner's copy must not wait for the guard's map;
+            // the guard has the scan before it decides this tick either way.
+            if let Some(guard) = self.guard.as_mut() {
+                guard.update_scan(frame, &pose);
             }
         }
         let actuation = self.decide(tick, now_ns)?;

@@ -4,6 +4,7 @@
 
 pub mod agent;
 pub mod guard;
+pub mod heap;
 pub mod hw_link;
 pub mod io;
 pub mod latency;

@@ -128,6 +128,7 @@ fn non_negative_mps(s: &str) -> Result<f64, String> {
 }
 
 fn main() -> anyhow::Result<()> {
+    onboard::heap::keep_large_buffers();
     zconfig::init_logging();
     let Command::Run(a) = Cli::parse().command;
     let session = zenoh::open(a.zenoh.to_config()?)

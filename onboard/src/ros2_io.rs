@@ -475,14 +475,14 @@ fn on_cloud(
         );
         return log_refusal(&refusals.oversized, topic, "oversized cloud", &e);
     }
-    let cloud: msgs::PointCloud2 = match ros2::decode(&bytes, config.max_cloud_bytes) {
+    let cloud = match ros2::decode_cloud(&bytes, config.max_cloud_bytes) {
         Ok(c) => c,
         Err(e) => {
             counters.malformed.fetch_add(1, Ordering::Relaxed);
             return log_refusal(&refusals.malformed, topic, "PointCloud2", &e);
         }
     };
-    let points = match ros2::points(&cloud, config.max_points) {
+    let points = match ros2::points_of(&cloud.view(), config.max_points) {
         Ok(p) => p,
         Err(e @ ros2::CloudError::TooManyPoints { .. }) => {
             counters.oversized.fetch_add(1, Ordering::Relaxed);

@@ -83,17 +83,53 @@ pub trait WireMessage: Serialize + DeserializeOwned {
     const NAME: &'static str;
     /// Names the first field holding NaN or an infinity, if any.
     fn first_non_finite(&self) -> Option<&'static str>;
+    /// About how many bytes the message encodes to (a lidar frame of 20,000 points is 240
+    /// kB: growing a small buffer to that copies it a dozen times).
+    fn encoded_size_hint(&self) -> usize {
+        64
+    }
 }
 
 /// Encodes a message with its header.
 pub fn encode<M: WireMessage>(message: &M) -> Vec<u8> {
-    let mut out = Vec::with_capacity(64);
+    let mut out = Vec::with_capacity(message.encoded_size_hint());
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&WIRE_VERSION.to_le_bytes());
     out.push(M::KIND);
     // Writing to a Vec cannot fail and every message type serializes.
     bincode::serde::encode_into_std_write(message, &mut out, bincode_config())
         .expect("serializing a protocol message into a Vec cannot fail");
+    out
+}
+
+/// Encodes `frame` as if its `boot_id` were `boot_id`, without copying its points (the
+/// agent stamps its boot on every frame it publishes; a frame is hundreds of kilobytes).
+pub fn encode_lidar_for_boot(frame: &LidarFrame, boot_id: u64) -> Vec<u8> {
+    /// LidarFrame's fields in its order, borrowed: serde encodes `&str` as `String` and a
+    /// slice as a `Vec`, so the bytes are LidarFrame's.
+    #[derive(Serialize)]
+    struct Borrowed<'a> {
+        robot_id: &'a str,
+        seq: u64,
+        stamp_robot_ns: u64,
+        boot_id: u64,
+        base_from_lidar: &'a crate::Pose3,
+        points_lidar_m: &'a [[f32; 3]],
+    }
+    let mut out = Vec::with_capacity(frame.encoded_size_hint());
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&WIRE_VERSION.to_le_bytes());
+    out.push(LidarFrame::KIND);
+    let borrowed = Borrowed {
+        robot_id: &frame.robot_id,
+        seq: frame.seq,
+        stamp_robot_ns: frame.stamp_robot_ns,
+        boot_id,
+        base_from_lidar: &frame.base_from_lidar,
+        points_lidar_m: &frame.points_lidar_m,
+    };
+    bincode::serde::encode_into_std_write(&borrowed, &mut out, bincode_config())
+        .expect("serializing into a Vec cannot fail");
     out
 }
 
@@ -195,6 +231,9 @@ impl WireMessage for LidarFrame {
     fn first_non_finite(&self) -> Option<&'static str> {
         lidar_non_finite(self)
     }
+    fn encoded_size_hint(&self) -> usize {
+        128 + self.robot_id.len() + 12 * self.points_lidar_m.len()
+    }
 }
 
 impl WireMessage for Odometry {
@@ -261,6 +300,9 @@ impl WireMessage for HwState {
         odometry_non_finite(&self.odometry)
             .or_else(|| self.lidar.as_ref().and_then(lidar_non_finite))
     }
+    fn encoded_size_hint(&self) -> usize {
+        256 + self.lidar.as_ref().map_or(0, |l| l.encoded_size_hint())
+    }
 }
 
 impl WireMessage for HwActuation {
@@ -311,6 +353,31 @@ impl WireMessage for RobotDescription {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a_frame_stamped_for_a_boot_is_the_frame_with_that_boot_id() {
+        let frame = LidarFrame {
+            robot_id: "car-7".into(),
+            seq: 11,
+            stamp_robot_ns: 123_456,
+            boot_id: 0,
+            base_from_lidar: Pose3 {
+                translation_m: [0.1, 0.0, 1.2],
+                rpy_rad: [0.0, 0.05, 3.1],
+            },
+            points_lidar_m: (0..300).map(|i| [i as f32, -0.5, 0.25]).collect(),
+        };
+        let stamped = LidarFrame {
+            boot_id: 0xfeed_beef,
+            ..frame.clone()
+        };
+        let bytes = encode_lidar_for_boot(&frame, 0xfeed_beef);
+        assert_eq!(bytes, encode(&stamped));
+        assert_eq!(
+            decode::<LidarFrame>(&bytes, &DecodeLimits::default()),
+            Ok(stamped)
+        );
+    }
 
     fn command(vx: f64) -> VelocityCommand {
         VelocityCommand {

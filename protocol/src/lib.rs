@@ -9,7 +9,9 @@ pub mod monotonic;
 pub mod refusals;
 pub mod robot;
 
-pub use codec::{decode, encode, DecodeError, DecodeLimits, WireMessage, WIRE_VERSION};
+pub use codec::{
+    decode, encode, encode_lidar_for_boot, DecodeError, DecodeLimits, WireMessage, WIRE_VERSION,
+};
 pub use keys::{KeyScheme, RobotId, RobotIdError, Topic};
 pub use messages::*;
 pub use monotonic::{Monotonic, Verdict};

@@ -18,20 +18,25 @@ fn sample(n: usize) -> Vec<u8> {
     ros2::encode(&xyzi_cloud(&pts, "lidar"))
 }
 
+/// What the agent does with each sample: the layout decoded, the data borrowed.
 #[divan::bench(args = [20_000, 130_000])]
 fn cdr_to_points(bencher: divan::Bencher, n: usize) {
     let bytes = sample(n);
     bencher.bench(|| {
-        let cloud: PointCloud2 = ros2::decode(divan::black_box(&bytes), 64 << 20).unwrap();
-        points(&cloud, 1 << 20).unwrap().points_m.len()
+        let cloud = ros2::decode_cloud(divan::black_box(&bytes), 64 << 20).unwrap();
+        ros2::points_of(&cloud.view(), 1 << 20)
+            .unwrap()
+            .points_m
+            .len()
     });
 }
 
+/// The same through serde's owned PointCloud2 (the data copied twice).
 #[divan::bench(args = [20_000, 130_000])]
-fn cdr_only(bencher: divan::Bencher, n: usize) {
+fn cdr_to_points_owned(bencher: divan::Bencher, n: usize) {
     let bytes = sample(n);
     bencher.bench(|| {
         let cloud: PointCloud2 = ros2::decode(divan::black_box(&bytes), 64 << 20).unwrap();
-        cloud.data.len()
+        points(&cloud, 1 << 20).unwrap().points_m.len()
     });
 }

@@ -72,8 +72,41 @@ fn read(point: &[u8], c: Coordinate, big_endian: bool) -> f64 {
     }
 }
 
+/// What the points are read from: a cloud's layout and its data, borrowed from a decoded
+/// [`PointCloud2`] or straight from the sample's bytes ([`crate::msgs::decode_cloud`]).
+#[derive(Clone, Copy, Debug)]
+pub struct CloudView<'a> {
+    pub fields: &'a [PointField],
+    pub height: u32,
+    pub width: u32,
+    pub is_bigendian: bool,
+    pub point_step: u32,
+    pub row_step: u32,
+    pub data: &'a [u8],
+}
+
+impl PointCloud2 {
+    /// The cloud as points are read from it.
+    pub fn view(&self) -> CloudView<'_> {
+        CloudView {
+            fields: &self.fields,
+            height: self.height,
+            width: self.width,
+            is_bigendian: self.is_bigendian,
+            point_step: self.point_step,
+            row_step: self.row_step,
+            data: &self.data,
+        }
+    }
+}
+
 /// The cloud's x, y, z, at most `max_points` of them (float32, as the agent sends them).
 pub fn points(cloud: &PointCloud2, max_points: usize) -> Result<CloudPoints, CloudError> {
+    points_of(&cloud.view(), max_points)
+}
+
+/// [`points`] of a view.
+pub fn points_of(cloud: &CloudView<'_>, max_points: usize) -> Result<CloudPoints, CloudError> {
     let (points_m, skipped_invalid) = collect(cloud, max_points, |p| p.map(|v| v as f32))?;
     Ok(CloudPoints {
         points_m,
@@ -86,19 +119,19 @@ pub fn points_f64(
     cloud: &PointCloud2,
     max_points: usize,
 ) -> Result<(Vec<[f64; 3]>, usize), CloudError> {
-    collect(cloud, max_points, |p| p)
+    collect(&cloud.view(), max_points, |p| p)
 }
 
 /// Checks the layout, then converts each finite return; returns them and the skipped count.
 fn collect<T>(
-    cloud: &PointCloud2,
+    cloud: &CloudView<'_>,
     max_points: usize,
     convert: impl Fn([f64; 3]) -> T,
 ) -> Result<(Vec<T>, usize), CloudError> {
     let xyz = [
-        coordinate(&cloud.fields, "x")?,
-        coordinate(&cloud.fields, "y")?,
-        coordinate(&cloud.fields, "z")?,
+        coordinate(cloud.fields, "x")?,
+        coordinate(cloud.fields, "y")?,
+        coordinate(cloud.fields, "z")?,
     ];
     let step = cloud.point_step as usize;
     for (c, name) in xyz.iter().zip(["x", "y", "z"]) {
@@ -134,10 +167,18 @@ fn collect<T>(
     let mut out = Vec::with_capacity(total);
     let mut skipped = 0;
     let big = cloud.is_bigendian;
+    // Most drivers send little-endian float32 x, y, z: a loop without the per-coordinate
+    // choices reads them about twice as fast.
+    let plain_f32 = !big && xyz.iter().all(|c| !c.float64);
+    let offsets = xyz.map(|c| c.offset);
     for row in 0..height {
         let row_bytes = &cloud.data[row * row_step..row * row_step + width * step];
         for point in row_bytes.chunks_exact(step) {
-            let [x, y, z] = xyz.map(|c| read(point, c, big));
+            let [x, y, z] = if plain_f32 {
+                offsets.map(|o| f64::from(f32_le(point, o)))
+            } else {
+                xyz.map(|c| read(point, c, big))
+            };
             if x.is_finite() && y.is_finite() && z.is_finite() {
                 out.push(convert([x, y, z]));
             } else {
@@ -146,6 +187,12 @@ fn collect<T>(
         }
     }
     Ok((out, skipped))
+}
+
+fn f32_le(point: &[u8], offset: usize) -> f32 {
+    // The layout was checked: the coordinate lies inside the point.
+    let b: [u8; 4] = point[offset..offset + 4].try_into().unwrap_or([0; 4]);
+    f32::from_le_bytes(b)
 }
 
 /// A cloud of `points` as float32 x, y, z (and a float32 intensity after them), little

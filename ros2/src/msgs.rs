@@ -235,6 +235,108 @@ pub fn decode<'de, T: Deserialize<'de>>(bytes: &[u8], limit: usize) -> Result<T,
         .map_err(|e| CdrError::Malformed(e.to_string()))
 }
 
+/// A PointCloud2 sample decoded without copying its point data: the layout owned, the data
+/// borrowed from the sample (a 20,000-point cloud is 320 kB; copying it twice is most of
+/// the decode time).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BorrowedCloud<'a> {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub fields: Vec<PointField>,
+    pub is_bigendian: bool,
+    pub point_step: u32,
+    pub row_step: u32,
+    pub data: &'a [u8],
+}
+
+impl BorrowedCloud<'_> {
+    /// The cloud as points are read from it.
+    pub fn view(&self) -> crate::cloud::CloudView<'_> {
+        crate::cloud::CloudView {
+            fields: &self.fields,
+            height: self.height,
+            width: self.width,
+            is_bigendian: self.is_bigendian,
+            point_step: self.point_step,
+            row_step: self.row_step,
+            data: self.data,
+        }
+    }
+}
+
+/// The fields of PointCloud2 before `data`.
+#[derive(Deserialize)]
+struct CloudHead {
+    header: Header,
+    height: u32,
+    width: u32,
+    fields: Vec<PointField>,
+    is_bigendian: bool,
+    point_step: u32,
+    row_step: u32,
+}
+
+/// Decodes a PointCloud2 sample of at most `limit` bytes, borrowing its data.
+pub fn decode_cloud(bytes: &[u8], limit: usize) -> Result<BorrowedCloud<'_>, CdrError> {
+    if bytes.len() > limit {
+        return Err(CdrError::TooLarge {
+            bytes: bytes.len(),
+            limit,
+        });
+    }
+    let little = match bytes.get(..2) {
+        Some([0, 0]) => false,
+        Some([0, 1]) => true,
+        Some(&[a, b]) => return Err(CdrError::Encapsulation([a, b])),
+        _ => return Err(CdrError::Malformed("shorter than its header".into())),
+    };
+    let body = &bytes[4.min(bytes.len())..];
+    let mut rest = body;
+    let bounded = cdr::Bounded(limit as u64);
+    let head: Result<CloudHead, _> = if little {
+        CloudHead::deserialize(&mut cdr::Deserializer::<_, _, cdr::LittleEndian>::new(
+            &mut rest, bounded,
+        ))
+    } else {
+        CloudHead::deserialize(&mut cdr::Deserializer::<_, _, cdr::BigEndian>::new(
+            &mut rest, bounded,
+        ))
+    };
+    let head = head.map_err(|e| CdrError::Malformed(e.to_string()))?;
+    // `data` is a sequence<uint8>: a u32 count aligned to 4 from the body's start, then
+    // the bytes, then `is_dense`.
+    let at = (body.len() - rest.len()).next_multiple_of(4);
+    let count = body
+        .get(at..at + 4)
+        .and_then(|b| <[u8; 4]>::try_from(b).ok())
+        .map(|b| {
+            if little {
+                u32::from_le_bytes(b)
+            } else {
+                u32::from_be_bytes(b)
+            }
+        })
+        .ok_or_else(|| CdrError::Malformed("ends before the point data".into()))?;
+    let data = body
+        .get(at + 4..(at + 4).saturating_add(count as usize))
+        .ok_or_else(|| {
+            CdrError::Malformed(format!(
+                "{count} bytes of point data announced, fewer given"
+            ))
+        })?;
+    Ok(BorrowedCloud {
+        header: head.header,
+        height: head.height,
+        width: head.width,
+        fields: head.fields,
+        is_bigendian: head.is_bigendian,
+        point_step: head.point_step,
+        row_step: head.row_step,
+        data,
+    })
+}
+
 /// Encodes `message` as little-endian plain CDR with its encapsulation header, as rmw does
 /// on x86 and ARM.
 pub fn encode<T: Serialize>(message: &T) -> Vec<u8> {
@@ -309,6 +411,29 @@ mod tests {
                 limit: 10
             })
         ));
+    }
+
+    #[test]
+    fn a_borrowed_cloud_is_the_decoded_one_in_either_byte_order() {
+        let pts: Vec<[f32; 3]> = (0..37).map(|i| [i as f32, -(i as f32), 0.5]).collect();
+        let mut cloud = crate::cloud::xyzi_cloud(&pts, "lidar");
+        cloud.header.frame_id = "lidar_x".into(); // an odd length: padding before `data`
+        for bytes in [
+            encode(&cloud),
+            cdr::serialize::<_, _, cdr::CdrBe>(&cloud, cdr::Infinite).unwrap(),
+        ] {
+            let b = decode_cloud(&bytes, 1 << 20).unwrap();
+            assert_eq!(b.view().data, &cloud.data[..]);
+            assert_eq!((b.width, b.point_step, &b.fields), (37, 16, &cloud.fields));
+            assert_eq!(
+                crate::cloud::points_of(&b.view(), 100).unwrap(),
+                crate::cloud::points(&cloud, 100).unwrap()
+            );
+            // Truncated anywhere: an error, never a panic.
+            for cut in [3, 10, 30, 60, bytes.len() - 5] {
+                assert!(decode_cloud(&bytes[..cut], 1 << 20).is_err(), "cut {cut}");
+            }
+        }
     }
 
     #[test]

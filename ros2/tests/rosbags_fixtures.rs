@@ -27,7 +27,13 @@ fn f(v: &Value) -> f64 {
 fn clouds_of_any_layout_and_byte_order_give_their_points() {
     let exp = expected();
     for name in ["cloud_livox_le", "cloud_organized_be"] {
-        let cloud: PointCloud2 = ros2::decode(&fixture(&format!("{name}.cdr")), 1 << 20).unwrap();
+        let bytes = fixture(&format!("{name}.cdr"));
+        let cloud: PointCloud2 = ros2::decode(&bytes, 1 << 20).unwrap();
+        let borrowed = ros2::decode_cloud(&bytes, 1 << 20).unwrap();
+        assert_eq!(
+            ros2::points_of(&borrowed.view(), 1000).unwrap(),
+            ros2::points(&cloud, 1000).unwrap()
+        );
         assert_eq!(
             cloud.header.frame_id,
             exp[name]["frame_id"].as_str().unwrap()
