@@ -256,3 +256,18 @@ lidar_mount = [0.0, 0.0, 1.2, 0.0, 0.0, 0.0]
         }
     }
 }
+
+#[cfg(test)]
+mod shipped {
+    use super::*;
+
+    /// The configurations in `config/ros2/` parse, and say what their names promise.
+    #[test]
+    fn the_shipped_files_parse() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/ros2");
+        let rmw = Ros2Config::from_file(&dir.join("rmw_zenoh.toml")).unwrap();
+        assert_eq!(rmw, Ros2Config::default());
+        let bridge = Ros2Config::from_file(&dir.join("bridge.toml")).unwrap();
+        assert_eq!(bridge.format, Format::Bridge);
+    }
+}
