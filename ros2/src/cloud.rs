@@ -1,7 +1,7 @@
 //! PointCloud2 to the agent's points: x, y, z read at their own offsets, whatever the
 //! point layout, datatype (float32 or float64) and byte order; NaN and infinite returns skipped.
 
-use crate::msgs::{PointCloud2, PointField};
+use crate::msgs::{CloudView, PointCloud2, PointField};
 
 /// Why a cloud gave no points.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -69,34 +69,6 @@ fn read(point: &[u8], c: Coordinate, big_endian: bool) -> f64 {
         } else {
             f32::from_le_bytes(b)
         })
-    }
-}
-
-/// What the points are read from: a cloud's layout and its data, borrowed from a decoded
-/// [`PointCloud2`] or straight from the sample's bytes ([`crate::msgs::decode_cloud`]).
-#[derive(Clone, Copy, Debug)]
-pub struct CloudView<'a> {
-    pub fields: &'a [PointField],
-    pub height: u32,
-    pub width: u32,
-    pub is_bigendian: bool,
-    pub point_step: u32,
-    pub row_step: u32,
-    pub data: &'a [u8],
-}
-
-impl PointCloud2 {
-    /// The cloud as points are read from it.
-    pub fn view(&self) -> CloudView<'_> {
-        CloudView {
-            fields: &self.fields,
-            height: self.height,
-            width: self.width,
-            is_bigendian: self.is_bigendian,
-            point_step: self.point_step,
-            row_step: self.row_step,
-            data: &self.data,
-        }
     }
 }
 
@@ -320,6 +292,32 @@ mod tests {
             let got = points(&cloud, 1000).unwrap();
             prop_assert_eq!(got.skipped_invalid, 0);
             prop_assert_eq!(got.points_m, pts);
+        }
+    }
+
+    #[test]
+    fn a_borrowed_cloud_is_the_decoded_one_in_either_byte_order() {
+        let pts: Vec<[f32; 3]> = (0..37).map(|i| [i as f32, -(i as f32), 0.5]).collect();
+        let mut cloud = xyzi_cloud(&pts, "lidar");
+        cloud.header.frame_id = "lidar_x".into(); // an odd length: padding before `data`
+        for bytes in [
+            crate::msgs::encode(&cloud),
+            cdr::serialize::<_, _, cdr::CdrBe>(&cloud, cdr::Infinite).unwrap(),
+        ] {
+            let b = crate::msgs::decode_cloud(&bytes, 1 << 20).unwrap();
+            assert_eq!(b.view().data, &cloud.data[..]);
+            assert_eq!((b.width, b.point_step, &b.fields), (37, 16, &cloud.fields));
+            assert_eq!(
+                points_of(&b.view(), 100).unwrap(),
+                points(&cloud, 100).unwrap()
+            );
+            // Truncated anywhere: an error, never a panic.
+            for cut in [3, 10, 30, 60, bytes.len() - 5] {
+                assert!(
+                    crate::msgs::decode_cloud(&bytes[..cut], 1 << 20).is_err(),
+                    "cut {cut}"
+                );
+            }
         }
     }
 

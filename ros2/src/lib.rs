@@ -10,7 +10,7 @@ pub mod msgs;
 pub mod wire;
 
 pub use bag::{read_topic, BagError, BagMessage};
-pub use cloud::{points, points_f64, points_of, CloudError, CloudPoints, CloudView};
+pub use cloud::{points, points_f64, points_of, CloudError, CloudPoints};
 pub use config::{CmdType, Ros2Config, Ros2ConfigError};
-pub use msgs::{decode, decode_cloud, encode, BorrowedCloud, CdrError};
+pub use msgs::{decode, decode_cloud, encode, BorrowedCloud, CdrError, CloudView};
 pub use wire::{Attachment, AttachmentForm, Format};

@@ -235,6 +235,34 @@ pub fn decode<'de, T: Deserialize<'de>>(bytes: &[u8], limit: usize) -> Result<T,
         .map_err(|e| CdrError::Malformed(e.to_string()))
 }
 
+/// What the points are read from: a cloud's layout and its data, borrowed from a decoded
+/// [`PointCloud2`] or straight from the sample's bytes ([`decode_cloud`]).
+#[derive(Clone, Copy, Debug)]
+pub struct CloudView<'a> {
+    pub fields: &'a [PointField],
+    pub height: u32,
+    pub width: u32,
+    pub is_bigendian: bool,
+    pub point_step: u32,
+    pub row_step: u32,
+    pub data: &'a [u8],
+}
+
+impl PointCloud2 {
+    /// The cloud as points are read from it.
+    pub fn view(&self) -> CloudView<'_> {
+        CloudView {
+            fields: &self.fields,
+            height: self.height,
+            width: self.width,
+            is_bigendian: self.is_bigendian,
+            point_step: self.point_step,
+            row_step: self.row_step,
+            data: &self.data,
+        }
+    }
+}
+
 /// A PointCloud2 sample decoded without copying its point data: the layout owned, the data
 /// borrowed from the sample (a 20,000-point cloud is 320 kB; copying it twice is most of
 /// the decode time).
@@ -252,8 +280,8 @@ pub struct BorrowedCloud<'a> {
 
 impl BorrowedCloud<'_> {
     /// The cloud as points are read from it.
-    pub fn view(&self) -> crate::cloud::CloudView<'_> {
-        crate::cloud::CloudView {
+    pub fn view(&self) -> CloudView<'_> {
+        CloudView {
             fields: &self.fields,
             height: self.height,
             width: self.width,
@@ -411,29 +439,6 @@ mod tests {
                 limit: 10
             })
         ));
-    }
-
-    #[test]
-    fn a_borrowed_cloud_is_the_decoded_one_in_either_byte_order() {
-        let pts: Vec<[f32; 3]> = (0..37).map(|i| [i as f32, -(i as f32), 0.5]).collect();
-        let mut cloud = crate::cloud::xyzi_cloud(&pts, "lidar");
-        cloud.header.frame_id = "lidar_x".into(); // an odd length: padding before `data`
-        for bytes in [
-            encode(&cloud),
-            cdr::serialize::<_, _, cdr::CdrBe>(&cloud, cdr::Infinite).unwrap(),
-        ] {
-            let b = decode_cloud(&bytes, 1 << 20).unwrap();
-            assert_eq!(b.view().data, &cloud.data[..]);
-            assert_eq!((b.width, b.point_step, &b.fields), (37, 16, &cloud.fields));
-            assert_eq!(
-                crate::cloud::points_of(&b.view(), 100).unwrap(),
-                crate::cloud::points(&cloud, 100).unwrap()
-            );
-            // Truncated anywhere: an error, never a panic.
-            for cut in [3, 10, 30, 60, bytes.len() - 5] {
-                assert!(decode_cloud(&bytes[..cut], 1 << 20).is_err(), "cut {cut}");
-            }
-        }
     }
 
     #[test]
