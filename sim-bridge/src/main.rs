@@ -134,6 +134,22 @@ struct BatchArgs {
 }
 
 /// Prints `value` as pretty JSON; on failure, the exit code to return.
+/// Prints `report` as JSON or as `human`; exit 0 when `ok`, else 1.
+fn print_report(json: bool, report: &impl serde::Serialize, human: String, ok: bool) -> ExitCode {
+    if json {
+        if let Err(code) = print_json(report) {
+            return code;
+        }
+    } else {
+        print!("{human}");
+    }
+    if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
+}
+
 fn print_json(value: &impl serde::Serialize) -> Result<(), ExitCode> {
     match serde_json::to_string_pretty(value) {
         Ok(text) => {
@@ -287,20 +303,7 @@ fn replay_ros2(args: &ReplayArgs, bytes: &[u8]) -> ExitCode {
     };
     let name = args.recording.display().to_string();
     match sim_bridge::ros2_replay::replay_ros2(&name, bytes, &ros2, planner, goal) {
-        Ok(report) => {
-            if args.json {
-                if let Err(code) = print_json(&report) {
-                    return code;
-                }
-            } else {
-                print!("{}", report.human());
-            }
-            if report.complete() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            }
-        }
+        Ok(report) => print_report(args.json, &report, report.human(), report.complete()),
         Err(e) => {
             eprintln!("error: {name}: {e}");
             ExitCode::from(2)
@@ -451,20 +454,7 @@ fn replay(args: ReplayArgs) -> ExitCode {
         None => None,
     };
     match sim_bridge::replay::replay_file(&args.recording, config.as_ref()) {
-        Ok(report) => {
-            if args.json {
-                if let Err(code) = print_json(&report) {
-                    return code;
-                }
-            } else {
-                print!("{}", report.human());
-            }
-            if report.identical() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            }
-        }
+        Ok(report) => print_report(args.json, &report, report.human(), report.identical()),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(2)

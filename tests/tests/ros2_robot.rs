@@ -333,6 +333,22 @@ fn drive(form: &Form) -> Outcome {
     }
 }
 
+impl Outcome {
+    /// The goal was reached without touching the pole, on commands that decoded with the
+    /// form's attachment, and the hostile samples were refused.
+    fn was_driven_to_the_goal(&self) {
+        assert!(self.reached, "the goal was not reached");
+        assert!(
+            self.min_clearance_m > 0.0,
+            "clearance {}",
+            self.min_clearance_m
+        );
+        assert!(self.commands > 50);
+        assert_eq!(self.bad_attachments, 0);
+        refusals_were_counted_and_logged_once(&self.agent_stderr);
+    }
+}
+
 #[test]
 fn an_rmw_zenoh_robot_is_driven_past_the_pole_with_twist() {
     let o = drive(&Form {
@@ -340,11 +356,7 @@ fn an_rmw_zenoh_robot_is_driven_past_the_pole_with_twist() {
         cmd_type: "Twist",
         attachment: "current",
     });
-    assert!(o.reached, "the goal was not reached");
-    assert!(o.min_clearance_m > 0.0, "clearance {}", o.min_clearance_m);
-    assert!(o.commands > 50);
-    assert_eq!(o.bad_attachments, 0);
-    refusals_were_counted_and_logged_once(&o.agent_stderr);
+    o.was_driven_to_the_goal();
     // `ros2 node list` and `ros2 topic info -v` see the agent.
     let has = |suffix: &str| o.graph.iter().any(|k| k.ends_with(suffix));
     assert!(has("/NN/%/%/cbf_agent"), "{:?}", o.graph);
@@ -370,11 +382,7 @@ fn a_bridged_dds_robot_is_driven_past_the_pole_with_twist_stamped() {
         cmd_type: "TwistStamped",
         attachment: "current",
     });
-    assert!(o.reached, "the goal was not reached");
-    assert!(o.min_clearance_m > 0.0, "clearance {}", o.min_clearance_m);
-    assert!(o.commands > 50);
-    assert_eq!(o.bad_attachments, 0);
-    refusals_were_counted_and_logged_once(&o.agent_stderr);
+    o.was_driven_to_the_goal();
 }
 
 /// The hostile samples were each refused, counted and logged once per kind, and the run
