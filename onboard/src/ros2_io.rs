@@ -182,12 +182,18 @@ impl Ros2Io {
             robot_id.clone(),
         );
         let (topic, tolerance) = (config.goal_topic.clone(), config.goal_tolerance_m);
+        let as_odom = config.goal_frames_as_odom.clone();
+        let taken_as_odom = RefusalLog::default();
         let goal_seq = AtomicU64::new(0);
         subscribers.push(
             session
                 .declare_subscriber(key(&config.goal_topic, &msgs::POSE_STAMPED, false))
                 .callback(move |sample| {
-                    let Some(xy) = goal_of(&sample, &topic, &cell, &c, &r) else {
+                    let frames = GoalFrames {
+                        as_odom: &as_odom,
+                        noted: &taken_as_odom,
+                    };
+                    let Some(xy) = goal_of(&sample, &topic, &frames, &cell, &c, &r) else {
                         return;
                     };
                     let goal = Goal {
@@ -557,9 +563,16 @@ fn on_odometry(
 }
 
 /// The goal's position in the odometry frame, if it is one the agent can believe.
+/// Which goal frames are believed besides the odometry's, and the note that one was.
+struct GoalFrames<'a> {
+    as_odom: &'a [String],
+    noted: &'a RefusalLog,
+}
+
 fn goal_of(
     sample: &Sample,
     topic: &str,
+    frames: &GoalFrames<'_>,
     inbox: &InboxCell,
     counters: &Ros2Counters,
     refusals: &Refusals,
@@ -578,16 +591,22 @@ fn goal_of(
         log_refusal(&refusals.values, topic, "goal", &"a non-finite position");
         return None;
     }
-    // Without TF the agent knows one frame: odometry's. A goal in another frame ("map")
-    // would send the robot somewhere else.
+    // Without TF the agent knows one frame: odometry's. A goal in another frame would send
+    // the robot somewhere else, unless that frame is the odometry's under another name
+    // (`map` on a robot without localization, what RViz sends by default).
     let odom_frame = lock(inbox).odom.as_ref().map(|o| o.2.clone());
     let frame = &goal.header.frame_id;
     if let Some(odom_frame) = odom_frame {
         if !frame.is_empty() && *frame != odom_frame {
-            counters.refused_values.fetch_add(1, Ordering::Relaxed);
-            let e = format!("frame {frame:?}, not the odometry frame {odom_frame:?}");
-            log_refusal(&refusals.values, topic, "goal", &e);
-            return None;
+            if !frames.as_odom.contains(frame) {
+                counters.refused_values.fetch_add(1, Ordering::Relaxed);
+                let e = format!("frame {frame:?}, not the odometry frame {odom_frame:?} (goal_frames_as_odom lists the frames taken as it)");
+                log_refusal(&refusals.values, topic, "goal", &e);
+                return None;
+            }
+            if let Some(left_out) = frames.noted.note(Instant::now()) {
+                tracing::warn!(topic, frame = %frame, odom_frame = %odom_frame, left_out, "goal taken in odometry coordinates (goal_frames_as_odom; the agent has no TF)");
+            }
         }
     }
     Some(xy)

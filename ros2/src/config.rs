@@ -44,6 +44,11 @@ pub struct Ros2Config {
     pub cmd_frame_id: String,
     /// Goals from `goal_topic` count as reached within this distance, m.
     pub goal_tolerance_m: f64,
+    /// Goal frames other than the odometry's whose coordinates are taken as odometry
+    /// coordinates (the agent has no TF): right for a robot without localization, whose
+    /// `map` is its `odom`. A goal in any other frame is refused; `[]` accepts only goals in
+    /// the odometry frame.
+    pub goal_frames_as_odom: Vec<String>,
     /// Largest cloud sample accepted, bytes.
     pub max_cloud_bytes: usize,
     /// Most points kept from one cloud (a larger cloud is refused and counted).
@@ -69,6 +74,7 @@ impl Default for Ros2Config {
             cmd_rate_hz: None,
             cmd_frame_id: "base_link".into(),
             goal_tolerance_m: 0.2,
+            goal_frames_as_odom: vec!["map".into()],
             max_cloud_bytes: 16 << 20,
             max_points: 300_000,
         }

@@ -4,7 +4,8 @@
 //! Twist or TwistStamped commands it receives, and is sent a goal 3 m ahead on /goal_pose
 //! past a pole 1 m ahead: the agent and the planner (real processes) take it there without
 //! touching the pole, and the agent shows itself in the ROS graph. Malformed CDR, a wrong
-//! type and an oversized cloud are refused and the run goes on.
+//! type, an oversized cloud and a goal in a frame the agent cannot place are refused and
+//! the run goes on; a goal in `map` (RViz's default) is taken in odometry coordinates.
 
 use ros2::msgs::{self, Header, Odometry, PoseStamped, Quaternion, Time, Vector3};
 use ros2::wire::{self, Attachment, AttachmentForm};
@@ -23,6 +24,8 @@ struct Form {
     format: &'static str,
     cmd_type: &'static str,
     attachment: &'static str,
+    /// The goal's header.frame_id: the odometry's, or `map` as RViz sends by default.
+    goal_frame: &'static str,
 }
 
 impl Form {
@@ -256,7 +259,7 @@ fn drive(form: &Form) -> Outcome {
             || (!moved && goal_sent_at.is_some_and(|t| t.elapsed() > Duration::from_secs(2)))
         {
             let goal = PoseStamped {
-                header: header("odom"),
+                header: header(form.goal_frame),
                 pose: msgs::Pose {
                     position: Vector3 {
                         x: GOAL[0],
@@ -268,6 +271,21 @@ fn drive(form: &Form) -> Outcome {
             };
             goal_pub.put(ros2::encode(&goal)).wait().unwrap();
             goal_sent_at = Some(Instant::now());
+        }
+        if tick == 5 {
+            // A goal in a frame the agent cannot place (no TF): refused, never driven to.
+            let decoy = PoseStamped {
+                header: header("base_link"),
+                pose: msgs::Pose {
+                    position: Vector3 {
+                        x: -3.0,
+                        y: 0.0,
+                        z: 0.0,
+                    },
+                    orientation: Quaternion::default(),
+                },
+            };
+            goal_pub.put(ros2::encode(&decoy)).wait().unwrap();
         }
         if tick == hostile_at {
             // Malformed CDR, an Odometry on the cloud topic, a cloud over the size limit.
@@ -355,6 +373,7 @@ fn an_rmw_zenoh_robot_is_driven_past_the_pole_with_twist() {
         format: "rmw_zenoh",
         cmd_type: "Twist",
         attachment: "current",
+        goal_frame: "odom",
     });
     o.was_driven_to_the_goal();
     // `ros2 node list` and `ros2 topic info -v` see the agent.
@@ -381,8 +400,17 @@ fn a_bridged_dds_robot_is_driven_past_the_pole_with_twist_stamped() {
         format: "bridge",
         cmd_type: "TwistStamped",
         attachment: "current",
+        goal_frame: "map",
     });
     o.was_driven_to_the_goal();
+    assert_eq!(
+        o.agent_stderr
+            .matches("goal taken in odometry coordinates")
+            .count(),
+        1,
+        "{}",
+        o.agent_stderr
+    );
 }
 
 /// The hostile samples were each refused, counted and logged once per kind, and the run
@@ -407,6 +435,9 @@ fn refusals_were_counted_and_logged_once(stderr: &str) {
     assert!(count(" malformed") >= 2, "{summary}");
     assert_eq!(count(" oversized"), 1, "{summary}");
     assert!(count(" invalid points skipped") > 0, "{summary}");
+    // The goal in base_link was refused; the robot went to the one after it.
+    assert_eq!(count(" bad values"), 1, "{summary}");
+    assert_eq!(stderr.matches("goal refused").count(), 1, "{stderr}");
     for kind in [
         "PointCloud2 refused",
         "oversized cloud refused",
