@@ -202,10 +202,11 @@ fn main() -> anyhow::Result<()> {
     if let Some(c) = ros2_counters {
         let n = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
         eprintln!(
-            "onboard: ros2: {} clouds, {} odometry, {} goals in, {} commands out; refused: {} malformed, {} oversized, {} bad layout, {} bad values; {} invalid points skipped, {} clouds replaced unread",
+            "onboard: ros2: {} clouds, {} odometry, {} goals in, {} commands out; refused: {} malformed, {} oversized, {} bad layout, {} bad values; {} invalid points skipped, {} clouds replaced unread, {} sensor stalls",
             n(&c.clouds), n(&c.odometry), n(&c.goals), n(&c.commands), n(&c.malformed),
             n(&c.oversized), n(&c.bad_layout), n(&c.refused_values), n(&c.invalid_points),
-            n(&c.clouds_replaced)
+            n(&c.clouds_replaced),
+            n(&c.sensor_stalls)
         );
     }
     if let Some(recording) = recording {

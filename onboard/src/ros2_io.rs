@@ -37,6 +37,8 @@ pub struct Ros2Counters {
     pub refused_values: AtomicU64,
     /// Clouds that were replaced by a newer one before a tick took them.
     pub clouds_replaced: AtomicU64,
+    /// Times odometry or clouds went silent past their timeout and the robot was stopped.
+    pub sensor_stalls: AtomicU64,
 }
 
 impl Ros2Counters {
@@ -61,6 +63,9 @@ struct Inbox {
     odom: Option<(Pose2, Twist2, String)>,
     /// Points (lidar frame) and when they arrived (agent clock, ns).
     cloud: Option<(Vec<[f32; 3]>, u64)>,
+    /// When the newest odometry and the newest cloud arrived (agent clock, ns).
+    odom_at_ns: u64,
+    cloud_at_ns: Option<u64>,
 }
 
 type InboxCell = Arc<(Mutex<Inbox>, Condvar)>;
@@ -108,6 +113,8 @@ pub struct Ros2Io {
     cmd_gid: [u8; 16],
     cmd_seq: i64,
     last_cmd: Option<(Instant, Twist2)>,
+    /// The topic gone silent, while the robot is stopped for it.
+    stalled_on: Option<String>,
     counters: Arc<Ros2Counters>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     _tokens: Vec<zenoh::liveliness::LivelinessToken>,
@@ -167,7 +174,7 @@ impl Ros2Io {
         subscribers.push(
             session
                 .declare_subscriber(key(&config.odom_topic, &msgs::ODOMETRY, false))
-                .callback(move |sample| on_odometry(&sample, &topic, &cell, &c, &r))
+                .callback(move |sample| on_odometry(&sample, &topic, start, &cell, &c, &r))
                 .wait()
                 .map_err(t)?,
         );
@@ -296,10 +303,32 @@ impl Ros2Io {
             cmd_gid,
             cmd_seq: 0,
             last_cmd: None,
+            stalled_on: None,
             counters,
             _subscribers: subscribers,
             _tokens: tokens,
         })
+    }
+
+    /// A sensor went silent: the robot gets a stop, and no tick runs until it speaks again
+    /// (the guard must not drive on a pose that no longer moves, or on an old scan).
+    fn stalled(&mut self, topic: &str, now: Instant) -> Result<Option<RobotTick>, RobotIoError> {
+        self.next_tick_at = now + self.period;
+        if self.stalled_on.is_none() {
+            self.counters.sensor_stalls.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(
+                topic,
+                "no data within its timeout: the robot is stopped until it comes back"
+            );
+            self.stalled_on = Some(topic.to_owned());
+        }
+        if self.last_cmd.is_none_or(|(_, v)| v != Twist2::default()) {
+            self.publish(Twist2::default())?;
+            self.last_cmd = Some((now, Twist2::default()));
+        }
+        // Wait a period before asking again, as a tick would.
+        std::thread::sleep(self.period);
+        Ok(None)
     }
 
     /// What arrived and what was refused so far.
@@ -387,6 +416,21 @@ impl RobotIo for Ros2Io {
         let Some((pose, velocity, _)) = inbox.odom.clone() else {
             return Ok(None);
         };
+        let t = now_ns(self.start);
+        let age_s = |at: u64| t.saturating_sub(at) as f64 * 1e-9;
+        let silent = if age_s(inbox.odom_at_ns) > self.config.odom_timeout_s {
+            Some(self.config.odom_topic.clone())
+        } else {
+            inbox
+                .cloud_at_ns
+                .filter(|at| age_s(*at) > self.config.cloud_timeout_s)
+                .map(|_| self.config.points_topic.clone())
+        };
+        if let Some(topic) = silent {
+            drop(inbox);
+            return self.stalled(&topic, now);
+        }
+        self.stalled_on = None;
         let cloud = if now >= self.next_tick_at {
             inbox.cloud.take()
         } else {
@@ -507,7 +551,9 @@ fn on_cloud(
     if held.cloud.is_some() {
         counters.clouds_replaced.fetch_add(1, Ordering::Relaxed);
     }
-    held.cloud = Some((points.points_m, now_ns(start)));
+    let at = now_ns(start);
+    held.cloud = Some((points.points_m, at));
+    held.cloud_at_ns = Some(at);
     drop(held);
     inbox.1.notify_all();
 }
@@ -515,6 +561,7 @@ fn on_cloud(
 fn on_odometry(
     sample: &Sample,
     topic: &str,
+    start: Instant,
     inbox: &InboxCell,
     counters: &Ros2Counters,
     refusals: &Refusals,
@@ -559,7 +606,9 @@ fn on_odometry(
         );
     }
     counters.odometry.fetch_add(1, Ordering::Relaxed);
-    lock(inbox).odom = Some((pose, velocity, odom.header.frame_id));
+    let mut held = lock(inbox);
+    held.odom = Some((pose, velocity, odom.header.frame_id));
+    held.odom_at_ns = now_ns(start);
 }
 
 /// The goal's position in the odometry frame, if it is one the agent can believe.

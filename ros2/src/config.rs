@@ -49,6 +49,11 @@ pub struct Ros2Config {
     /// `map` is its `odom`. A goal in any other frame is refused; `[]` accepts only goals in
     /// the odometry frame.
     pub goal_frames_as_odom: Vec<String>,
+    /// The robot stops (a zero command, no control ticks) when its newest odometry is older
+    /// than this, s: a pose that no longer moves would let the guard drive blind.
+    pub odom_timeout_s: f64,
+    /// The same for clouds, once one has come, s.
+    pub cloud_timeout_s: f64,
     /// Largest cloud sample accepted, bytes.
     pub max_cloud_bytes: usize,
     /// Most points kept from one cloud (a larger cloud is refused and counted).
@@ -75,6 +80,8 @@ impl Default for Ros2Config {
             cmd_frame_id: "base_link".into(),
             goal_tolerance_m: 0.2,
             goal_frames_as_odom: vec!["map".into()],
+            odom_timeout_s: 0.5,
+            cloud_timeout_s: 1.0,
             max_cloud_bytes: 16 << 20,
             max_points: 300_000,
         }
@@ -183,6 +190,14 @@ impl Ros2Config {
                 "must be > 0",
             );
         }
+        for (field, v) in [
+            ("odom_timeout_s", self.odom_timeout_s),
+            ("cloud_timeout_s", self.cloud_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 60.0) {
+                return invalid(field, v.to_string(), "must be > 0 and at most 60 s");
+            }
+        }
         if self.max_points == 0 || self.max_cloud_bytes < 64 {
             return invalid(
                 "max_points",
@@ -244,6 +259,8 @@ lidar_mount = [0.0, 0.0, 1.2, 0.0, 0.0, 0.0]
             ("[ros2]\ncmd_rate_hz = 80.0", "cmd_rate_hz"),
             ("[ros2]\ngoal_tolerance_m = 0.0", "goal_tolerance_m"),
             ("[ros2]\nnode_name = \"a/b\"", "node_name"),
+            ("[ros2]\nodom_timeout_s = 0.0", "odom_timeout_s"),
+            ("[ros2]\ncloud_timeout_s = inf", "cloud_timeout_s"),
         ] {
             let e = Ros2Config::from_toml(text, "r.toml")
                 .unwrap_err()

@@ -26,6 +26,8 @@ struct Form {
     attachment: &'static str,
     /// The goal's header.frame_id: the odometry's, or `map` as RViz sends by default.
     goal_frame: &'static str,
+    /// Odometry stops once the robot is past this x (m): its driver died.
+    silence_odom_at_x: Option<f64>,
 }
 
 impl Form {
@@ -119,6 +121,10 @@ fn odometry(pose: [f64; 3], v: [f64; 3]) -> Odometry {
 struct Outcome {
     /// The agent's exit summary and warnings.
     agent_stderr: String,
+    /// With odometry silenced: commands that still moved the robot 0.7 s after the silence
+    /// began (the timeout is 0.5 s), and zero commands since it began.
+    moving_after_silence: u64,
+    stops_after_silence: u64,
     reached: bool,
     min_clearance_m: f64,
     commands: u64,
@@ -194,6 +200,8 @@ fn drive(form: &Form) -> Outcome {
     let mut min_clearance = f64::INFINITY;
     let mut goal_sent_at: Option<Instant> = None;
     let mut reached = false;
+    let mut silent_since: Option<Instant> = None;
+    let (mut moving_after_silence, mut stops_after_silence) = (0u64, 0u64);
     let hostile_at = 40;
     let started = Instant::now();
     let mut tick = 0u64;
@@ -232,6 +240,13 @@ fn drive(form: &Form) -> Outcome {
             }
             commands_seen += 1;
             v = [twist.linear.x, twist.linear.y, twist.angular.z];
+            if let Some(t) = silent_since {
+                if v.iter().all(|x| *x == 0.0) {
+                    stops_after_silence += 1;
+                } else if t.elapsed() > Duration::from_millis(700) {
+                    moving_after_silence += 1;
+                }
+            }
             last_cmd_at = Instant::now();
         }
         // The base's own watchdog: no command for 0.5 s, it stops.
@@ -244,10 +259,18 @@ fn drive(form: &Form) -> Outcome {
         pose[2] += v[2] * dt;
         let d = ((pose[0] - POLE[0]).powi(2) + (pose[1] - POLE[1]).powi(2)).sqrt();
         min_clearance = min_clearance.min(d - POLE_RADIUS_M - ROBOT_RADIUS_M);
-        odom_pub
-            .put(ros2::encode(&odometry(pose, v)))
-            .wait()
-            .unwrap();
+        if silent_since.is_none() && form.silence_odom_at_x.is_some_and(|x| pose[0] > x) {
+            silent_since = Some(Instant::now());
+        }
+        if silent_since.is_some_and(|t| t.elapsed() > Duration::from_secs(3)) {
+            break;
+        }
+        if silent_since.is_none() {
+            odom_pub
+                .put(ros2::encode(&odometry(pose, v)))
+                .wait()
+                .unwrap();
+        }
         if tick.is_multiple_of(5) {
             let cloud = ros2::cloud::xyzi_cloud(&scan(pose), "lidar");
             points_pub.put(ros2::encode(&cloud)).wait().unwrap();
@@ -343,6 +366,8 @@ fn drive(form: &Form) -> Outcome {
     drop(session);
     Outcome {
         agent_stderr,
+        moving_after_silence,
+        stops_after_silence,
         reached,
         min_clearance_m: min_clearance,
         commands: commands_seen,
@@ -374,6 +399,7 @@ fn an_rmw_zenoh_robot_is_driven_past_the_pole_with_twist() {
         cmd_type: "Twist",
         attachment: "current",
         goal_frame: "odom",
+        silence_odom_at_x: None,
     });
     o.was_driven_to_the_goal();
     // `ros2 node list` and `ros2 topic info -v` see the agent.
@@ -401,6 +427,7 @@ fn a_bridged_dds_robot_is_driven_past_the_pole_with_twist_stamped() {
         cmd_type: "TwistStamped",
         attachment: "current",
         goal_frame: "map",
+        silence_odom_at_x: None,
     });
     o.was_driven_to_the_goal();
     assert_eq!(
@@ -445,4 +472,26 @@ fn refusals_were_counted_and_logged_once(stderr: &str) {
     ] {
         assert_eq!(stderr.matches(kind).count(), 1, "{kind}:\n{stderr}");
     }
+}
+
+/// Contract: when the robot's odometry goes silent (its driver died) while it drives, the
+/// agent sends a stop within the timeout (0.5 s) and nothing but stops after it, though
+/// clouds still come: the guard must not drive on a pose that no longer moves.
+#[test]
+fn silent_odometry_stops_the_robot() {
+    let o = drive(&Form {
+        format: "rmw_zenoh",
+        cmd_type: "Twist",
+        attachment: "current",
+        goal_frame: "odom",
+        silence_odom_at_x: Some(0.5),
+    });
+    assert!(!o.reached);
+    assert_eq!(o.moving_after_silence, 0, "{}", o.agent_stderr);
+    assert!(o.stops_after_silence > 0, "{}", o.agent_stderr);
+    assert!(
+        o.agent_stderr.contains("1 sensor stalls"),
+        "{}",
+        o.agent_stderr
+    );
 }
