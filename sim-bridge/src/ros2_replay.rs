@@ -25,6 +25,9 @@ pub struct FrameResult {
     pub velocity_base: Twist2,
     /// Obstacles it saw.
     pub obstacles: u32,
+    /// Those obstacles, odometry frame: centre x, y and radius (m) of each wrapping circle,
+    /// and its tracked velocity (m/s, zero until the track is trusted).
+    pub obstacles_odom: Vec<ObstacleResult>,
     /// Smallest barrier value (m, > 0 outside every obstacle's margin).
     pub min_barrier: f64,
     /// Perception time for this cloud, us.
@@ -33,6 +36,17 @@ pub struct FrameResult {
     pub qp_us: f64,
     /// Why the cloud was not planned (it did not decode, or no odometry placed it).
     pub refused: Option<String>,
+}
+
+/// One obstacle the planner saw, odometry frame.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ObstacleResult {
+    /// Wrapping circle: centre x, y and radius, m.
+    pub circle: [f64; 3],
+    /// Tracked velocity, m/s.
+    pub velocity_mps: [f64; 2],
+    /// Track id.
+    pub track_id: u64,
 }
 
 /// The replay of a ROS 2 recording.
@@ -200,6 +214,7 @@ pub fn replay_ros2(
             pose: Pose2::default(),
             velocity_base: Twist2::default(),
             obstacles: 0,
+            obstacles_odom: Vec::new(),
             min_barrier: f64::INFINITY,
             perception_us: 0.0,
             qp_us: 0.0,
@@ -229,6 +244,15 @@ pub fn replay_ros2(
                 result.pose = pose;
                 result.velocity_base = out.command.velocity_base;
                 result.obstacles = d.obstacles;
+                result.obstacles_odom = out
+                    .obstacles
+                    .iter()
+                    .map(|o| ObstacleResult {
+                        circle: [o.circle.cx, o.circle.cy, o.circle.r],
+                        velocity_mps: [o.velocity.x, o.velocity.y],
+                        track_id: o.track_id,
+                    })
+                    .collect();
                 result.min_barrier = d.min_barrier;
                 result.perception_us = f64::from(d.perception_us);
                 result.qp_us = f64::from(d.qp_us);

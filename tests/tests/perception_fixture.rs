@@ -221,6 +221,17 @@ fn sim_bridge_replays_a_ros2_recording_through_the_planner() {
     assert_eq!(frames[0]["points"], 1501);
     assert!(frames[0]["obstacles"].as_u64().unwrap() > 0);
     assert_eq!(frames[0]["obstacles"], frames[1]["obstacles"]);
+    let listed = frames[0]["obstacles_odom"].as_array().unwrap();
+    assert_eq!(
+        listed.len() as u64,
+        frames[0]["obstacles"].as_u64().unwrap()
+    );
+    assert!(
+        listed
+            .iter()
+            .all(|o| o["circle"][2].as_f64().unwrap() > 0.0),
+        "{r}"
+    );
     assert!((frames[0]["pose"]["yaw_rad"].as_f64().unwrap() - 0.75).abs() < 1e-9);
     // The goal (3, 0.5) from (1.5, -0.5) heading 0.75 rad lies ahead of the robot.
     assert!(
