@@ -9,6 +9,8 @@
 //! (`planner-<robot>.key`, `robot-<robot>.key`) takes precedence over the shared one.
 #![warn(missing_docs)]
 
+mod samples;
+
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::collections::HashMap;

@@ -122,8 +122,7 @@ fn admitted(
     logged: &RefusalLog,
     what: &str,
 ) -> bool {
-    let tag = sample.attachment().map(|a| a.to_bytes());
-    match seal.admit(sample.key_expr().as_str(), bytes, tag.as_deref()) {
+    match seal.admit_sample(sample, bytes) {
         Ok(()) => true,
         Err(e) => {
             let mut s = lock(stats);
@@ -371,12 +370,7 @@ impl PlannerNode {
                         .map(|p| p.obstacles_for(&id, &fleet))
                         .unwrap_or_default();
                     let out = planner.plan_among(&frame, &pose, current_goal.as_ref(), &others);
-                    let bytes = encode(&out.command);
-                    let put = match command_seal.attachment(cmd_pub.key_expr().as_str(), &bytes) {
-                        Some(tag) => cmd_pub.put(bytes).attachment(tag.to_vec()).wait(),
-                        None => cmd_pub.put(bytes).wait(),
-                    };
-                    if let Err(e) = put {
+                    if let Err(e) = command_seal.put(&cmd_pub, encode(&out.command)) {
                         tracing::warn!(error = %e, "command publish failed");
                     }
                     let list = obstacle_list(&id, &frame, &out.obstacles);

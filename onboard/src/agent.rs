@@ -241,19 +241,6 @@ impl Shared {
 
 type SharedCell = Arc<(Mutex<Shared>, Condvar)>;
 
-/// Publishes `bytes` with the seal's tag as attachment (none when unsigned).
-fn put_sealed(
-    publisher: &zenoh::pubsub::Publisher<'static>,
-    seal: &auth::Seal,
-    bytes: Vec<u8>,
-) -> Result<(), AgentError> {
-    match seal.attachment(publisher.key_expr().as_str(), &bytes) {
-        Some(tag) => publisher.put(bytes).attachment(tag.to_vec()).wait(),
-        None => publisher.put(bytes).wait(),
-    }
-    .map_err(zerr)
-}
-
 fn lock(cell: &SharedCell) -> MutexGuard<'_, Shared> {
     // A panic elsewhere must not stop the robot's control loop: take the data as it is.
     cell.0
@@ -312,8 +299,7 @@ impl Agent {
             .declare_subscriber(keys.key(id, Topic::Cmd))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes().into_owned();
-                let tag = sample.attachment().map(|a| a.to_bytes());
-                match command_seal.admit(sample.key_expr().as_str(), &bytes, tag.as_deref()) {
+                match command_seal.admit_sample(&sample, &bytes) {
                     Ok(()) => lock(&cell).on_arrival(bytes),
                     Err(e) => lock(&cell).on_unauthenticated("command", &e),
                 }
@@ -328,9 +314,7 @@ impl Agent {
             .declare_subscriber(keys.key(id, Topic::Goal))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                let tag = sample.attachment().map(|a| a.to_bytes());
-                if let Err(e) = goal_seal.admit(sample.key_expr().as_str(), &bytes, tag.as_deref())
-                {
+                if let Err(e) = goal_seal.admit_sample(&sample, &bytes) {
                     return lock(&cell).on_unauthenticated("goal", &e);
                 }
                 match decode::<Goal>(&bytes, &limits) {
@@ -447,7 +431,7 @@ impl Agent {
         lock(&self.shared)
             .validator
             .note_published(frame.0, frame.1, (self.config.wall_clock)());
-        put_sealed(&self.lidar_pub, &self.sensor_seal, bytes)
+        self.sensor_seal.put(&self.lidar_pub, bytes).map_err(zerr)
     }
 
     /// One control tick: publish sensors (through the link impairment), wait in lock-step if
@@ -482,7 +466,7 @@ impl Agent {
                     self.publish_lidar(bytes, f)?;
                     self.lockstep_wait(tick, f.0)?;
                 }
-                None => put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?,
+                None => self.sensor_seal.put(&self.odom_pub, bytes).map_err(zerr)?,
             }
         }
         let boot_id = lock(&self.shared).boot_id;
@@ -492,7 +476,7 @@ impl Agent {
         });
         let odom_now = lock(&self.shared).impairment.send(now_ns, odom, None);
         if let Some(bytes) = odom_now {
-            put_sealed(&self.odom_pub, &self.sensor_seal, bytes)?;
+            self.sensor_seal.put(&self.odom_pub, bytes).map_err(zerr)?;
         }
         if let Some(frame) = &tick.lidar {
             let tag = (frame.seq, frame.stamp_robot_ns);

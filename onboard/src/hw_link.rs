@@ -66,11 +66,7 @@ impl RobotIo for ZenohHwLink {
             Err(e) => return Err(RobotIoError::Transport(e.to_string())),
         };
         let bytes = sample.payload().to_bytes();
-        let tag = sample.attachment().map(|a| a.to_bytes());
-        if let Err(e) = self
-            .seal
-            .admit(sample.key_expr().as_str(), &bytes, tag.as_deref())
-        {
+        if let Err(e) = self.seal.admit_sample(&sample, &bytes) {
             self.rejected += 1;
             if let Some(left_out) = self.refusals.note(std::time::Instant::now()) {
                 tracing::warn!(error = %e, left_out, "hardware state not authenticated, ignored (logged once per 10 s)");
@@ -109,18 +105,8 @@ impl RobotIo for ZenohHwLink {
             mode: actuation.mode,
             answers_lidar_seq: actuation.answers_lidar_seq,
         };
-        let bytes = encode(&message);
-        match self
-            .seal
-            .attachment(self.actuation_pub.key_expr().as_str(), &bytes)
-        {
-            Some(tag) => self
-                .actuation_pub
-                .put(bytes)
-                .attachment(tag.to_vec())
-                .wait(),
-            None => self.actuation_pub.put(bytes).wait(),
-        }
-        .map_err(|e| RobotIoError::Transport(e.to_string()))
+        self.seal
+            .put(&self.actuation_pub, encode(&message))
+            .map_err(|e| RobotIoError::Transport(e.to_string()))
     }
 }

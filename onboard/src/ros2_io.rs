@@ -209,12 +209,7 @@ impl Ros2Io {
                         goal_odom_m: xy,
                         tolerance_m: tolerance,
                     };
-                    let bytes = protocol::encode(&goal);
-                    let put = match goal_seal.attachment(goal_pub.key_expr().as_str(), &bytes) {
-                        Some(tag) => goal_pub.put(bytes).attachment(tag.to_vec()).wait(),
-                        None => goal_pub.put(bytes).wait(),
-                    };
-                    match put {
+                    match goal_seal.put(&goal_pub, protocol::encode(&goal)) {
                         Ok(()) => {
                             c.goals.fetch_add(1, Ordering::Relaxed);
                             tracing::info!(
@@ -413,7 +408,7 @@ impl RobotIo for Ros2Io {
                 .unwrap_or_else(|p| p.into_inner().0);
         }
         let now = Instant::now();
-        let Some((pose, velocity, _)) = inbox.odom.clone() else {
+        let Some((pose, velocity)) = inbox.odom.as_ref().map(|(p, v, _)| (*p, *v)) else {
             return Ok(None);
         };
         let t = now_ns(self.start);

@@ -92,12 +92,17 @@ pub trait WireMessage: Serialize + DeserializeOwned {
 
 /// Encodes a message with its header.
 pub fn encode<M: WireMessage>(message: &M) -> Vec<u8> {
-    let mut out = Vec::with_capacity(message.encoded_size_hint());
+    encode_as(M::KIND, message.encoded_size_hint(), message)
+}
+
+/// The header for a message of `kind`, then `body` (which serializes as that message does).
+fn encode_as(kind: u8, capacity: usize, body: &impl Serialize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(capacity);
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&WIRE_VERSION.to_le_bytes());
-    out.push(M::KIND);
+    out.push(kind);
     // Writing to a Vec cannot fail and every message type serializes.
-    bincode::serde::encode_into_std_write(message, &mut out, bincode_config())
+    bincode::serde::encode_into_std_write(body, &mut out, bincode_config())
         .expect("serializing a protocol message into a Vec cannot fail");
     out
 }
@@ -116,10 +121,6 @@ pub fn encode_lidar_for_boot(frame: &LidarFrame, boot_id: u64) -> Vec<u8> {
         base_from_lidar: &'a crate::Pose3,
         points_lidar_m: &'a [[f32; 3]],
     }
-    let mut out = Vec::with_capacity(frame.encoded_size_hint());
-    out.extend_from_slice(&MAGIC);
-    out.extend_from_slice(&WIRE_VERSION.to_le_bytes());
-    out.push(LidarFrame::KIND);
     let borrowed = Borrowed {
         robot_id: &frame.robot_id,
         seq: frame.seq,
@@ -128,9 +129,7 @@ pub fn encode_lidar_for_boot(frame: &LidarFrame, boot_id: u64) -> Vec<u8> {
         base_from_lidar: &frame.base_from_lidar,
         points_lidar_m: &frame.points_lidar_m,
     };
-    bincode::serde::encode_into_std_write(&borrowed, &mut out, bincode_config())
-        .expect("serializing into a Vec cannot fail");
-    out
+    encode_as(LidarFrame::KIND, frame.encoded_size_hint(), &borrowed)
 }
 
 /// Decodes bytes into a message, checking size, header, body and finiteness. Never panics.

@@ -220,17 +220,7 @@ pub enum CdrError {
 /// Decodes a CDR sample (with its 4-byte encapsulation header, either endianness) of at most
 /// `limit` bytes.
 pub fn decode<'de, T: Deserialize<'de>>(bytes: &[u8], limit: usize) -> Result<T, CdrError> {
-    if bytes.len() > limit {
-        return Err(CdrError::TooLarge {
-            bytes: bytes.len(),
-            limit,
-        });
-    }
-    match bytes.get(..2) {
-        Some([0, 0] | [0, 1]) => {}
-        Some(&[a, b]) => return Err(CdrError::Encapsulation([a, b])),
-        _ => return Err(CdrError::Malformed("shorter than its header".into())),
-    }
+    encapsulation(bytes, limit)?;
     cdr::deserialize_from(bytes, cdr::Bounded(limit as u64))
         .map_err(|e| CdrError::Malformed(e.to_string()))
 }
@@ -293,6 +283,22 @@ impl BorrowedCloud<'_> {
     }
 }
 
+/// Checks a sample's size and its plain-CDR encapsulation; true when little endian.
+fn encapsulation(bytes: &[u8], limit: usize) -> Result<bool, CdrError> {
+    if bytes.len() > limit {
+        return Err(CdrError::TooLarge {
+            bytes: bytes.len(),
+            limit,
+        });
+    }
+    match bytes.get(..2) {
+        Some([0, 0]) => Ok(false),
+        Some([0, 1]) => Ok(true),
+        Some(&[a, b]) => Err(CdrError::Encapsulation([a, b])),
+        _ => Err(CdrError::Malformed("shorter than its header".into())),
+    }
+}
+
 /// The fields of PointCloud2 before `data`.
 #[derive(Deserialize)]
 struct CloudHead {
@@ -307,18 +313,7 @@ struct CloudHead {
 
 /// Decodes a PointCloud2 sample of at most `limit` bytes, borrowing its data.
 pub fn decode_cloud(bytes: &[u8], limit: usize) -> Result<BorrowedCloud<'_>, CdrError> {
-    if bytes.len() > limit {
-        return Err(CdrError::TooLarge {
-            bytes: bytes.len(),
-            limit,
-        });
-    }
-    let little = match bytes.get(..2) {
-        Some([0, 0]) => false,
-        Some([0, 1]) => true,
-        Some(&[a, b]) => return Err(CdrError::Encapsulation([a, b])),
-        _ => return Err(CdrError::Malformed("shorter than its header".into())),
-    };
+    let little = encapsulation(bytes, limit)?;
     let body = &bytes[4.min(bytes.len())..];
     let mut rest = body;
     let bounded = cdr::Bounded(limit as u64);

@@ -117,3 +117,22 @@ pub fn within<T: Send + 'static>(timeout: Duration, f: impl FnOnce() -> T + Send
         Err(mpsc::RecvTimeoutError::Disconnected) => panic!("the test body panicked (see above)"),
     }
 }
+
+/// A Zenoh client's session, once the session it connects to listens (a client cannot open
+/// without one; the run it attacks or watches may not be up yet). Waits at most 30 s.
+pub fn open_client_when_listening(config: zenoh::Config) -> zenoh::Session {
+    use zenoh::Wait;
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        match zenoh::open(config.clone()).wait() {
+            Ok(session) => return session,
+            Err(e) => {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "nothing to connect to: {e}"
+                );
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+}

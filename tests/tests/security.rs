@@ -105,19 +105,7 @@ fn open(path: &Path) -> zenoh::Session {
 /// A client's session, once the session it connects to listens (a client cannot open
 /// without one).
 fn open_client(path: &Path) -> zenoh::Session {
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    loop {
-        match zenoh::open(zenoh::Config::from_file(path).unwrap()).wait() {
-            Ok(session) => return session,
-            Err(e) => {
-                assert!(
-                    std::time::Instant::now() < deadline,
-                    "no robot to connect to: {e}"
-                );
-                std::thread::sleep(Duration::from_millis(100));
-            }
-        }
-    }
+    tests::open_client_when_listening(zenoh::Config::from_file(path).unwrap())
 }
 
 fn scenario() -> Scenario {

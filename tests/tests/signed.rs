@@ -75,19 +75,7 @@ fn attack(agent_ep: String, planner_ep: String, stop: Arc<AtomicBool>) -> Attack
     .to_config()
     .unwrap();
     // A client opens only once the robot's session listens: the run may not be up yet.
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    let hw_session = loop {
-        match zenoh::open(hw_config.clone()).wait() {
-            Ok(s) => break s,
-            Err(e) => {
-                assert!(
-                    std::time::Instant::now() < deadline,
-                    "no robot session: {e}"
-                );
-                std::thread::sleep(Duration::from_millis(50));
-            }
-        }
-    };
+    let hw_session = tests::open_client_when_listening(hw_config);
     let config = zconfig::ZenohArgs::endpoints(&[], &[agent_ep, planner_ep])
         .to_config()
         .unwrap();

@@ -594,12 +594,8 @@ fn collect_actuations(
         };
         // hw/** goes around the agent and its guard: in a signed run only the robot's own
         // agent (its key) may actuate it, whoever else can reach the key.
-        let tag = sample.attachment().map(|a| a.to_bytes());
         if let Some(link) = &robots[i].link {
-            if let Err(e) = link
-                .hw_seal
-                .admit(sample.key_expr().as_str(), &bytes, tag.as_deref())
-            {
+            if let Err(e) = link.hw_seal.admit_sample(&sample, &bytes) {
                 robots[i].refused_actuations += 1;
                 if let Some(left_out) = FORGED_ACTUATIONS.note(std::time::Instant::now()) {
                     tracing::warn!(error = %e, left_out, "actuation not authenticated, ignored (logged once per 10 s)");

@@ -86,28 +86,16 @@ pub(super) struct SimLink {
 impl SimLink {
     /// Publishes the robot's hardware state, tagged with the robot's key when signed.
     pub(super) fn send_state(&self, state: &protocol::HwState) -> Result<(), RunError> {
-        let bytes = protocol::encode(state);
-        match self
-            .hw_seal
-            .attachment(self.state_pub.key_expr().as_str(), &bytes)
-        {
-            Some(tag) => self.state_pub.put(bytes).attachment(tag.to_vec()).wait(),
-            None => self.state_pub.put(bytes).wait(),
-        }
-        .map_err(|e| RunError::Zenoh(e.to_string()))
+        self.hw_seal
+            .put(&self.state_pub, protocol::encode(state))
+            .map_err(|e| RunError::Zenoh(e.to_string()))
     }
 
     /// Publishes `goal`, tagged as the operator's when the run is signed.
     pub(super) fn send_goal(&self, goal: &Goal) -> Result<(), RunError> {
-        let bytes = protocol::encode(goal);
-        match self
-            .goal_seal
-            .attachment(self.goal_pub.key_expr().as_str(), &bytes)
-        {
-            Some(tag) => self.goal_pub.put(bytes).attachment(tag.to_vec()).wait(),
-            None => self.goal_pub.put(bytes).wait(),
-        }
-        .map_err(|e| RunError::Zenoh(e.to_string()))
+        self.goal_seal
+            .put(&self.goal_pub, protocol::encode(goal))
+            .map_err(|e| RunError::Zenoh(e.to_string()))
     }
 }
 
