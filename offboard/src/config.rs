@@ -102,8 +102,12 @@ pub enum Nominal {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum UnicycleBarrier {
-    /// On the look-ahead point: both inputs appear, the filter can steer.
+    /// On the centre (exact for the body, brakes) and on the look-ahead point with the same
+    /// radius (both inputs appear, the filter steers): a gap as wide as the body passes.
     Lookahead,
+    /// On the look-ahead point only, its disc widened by the look-ahead distance: safe, but
+    /// a gap must be 2 l wider than the body.
+    WidenedLookahead,
     /// On the centre: omega does not appear, the filter can only brake (the sticking point).
     Plain,
 }

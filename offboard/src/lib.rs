@@ -2,6 +2,7 @@
 //! and the CBF-QP safety filter, and publishes velocity commands over Zenoh.
 #![warn(missing_docs)]
 
+mod car_approach;
 pub mod config;
 pub mod fleet;
 pub mod head_on;

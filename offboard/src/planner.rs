@@ -1,6 +1,7 @@
 //! One robot's planning step, pure and synchronous: frame -> obstacles (and their tracked
 //! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
+use crate::car_approach::{CarWay, Target};
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
 use crate::movers::{
@@ -82,6 +83,8 @@ pub struct RobotPlanner {
     head_on: HeadOnLatch,
     give_way: GiveWay,
     progress: Progress,
+    /// A car's arc onto a free goal (see `car_approach`).
+    onto_goal: CarWay,
     path: localmap::PathFinder,
     /// A car with reverse backs out when its barriers hold it facing an obstacle.
     back_out: Option<(BackOut, SafetyFilter)>,
@@ -166,6 +169,7 @@ impl RobotPlanner {
             head_on: HeadOnLatch::default(),
             give_way: GiveWay::default(),
             progress: Progress::default(),
+            onto_goal: CarWay::default(),
             path: localmap::PathFinder::default(),
             back_out,
             guidance_us: 0.0,
@@ -542,12 +546,14 @@ impl RobotPlanner {
                 .filter(|(o, _)| o.track_id & MAP_CELL_BIT == 0)
                 .map(|(_, (d, _))| (d.centre_odom, d.radius_m - ctl.safety_margin_m))
                 .collect();
-            // A steered robot's barriers hold its look-ahead point the look-ahead further
-            // out: a gap they close to it is no way through (it stalls there, unable to
-            // sidestep), and the way round is.
-            let footprint = match robot.dynamics {
-                Dynamics::SingleIntegrator => robot.radius_m - 0.5 * localmap::path::PATH_CELL_M,
-                Dynamics::Unicycle | Dynamics::Bicycle => robot.radius_m + robot.lookahead_m,
+            // With the widened look-ahead barrier a steered robot's look-ahead point is held
+            // the look-ahead further out: a gap that closes to it is no way through (it
+            // stalls there, unable to sidestep), and the way round is.
+            let footprint = match (robot.dynamics, ctl.unicycle_barrier) {
+                (Dynamics::Unicycle | Dynamics::Bicycle, UnicycleBarrier::WidenedLookahead) => {
+                    robot.radius_m + robot.lookahead_m
+                }
+                _ => robot.radius_m - 0.5 * localmap::path::PATH_CELL_M,
             };
             self.path
                 .carrot(
@@ -590,6 +596,19 @@ impl RobotPlanner {
                 .detour(&origin, &guide, &whole, ctl.head_on_band_m, free)
                 .unwrap_or(guide),
         };
+        let goal_free = discs
+            .iter()
+            .all(|(d, _)| (goal_point - d.centre_odom).norm() > d.radius_m);
+        let car_way = self.onto_goal.way(
+            robot,
+            ctl.carrot_m,
+            &p,
+            theta,
+            (&goal_point, goal_free),
+            &nominal_goal,
+            aside.is_some(),
+        );
+        let nominal_goal = car_way.map_or(nominal_goal, |(target, _)| target);
         let u_nom = match robot.dynamics {
             Dynamics::SingleIntegrator => {
                 let speed = Vector2::from(robot.speed_limits().planar_mps());
@@ -633,6 +652,19 @@ impl RobotPlanner {
                 let q = la.point(&p, theta);
                 let heading = Vector2::new(theta.cos(), theta.sin());
                 let u_nom = match ctl.nominal {
+                    // A car onto a free goal, or turning round to a point behind it.
+                    Nominal::Clf | Nominal::ClfTalk if car_way.is_some() => {
+                        let (target, kind) = car_way.unwrap_or((nominal_goal, Target::Moving));
+                        crate::car_approach::onto_goal(
+                            &p,
+                            theta,
+                            &target,
+                            kind,
+                            robot.max_steer_deg.to_radians().tan() / robot.wheelbase_m,
+                            robot.speed_limits().planar_mps()[0],
+                            ctl.clf_gains[0],
+                        )
+                    }
                     Nominal::Clf | Nominal::ClfTalk => {
                         let gains = if ctl.nominal == Nominal::Clf {
                             Vector2::from(ctl.clf_gains)
@@ -664,6 +696,10 @@ impl RobotPlanner {
                 for (disc, v_o) in &discs {
                     match ctl.unicycle_barrier {
                         UnicycleBarrier::Lookahead => {
+                            let b = disc.head_on_tie_break(&q, &heading, ctl.head_on_band_m);
+                            constraints.extend(la.body_constraints(&b, &p, theta, v_o, ctl.alpha));
+                        }
+                        UnicycleBarrier::WidenedLookahead => {
                             let widened = CircleBarrier {
                                 radius_m: disc.radius_m + la.distance_m,
                                 ..*disc

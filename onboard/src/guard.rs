@@ -460,15 +460,23 @@ impl Guard {
                 for o in &self.discs {
                     let b = CircleBarrier {
                         centre_odom: o.centre_odom,
-                        radius_m: keep_out + o.radius_m + la.distance_m,
+                        radius_m: keep_out + o.radius_m,
                     };
-                    self.constraints.push(la.constraint(
-                        &b,
-                        &p,
-                        theta,
-                        &closing(&o.centre_odom),
-                        self.config.alpha,
-                    ));
+                    let v_o = closing(&o.centre_odom);
+                    if passive {
+                        // In charge, with no tracks to say what moves, the nose keeps the
+                        // look-ahead off everything: room to steer off what comes at it.
+                        let widened = CircleBarrier {
+                            radius_m: b.radius_m + la.distance_m,
+                            ..b
+                        };
+                        let c = la.constraint(&widened, &p, theta, &v_o, self.config.alpha);
+                        self.constraints.push(c);
+                    } else {
+                        // Vetting the planner: no stricter than the planner's own barriers.
+                        let c = la.body_constraints(&b, &p, theta, &v_o, self.config.alpha);
+                        self.constraints.extend(c);
+                    }
                 }
                 let u_nom = Vector2::new(nominal.omega_radps, nominal.vx_mps);
                 // In charge, a car backs out of a stall (the barriers still filter it).

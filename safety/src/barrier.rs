@@ -103,6 +103,42 @@ impl LookAhead {
         }
     }
 
+    /// The CBF conditions that keep the body out of `barrier` (radius inflated by the body,
+    /// not by l) and still let the filter steer: one on the centre p, exact for the body but
+    /// braking only, and one on q, which turns the nose off before the body arrives. q's disc
+    /// is widened by l times the squared cosine of the obstacle's bearing from the heading:
+    /// by all of l dead ahead, where a car needs that room to steer round (or off something
+    /// coming at it), by nothing abeam, so that a gap as wide as the body passes. (Widened by
+    /// l all round, a gap needs l more on each side, and a car creeps to a stop in gaps it
+    /// fits through.) Only the centre condition carries the safety; the bearing's change
+    /// with the heading is left out of q's.
+    pub fn body_constraints(
+        &self,
+        barrier: &CircleBarrier,
+        p: &Point2<f64>,
+        theta: f64,
+        obstacle_velocity: &Vector2<f64>,
+        alpha: f64,
+    ) -> [InputConstraint; 2] {
+        let mut centre = barrier.unicycle_constraint(p, theta, alpha);
+        centre.offset += conservative_drift(&barrier.grad(p), obstacle_velocity);
+        let to_obstacle = barrier.centre_odom - p;
+        let ahead = to_obstacle.dot(&Vector2::new(theta.cos(), theta.sin()));
+        let cos_bearing = if ahead > 0.0 {
+            ahead / to_obstacle.norm()
+        } else {
+            0.0
+        };
+        let nose = CircleBarrier {
+            radius_m: barrier.radius_m + self.distance_m * cos_bearing * cos_bearing,
+            ..*barrier
+        };
+        [
+            centre,
+            self.constraint(&nose, p, theta, obstacle_velocity, alpha),
+        ]
+    }
+
     /// The velocity q_dot_des turned into (omega, v): the inverse of the near-identity map.
     pub fn inputs_for(&self, theta: f64, q_dot: &Vector2<f64>) -> Vector2<f64> {
         let (s, c) = theta.sin_cos();
@@ -269,6 +305,39 @@ impl PolygonBarrier {
 #[cfg(test)]
 mod more_tests {
     use super::*;
+
+    #[test]
+    fn the_body_constraints_hold_the_body_and_widen_the_nose_only_ahead() {
+        let la = LookAhead { distance_m: 0.15 };
+        let p = Point2::origin();
+        // Abeam, 0.4 m off a 0.38 m keep-out: outside the body's disc, inside the disc
+        // widened by l all round. Standing still keeps both body conditions; the widened
+        // one already asks the car to move.
+        let abeam = CircleBarrier {
+            centre_odom: Point2::new(0.0, 0.4),
+            radius_m: 0.38,
+        };
+        let still = Vector2::zeros();
+        for c in la.body_constraints(&abeam, &p, 0.0, &still, 1.0) {
+            assert!(c.slack(&still) >= 0.0, "{c:?}");
+        }
+        let widened = CircleBarrier {
+            radius_m: 0.38 + 0.15,
+            ..abeam
+        };
+        assert!(la.constraint(&widened, &p, 0.0, &still, 1.0).slack(&still) < 0.0);
+        // Dead ahead the nose's disc is widened by all of l: q, 0.45 m from the centre of a
+        // 0.38 m keep-out 0.6 m ahead, is inside 0.38 + 0.15.
+        let ahead = CircleBarrier {
+            centre_odom: Point2::new(0.6, 0.0),
+            radius_m: 0.38,
+        };
+        let [centre, nose] = la.body_constraints(&ahead, &p, 0.0, &still, 1.0);
+        assert!(centre.slack(&still) >= 0.0);
+        assert!(nose.slack(&still) < 0.0, "{nose:?}");
+        // The centre condition is exact for the body: it only brakes (omega has no say).
+        assert_eq!(centre.normal.x, 0.0);
+    }
 
     #[test]
     fn look_ahead_gives_omega_a_say() {

@@ -1,7 +1,8 @@
 //! The controller scenarios over Zenoh: every file under `scenarios/humanoid`,
 //! `scenarios/car` and `scenarios/indoor` passes its `[expect]` with clearance >= 0 for the
 //! whole run; the plain
-//! unicycle barrier's sticking point is reproduced and the look-ahead barrier passes.
+//! unicycle barrier's sticking point is reproduced and the look-ahead barrier passes; a car
+//! passes a gap as wide as its body and reaches a goal inside its turning circle.
 
 use sim_bridge::{run, RunOptions, Scenario, Summary};
 use std::time::Duration;
@@ -87,11 +88,19 @@ fn plain_unicycle_barrier_sticks_and_look_ahead_passes() {
         );
         let r = &plain.robots[0];
         assert!(
-            !r.reached_goal && r.stuck && r.min_clearance_m >= 0.0,
+            !plain.passed && r.min_clearance_m >= 0.0 && r.collision_ticks == 0,
             "{dynamics} plain: {}",
             plain.human()
         );
-        assert!(r.final_distance_to_goal_m > 2.0, "{}", plain.human());
+        // The unicycle stands where it braked. (The car, its nominal turning it round to
+        // what lies behind it, edges off the obstacle, but not to its goal in time.)
+        if dynamics == "unicycle" {
+            assert!(
+                r.stuck && r.final_distance_to_goal_m > 2.0,
+                "{}",
+                plain.human()
+            );
+        }
 
         let ahead = car_single_obstacle_with("unicycle_barrier = \"lookahead\"", dynamics);
         assert!(
@@ -175,4 +184,62 @@ fn every_controller_scenario_passes_with_the_guard_not_vetting() {
         }
     }
     assert!(found.is_empty(), "{}", found.join("\n"));
+}
+
+fn car_gap_of(half_width_m: f64, barrier: &str) -> Summary {
+    // The boxes' inner faces at +-half_width_m (the file's are at +-0.6).
+    let centre = half_width_m + 0.5;
+    let text = std::fs::read_to_string(scenario_path("car/gap_between_boxes.toml"))
+        .unwrap()
+        .replace("centre = [2.5, 1.1]", &format!("centre = [2.5, {centre}]"))
+        .replace(
+            "centre = [2.5, -1.1]",
+            &format!("centre = [2.5, -{centre}]"),
+        )
+        .replace(
+            "alpha = 0.5\n",
+            &format!("alpha = 0.5\nunicycle_barrier = \"{barrier}\"\n"),
+        );
+    run_scenario(Scenario::from_toml("gap.toml", &text).unwrap())
+}
+
+/// Invariant and contract: the car's barriers (its centre, exact for the body, and its
+/// look-ahead point, widened only for what lies ahead) take it through a gap 1.1 m wide (its
+/// body 0.6 m, the margin 0.05 m a side) with h >= 0 throughout; the look-ahead barrier
+/// widened by l (0.15 m) all round closes the same gap, and the car stops in front of it.
+#[test]
+fn a_car_passes_a_gap_the_widened_look_ahead_barrier_closes() {
+    let body = car_gap_of(0.55, "lookahead");
+    let r = &body.robots[0];
+    assert!(
+        r.reached_goal && r.min_clearance_m >= 0.0 && r.collision_ticks == 0,
+        "{}",
+        body.human()
+    );
+    let widened = car_gap_of(0.55, "widened_lookahead");
+    let r = &widened.robots[0];
+    assert!(
+        !r.reached_goal && r.min_clearance_m >= 0.0 && r.collision_ticks == 0,
+        "{}",
+        widened.human()
+    );
+}
+
+/// Contract: a car without reverse whose goal lies inside its turning circle (0.78 m radius
+/// here) drives on until the arc through the goal is one its steering can follow, then takes
+/// it; before, the look-ahead nominal asked a turn the steering could not give and the car
+/// crept to a stop beside the goal.
+#[test]
+fn a_car_reaches_a_goal_inside_its_turning_circle() {
+    for goal in ["[0.3, 0.5]", "[0.0, -0.6]", "[-0.8, 0.3]"] {
+        let text = std::fs::read_to_string(scenario_path("car/no_obstacle.toml"))
+            .unwrap()
+            .replace("goal = [4.0, 0.8]", &format!("goal = {goal}"));
+        let s = run_scenario(Scenario::from_toml("beside.toml", &text).unwrap());
+        assert!(
+            s.passed && s.robots[0].reached_goal,
+            "goal {goal}: {}",
+            s.human()
+        );
+    }
 }
