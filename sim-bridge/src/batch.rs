@@ -451,31 +451,42 @@ pub fn run_batch(
                             faults,
                             ..RunOptions::default()
                         };
-                        // Whose goal the drawn world leaves a way to for the robot's
-                        // keep-out: footprint and the planner's margin, and for a steered
-                        // robot its look-ahead (its barriers hold the look-ahead point that
-                        // much further out: a gap narrower than that is closed to it).
+                        // Whose goal the drawn world leaves a way to, and room to stand
+                        // within its tolerance, for the robot's keep-out: footprint and the
+                        // planner's margin (a steered robot's barriers hold its centre so
+                        // far off, its look-ahead point further only from what is ahead).
+                        // The goal is where the robot's drifted odometry puts it at the end
+                        // (a goal drift moves into a wall is one no safe robot reaches), and
+                        // the keep-out grows by the map's cells, which the barriers hold off.
                         let world = World::from_specs(&scenario.world.obstacles);
-                        let margin = scenario.planner.controller.safety_margin_m;
+                        let map = &scenario.planner.map;
+                        let keep_out = scenario.planner.controller.safety_margin_m
+                            + if map.enabled {
+                                map.resolution_m * std::f64::consts::FRAC_1_SQRT_2
+                            } else {
+                                0.0
+                            };
+                        let outcome = run(&scenario, &options).map_err(|e| e.to_string());
                         let expects_goal = scenario.expect.reach_goal_within_s.is_some()
                             && scenario.expect.stuck != Some(true)
                             && scenario.robots.iter().all(|r| {
-                                let look_ahead = match r.dynamics {
-                                    crate::scenario::DynamicsKind::SingleIntegrator => 0.0,
-                                    _ => r.lookahead_m,
+                                let goal = match &outcome {
+                                    Ok(s) => s
+                                        .robots
+                                        .iter()
+                                        .find(|x| x.id == r.id.to_string())
+                                        .map_or(r.goal, |x| x.goal_in_world_m),
+                                    Err(_) => r.goal,
                                 };
                                 crate::world::reachable(
                                     &world,
                                     r.start,
-                                    r.goal,
-                                    r.radius_m + margin + look_ahead,
+                                    goal,
+                                    r.radius_m + keep_out,
+                                    r.goal_tolerance_m,
                                 )
                             });
-                        (
-                            redrawn,
-                            expects_goal,
-                            run(&scenario, &options).map_err(|e| e.to_string()),
-                        )
+                        (redrawn, expects_goal, outcome)
                     }
                     None => (
                         true,

@@ -79,6 +79,10 @@ pub struct RobotSummary {
     pub final_distance_to_goal_m: f64,
     /// Distance between odometry and the true position at the end, metres (0 without drift).
     pub odom_error_m: f64,
+    /// Where the robot's odometry puts its goal in the world at the end, metres (world
+    /// frame): the goal itself without drift. A drifted goal can lie in a wall.
+    #[serde(default)]
+    pub goal_in_world_m: [f64; 2],
     /// Lidar frames the agent published over Zenoh.
     pub lidar_frames_published: u64,
     /// Control ticks driven by a planner command computed from a published lidar frame.

@@ -286,10 +286,18 @@ impl World {
     }
 }
 
-/// Whether a disc footprint of `radius_m` can get from `start` to `goal` among the static
-/// obstacles of `world` (moving ones are left out: they pass), by a breadth-first wave over a
-/// 5 cm grid spanning both points and every static obstacle with 2 m to spare.
-pub fn reachable(world: &World, start: [f64; 2], goal: [f64; 2], radius_m: f64) -> bool {
+/// Whether a disc footprint of `radius_m` can get from `start` to within `tolerance_m` of
+/// `goal` among the static obstacles of `world` (moving ones are left out: they pass), by a
+/// breadth-first wave over a 5 cm grid spanning both points and every static obstacle with
+/// 2 m to spare. A goal so near a wall that the footprint cannot stand within its tolerance
+/// is not reachable.
+pub fn reachable(
+    world: &World,
+    start: [f64; 2],
+    goal: [f64; 2],
+    radius_m: f64,
+    tolerance_m: f64,
+) -> bool {
     const CELL_M: f64 = 0.05;
     let statics: Vec<&Obstacle> = world
         .obstacles
@@ -328,12 +336,16 @@ pub fn reachable(world: &World, start: [f64; 2], goal: [f64; 2], radius_m: f64) 
             (((p[1] - y0) / CELL_M) as usize).min(ny - 1),
         )
     };
-    let (s, g) = (cell_of(start), cell_of(goal));
+    let s = cell_of(start);
+    let at_goal = |i: usize, j: usize| {
+        let c = centre(i, j);
+        (c[0] - goal[0]).hypot(c[1] - goal[1]) <= tolerance_m
+    };
     let mut seen = vec![false; nx * ny];
     let mut queue = std::collections::VecDeque::from([s]);
     seen[s.1 * nx + s.0] = true;
     while let Some((i, j)) = queue.pop_front() {
-        if (i, j) == g {
+        if at_goal(i, j) && free(i, j) {
             return true;
         }
         let next = [
@@ -345,7 +357,7 @@ pub fn reachable(world: &World, start: [f64; 2], goal: [f64; 2], radius_m: f64) 
         for (a, b) in next {
             if a < nx && b < ny && !seen[b * nx + a] {
                 seen[b * nx + a] = true;
-                if free(a, b) || (a, b) == g {
+                if free(a, b) {
                     queue.push_back((a, b));
                 }
             }
@@ -418,7 +430,7 @@ mod reach_tests {
     fn a_way_exists_only_where_the_footprint_fits() {
         // Two boxes leave a 0.6 m gap at x = 2.
         let world = World::from_specs(&[wall(2.0, 1.3, 0.4, 2.0), wall(2.0, -1.3, 0.4, 2.0)]);
-        assert!(reachable(&world, [0.0, 0.0], [4.0, 0.0], 0.25));
+        assert!(reachable(&world, [0.0, 0.0], [4.0, 0.0], 0.25, 0.1));
         // A goal inside a closed room cannot be reached; with a door it can.
         let room = [
             wall(4.0, 1.0, 2.2, 0.2),
@@ -431,7 +443,8 @@ mod reach_tests {
             &World::from_specs(&closed),
             [0.0, 0.0],
             [4.0, 0.0],
-            0.25
+            0.25,
+            0.1
         ));
         let mut door = room.to_vec();
         door.push(wall(3.0, 0.7, 0.2, 0.6));
@@ -440,15 +453,23 @@ mod reach_tests {
             &World::from_specs(&door),
             [0.0, 0.0],
             [4.0, 0.0],
-            0.25
+            0.25,
+            0.1
         ));
         // The 0.8 m door is too narrow for a 0.9 m footprint.
         assert!(!reachable(
             &World::from_specs(&door),
             [0.0, 0.0],
             [4.0, 0.0],
-            0.45
+            0.45,
+            0.1
         ));
+        // A goal 0.3 m from a wall: a 0.25 m footprint with its margin (0.35 m) stands no
+        // nearer than 0.05 m beyond it, outside a 0.1 m tolerance only when the wall is
+        // nearer still.
+        let beside = World::from_specs(&[wall(4.0, 0.4, 2.0, 0.2)]);
+        assert!(reachable(&beside, [0.0, 0.0], [4.0, 0.0], 0.35, 0.1));
+        assert!(!reachable(&beside, [0.0, 0.0], [4.0, 0.15], 0.35, 0.1));
     }
 }
 

@@ -2,7 +2,7 @@
 //! and what the run measures of it (clearance, collisions, goal, stuck).
 
 use super::*;
-use nalgebra::UnitComplex;
+use nalgebra::{Isometry2, Point2, UnitComplex};
 
 /// Distance from a disc footprint to the nearest obstacle or other robot (negative: overlap).
 pub(super) fn clearance_among(
@@ -211,6 +211,16 @@ impl SimRobot {
         (self.odom[0] - self.spec.goal[0]).hypot(self.odom[1] - self.spec.goal[1])
     }
 
+    /// The goal (odometry frame) where the odometry's error at this moment puts it in the
+    /// world: world-from-odometry is the true pose after the inverse of the odometry pose.
+    pub(super) fn goal_in_world(&self) -> [f64; 2] {
+        let pose = |x: f64, y: f64, yaw: f64| Isometry2::new(Vector2::new(x, y), yaw);
+        let world = pose(self.position[0], self.position[1], self.yaw_rad);
+        let odom = pose(self.odom[0], self.odom[1], self.odom[2]);
+        let g = world * odom.inverse() * Point2::new(self.spec.goal[0], self.spec.goal[1]);
+        [g.x, g.y]
+    }
+
     /// How far odometry is from the truth, metres.
     pub(super) fn odom_error_m(&self) -> f64 {
         (self.odom[0] - self.position[0]).hypot(self.odom[1] - self.position[1])
@@ -412,6 +422,7 @@ impl SimRobot {
             },
             final_distance_to_goal_m: self.distance_to_goal(),
             odom_error_m: self.odom_error_m(),
+            goal_in_world_m: self.goal_in_world(),
             lidar_frames_published: c.lidar_published,
             ticks_driven_by_planner: c.ticks_driven_by_planner,
             ticks,
