@@ -9,6 +9,7 @@
 
 use crate::config::{Dynamics, RobotModel};
 use nalgebra::{Point2, Vector2};
+use safety::CircleBarrier;
 
 /// Share of the steering's largest curvature the arc may ask: room for the filter's own turns.
 const CURVATURE_SHARE: f64 = 0.85;
@@ -24,9 +25,9 @@ pub(crate) struct CarWay {
 
 impl CarWay {
     /// The point a car (`robot`) at `p` heading `theta` takes the arc to this tick, and what
-    /// kind of point it is; None for the look-ahead nominal. Onto a free goal when that is
-    /// what the planner heads for (no carrot, detour or standing aside), and kept to until
-    /// well away from it: handing a goal it drove past back to the look-ahead nominal would
+    /// kind of point it is; None for the look-ahead nominal. Onto a goal free of every barrier
+    /// in `discs` when that is what the planner heads for (no carrot, detour or standing
+    /// aside), and kept to until well away from it: handing a goal it drove past back to the look-ahead nominal would
     /// ask it to reverse. A car without reverse asked for any point behind it turns round to
     /// it, for the same reason.
     #[allow(clippy::too_many_arguments)]
@@ -36,7 +37,7 @@ impl CarWay {
         carrot_m: f64,
         p: &Point2<f64>,
         theta: f64,
-        (goal, goal_free): (&Point2<f64>, bool),
+        (goal, discs): (&Point2<f64>, &[(CircleBarrier, Vector2<f64>)]),
         heading_for: &Point2<f64>,
         standing_aside: bool,
     ) -> Option<(Point2<f64>, Target)> {
@@ -46,9 +47,15 @@ impl CarWay {
         }
         let turn_room_m = 2.0 * robot.wheelbase_m / robot.max_steer_deg.to_radians().tan();
         let distance = (goal - p).norm();
-        self.onto_goal = goal_free
-            && !standing_aside
-            && (heading_for == goal || self.onto_goal && distance < carrot_m + turn_room_m);
+        // Free: the robot standing on it would keep every barrier.
+        let goal_free = || {
+            discs
+                .iter()
+                .all(|(d, _)| (goal - d.centre_odom).norm() > d.radius_m)
+        };
+        self.onto_goal = !standing_aside
+            && (heading_for == goal || self.onto_goal && distance < carrot_m + turn_room_m)
+            && goal_free();
         let behind = (heading_for - p).dot(&Vector2::new(theta.cos(), theta.sin())) < 0.0;
         let no_reverse = robot.speed_limits().input_bounds().0[1] >= 0.0;
         if self.onto_goal {

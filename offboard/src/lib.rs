@@ -5,6 +5,7 @@
 mod car_approach;
 pub mod config;
 pub mod fleet;
+mod guidance;
 pub mod head_on;
 pub mod mailbox;
 mod movers;

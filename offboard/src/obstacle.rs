@@ -96,3 +96,39 @@ pub fn mask_peers(
         })
     });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::Circle;
+
+    fn peer_at(cx: f64, cy: f64, r: f64) -> PerceivedObstacle {
+        PerceivedObstacle {
+            circle: Circle { cx, cy, r },
+            velocity: Vector2::zeros(),
+            track_id: PEER_TRACK_BIT,
+            velocity_cov: nalgebra::Matrix2::zeros(),
+            remembered: false,
+            updates: u32::MAX,
+            hull: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn points_on_a_peer_body_are_masked_and_nothing_else() {
+        // The robot stands at (1, 1) facing +y; the peer is 2 m ahead of it, at (1, 3).
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        };
+        let mut points = vec![
+            [2.0, 0.0, 1.0],  // on the peer's body (base frame: 2 m ahead)
+            [1.8, 0.2, 0.5],  // on its edge, inside the 0.1 m margin
+            [2.0, 0.45, 1.0], // an obstacle beside the peer, outside the margin
+            [2.0, -2.0, 0.5], // elsewhere
+        ];
+        mask_peers(&mut points, &pose, &[peer_at(1.0, 3.0, 0.25)], 0.1);
+        assert_eq!(points, vec![[2.0, 0.45, 1.0], [2.0, -2.0, 0.5]]);
+    }
+}

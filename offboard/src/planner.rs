@@ -534,38 +534,17 @@ impl RobotPlanner {
         let t_guide = Instant::now();
         // Near the goal, the goal itself (the carrot is a cell centre).
         let guide = if ctl.path_guidance && self.config.map.enabled && distance > ctl.carrot_m {
-            // Tracked circles block the way as their barriers do (grown by the footprint);
-            // the map's cells by the footprint less half a guidance cell, so that the coarse
-            // grid does not close a gap the barriers leave open.
-            // (Tested on the map bit alone: a peer whose hashed id carries it is left out.
-            // Counting every peer here unjams `fleet/swap8` without the keep-right rule,
-            // which `tests/tests/fleet.rs` shows is needed; kept as it is for now.)
-            let tracked: Vec<(Point2<f64>, f64)> = obstacles
-                .iter()
-                .zip(&discs)
-                .filter(|(o, _)| o.track_id & MAP_CELL_BIT == 0)
-                .map(|(_, (d, _))| (d.centre_odom, d.radius_m - ctl.safety_margin_m))
-                .collect();
-            // With the widened look-ahead barrier a steered robot's look-ahead point is held
-            // the look-ahead further out: a gap that closes to it is no way through (it
-            // stalls there, unable to sidestep), and the way round is.
-            let footprint = match (robot.dynamics, ctl.unicycle_barrier) {
-                (Dynamics::Unicycle | Dynamics::Bicycle, UnicycleBarrier::WidenedLookahead) => {
-                    robot.radius_m + robot.lookahead_m
-                }
-                _ => robot.radius_m - 0.5 * localmap::path::PATH_CELL_M,
-            };
-            self.path
-                .carrot(
-                    &self.map,
-                    &tracked,
-                    &p,
-                    &goal_point,
-                    footprint,
-                    ctl.carrot_m,
-                    t_s,
-                )
-                .unwrap_or(goal_point)
+            crate::guidance::carrot(
+                &mut self.path,
+                &self.map,
+                obstacles,
+                &discs,
+                robot,
+                ctl,
+                &p,
+                &goal_point,
+                t_s,
+            )
         } else {
             goal_point
         };
@@ -596,15 +575,12 @@ impl RobotPlanner {
                 .detour(&origin, &guide, &whole, ctl.head_on_band_m, free)
                 .unwrap_or(guide),
         };
-        let goal_free = discs
-            .iter()
-            .all(|(d, _)| (goal_point - d.centre_odom).norm() > d.radius_m);
         let car_way = self.onto_goal.way(
             robot,
             ctl.carrot_m,
             &p,
             theta,
-            (&goal_point, goal_free),
+            (&goal_point, &discs),
             &nominal_goal,
             aside.is_some(),
         );
@@ -794,39 +770,4 @@ impl RobotPlanner {
 /// The isometry of a planar pose (odometry from base).
 pub fn pose_isometry(pose: &Pose2) -> nalgebra::Isometry2<f64> {
     nalgebra::Isometry2::new(Vector2::new(pose.x_m, pose.y_m), pose.yaw_rad)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn peer_at(cx: f64, cy: f64, r: f64) -> PerceivedObstacle {
-        PerceivedObstacle {
-            circle: Circle { cx, cy, r },
-            velocity: Vector2::zeros(),
-            track_id: PEER_TRACK_BIT,
-            velocity_cov: nalgebra::Matrix2::zeros(),
-            remembered: false,
-            updates: u32::MAX,
-            hull: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn points_on_a_peer_body_are_masked_and_nothing_else() {
-        // The robot stands at (1, 1) facing +y; the peer is 2 m ahead of it, at (1, 3).
-        let pose = Pose2 {
-            x_m: 1.0,
-            y_m: 1.0,
-            yaw_rad: std::f64::consts::FRAC_PI_2,
-        };
-        let mut points = vec![
-            [2.0, 0.0, 1.0],  // on the peer's body (base frame: 2 m ahead)
-            [1.8, 0.2, 0.5],  // on its edge, inside the 0.1 m margin
-            [2.0, 0.45, 1.0], // an obstacle beside the peer, outside the margin
-            [2.0, -2.0, 0.5], // elsewhere
-        ];
-        mask_peers(&mut points, &pose, &[peer_at(1.0, 3.0, 0.25)], 0.1);
-        assert_eq!(points, vec![[2.0, 0.45, 1.0], [2.0, -2.0, 0.5]]);
-    }
 }

@@ -4,6 +4,7 @@
 
 pub mod agent;
 pub mod guard;
+pub mod guard_config;
 pub mod heap;
 pub mod hw_link;
 pub mod io;
