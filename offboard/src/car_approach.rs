@@ -27,9 +27,9 @@ impl CarWay {
     /// The point a car (`robot`) at `p` heading `theta` takes the arc to this tick, and what
     /// kind of point it is; None for the look-ahead nominal. Onto a goal free of every barrier
     /// in `discs` when that is what the planner heads for (no carrot, detour or standing
-    /// aside), and kept to until well away from it: handing a goal it drove past back to the look-ahead nominal would
-    /// ask it to reverse. A car without reverse asked for any point behind it turns round to
-    /// it, for the same reason.
+    /// aside), and kept to until well away from it: handing a goal it drove past back to the
+    /// look-ahead nominal would ask it to reverse. A car without reverse asked for any point
+    /// behind it turns round to it, for the same reason.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn way(
         &mut self,

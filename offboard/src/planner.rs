@@ -1,7 +1,7 @@
 //! One robot's planning step, pure and synchronous: frame -> obstacles (and their tracked
 //! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
-use crate::car_approach::{CarWay, Target};
+use crate::car_approach::CarWay;
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
 use crate::movers::{
@@ -627,10 +627,9 @@ impl RobotPlanner {
                 };
                 let q = la.point(&p, theta);
                 let heading = Vector2::new(theta.cos(), theta.sin());
-                let u_nom = match ctl.nominal {
+                let u_nom = match (ctl.nominal, car_way) {
                     // A car onto a free goal, or turning round to a point behind it.
-                    Nominal::Clf | Nominal::ClfTalk if car_way.is_some() => {
-                        let (target, kind) = car_way.unwrap_or((nominal_goal, Target::Moving));
+                    (Nominal::Clf | Nominal::ClfTalk, Some((target, kind))) => {
                         crate::car_approach::onto_goal(
                             &p,
                             theta,
@@ -641,7 +640,7 @@ impl RobotPlanner {
                             ctl.clf_gains[0],
                         )
                     }
-                    Nominal::Clf | Nominal::ClfTalk => {
+                    (Nominal::Clf | Nominal::ClfTalk, None) => {
                         let gains = if ctl.nominal == Nominal::Clf {
                             Vector2::from(ctl.clf_gains)
                         } else {
@@ -661,7 +660,7 @@ impl RobotPlanner {
                         };
                         la.inputs_for(theta, &clf.command(&q, &aim))
                     }
-                    Nominal::Pid => self.heading_pid.command(&p, theta, &nominal_goal, dt_s),
+                    (Nominal::Pid, _) => self.heading_pid.command(&p, theta, &nominal_goal, dt_s),
                 };
                 // Backing out of a stall overrides the nominal (the barriers still filter it).
                 let backing = self.back_out.as_mut().and_then(|(b, _)| {
