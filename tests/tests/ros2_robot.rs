@@ -318,7 +318,13 @@ fn drive(form: &Form) -> Outcome {
                 .wait()
                 .unwrap();
             odom_pub.put(vec![7u8; 3]).wait().unwrap();
-            points_pub.put(vec![0u8; 17 << 20]).wait().unwrap();
+            // Blocking, as a reliable ROS 2 publisher does: a 17 MiB sample dropped on a
+            // full queue would test nothing.
+            session
+                .put(points_pub.key_expr().clone(), vec![0u8; 17 << 20])
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .unwrap();
         }
         let to_goal = ((pose[0] - GOAL[0]).powi(2) + (pose[1] - GOAL[1]).powi(2)).sqrt();
         if to_goal < 0.25 && v.iter().all(|x| x.abs() < 0.05) && commands_seen > 0 {
