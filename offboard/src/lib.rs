@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 mod car_approach;
+mod coasting;
 pub mod config;
 pub mod fleet;
 mod guidance;

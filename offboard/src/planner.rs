@@ -2,6 +2,7 @@
 //! velocities) in the odometry frame -> nominal -> CBF-QP -> a base-frame command.
 
 use crate::car_approach::CarWay;
+use crate::coasting::CoastCheck;
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
 use crate::movers::{
@@ -94,6 +95,8 @@ pub struct RobotPlanner {
     /// movers while they move, when they pass beside something else (a person walking by
     /// one standing still is still a person walking).
     trusted_movers: std::collections::HashSet<u64>,
+    /// Coasting movers whose place a frame sees empty are dropped (`crate::coasting`).
+    coast_check: CoastCheck,
     /// The movers' swept paths (`crate::movers`).
     sweeps: Sweeps,
 }
@@ -174,6 +177,7 @@ impl RobotPlanner {
             back_out,
             guidance_us: 0.0,
             trusted_movers: std::collections::HashSet::new(),
+            coast_check: CoastCheck::default(),
             sweeps: Sweeps::default(),
             config,
         }
@@ -243,7 +247,15 @@ impl RobotPlanner {
             .config
             .perception
             .view(odom_from_base, [mount[0], mount[1]]);
+        self.coast_check.drop_seen_empty(
+            &mut self.tracker,
+            &self.points_base,
+            mount,
+            odom_from_base,
+        );
         let track_idx = self.tracker.update(t_s, &detections, |c| view.sees(c));
+        self.coast_check
+            .note(&self.tracker, &perception.clusters, &track_idx);
         let min_updates = self.tracker.config().min_updates;
         let hulls: Vec<Option<&Vec<[f64; 2]>>> = {
             let mut h = vec![None; self.tracker.tracks().len()];

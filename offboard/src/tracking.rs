@@ -143,6 +143,15 @@ impl Tracker {
         &self.config
     }
 
+    /// Drops the coasting tracks `seen_empty` accepts (their place seen empty in a new frame,
+    /// before [`Tracker::update`] takes it): a mover lost from view is where it walks to only
+    /// while nothing shows it is not there. Returns how many were dropped.
+    pub fn drop_coasting(&mut self, seen_empty: impl Fn(&Track) -> bool) -> usize {
+        let before = self.tracks.len();
+        self.tracks.retain(|t| !(t.coasting && seen_empty(t)));
+        before - self.tracks.len()
+    }
+
     /// Predicts to `time_s`, associates `detections` (odometry frame) and updates; tracks
     /// not seen are kept or dropped by `in_view` (whether a circle's area is visible now).
     /// Returns, per detection, the index of its track in `tracks()` (`usize::MAX` for a
@@ -487,6 +496,25 @@ mod tests {
         tracker.update(2.5, &[], |_| false);
         assert!(!tracker.tracks()[0].coasting);
         assert_eq!(tracker.tracks()[0].circle.cx, seen_x);
+    }
+
+    #[test]
+    fn only_coasting_tracks_are_dropped_when_seen_empty() {
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        for k in 0..20 {
+            let t = k as f64 * 0.05;
+            tracker.update(t, &[det(1.0 + 0.9 * t, 0.0), det(3.0, 2.0)], |_| false);
+        }
+        // Nothing is dropped while both are seen, whatever the place looks like.
+        assert_eq!(tracker.drop_coasting(|_| true), 0);
+        tracker.update(1.0, &[det(3.0, 2.0)], |_| false);
+        assert_eq!(tracker.tracks().iter().filter(|t| t.coasting).count(), 1);
+        // Coasting but its place not seen empty: kept.
+        assert_eq!(tracker.drop_coasting(|_| false), 0);
+        assert_eq!(tracker.drop_coasting(|_| true), 1);
+        let left = tracker.tracks();
+        assert_eq!(left.len(), 1);
+        assert_eq!((left[0].circle.cx, left[0].circle.cy), (3.0, 2.0));
     }
 
     #[test]

@@ -261,6 +261,21 @@ fn pieces_of_a_corridor_wall_are_not_fled_from() {
     assert_eq!(robot.collision_ticks, 0, "{robot:?}");
 }
 
+/// Contract (issue: never at fault): a mover lost from view coasts on only while nothing
+/// shows it is not there. Rounding the end of the screen in `indoor/hidden_obstacle` 803,
+/// the pieces the screen's face broke into slid along it, were lost at its end and coasted
+/// on at the robot at up to 1.7 m/s; fleeing them, the humanoid stepped into a walker
+/// coming up behind it (26 ticks at fault, -0.35 m). Dropped once this frame's rays pass
+/// through their place, they leave the walker the only mover, and it is kept clear of.
+#[test]
+fn a_coasting_mover_whose_place_is_seen_empty_is_not_fled_from() {
+    let robot = campaign_trial("indoor/hidden_obstacle.toml", 803, 0.0);
+    println!("{robot:?}");
+    assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
+    assert_eq!(robot.collision_ticks, 0, "{robot:?}");
+    assert!(robot.reached_goal, "{robot:?}");
+}
+
 /// Contract (issue: never at fault): zero ticks at fault in these campaign trials, each at
 /// fault before (ticks in brackets):
 /// - a walker passing 0.35 m from a wall's end is a walker, though its ring holds the wall:

@@ -14,6 +14,7 @@ pub mod frames;
 mod kernels;
 pub mod outlier;
 pub mod pipeline;
+pub mod seen_through;
 #[cfg(test)]
 mod test_frames;
 pub mod voxel;
@@ -25,6 +26,7 @@ pub use config::{FieldOfView, PerceptionConfig};
 pub use frame_io::{read_csv_frame, read_frame, read_pcd_frame, FrameReadError};
 pub use frames::{circle_to_odom, lidar_to_base, point_to_base, point_to_odom};
 pub use pipeline::{perceive, Pipeline};
+pub use seen_through::seen_through;
 pub use wrapping::{VisibilityParams, Wrapping};
 
 use serde::{Deserialize, Serialize};
@@ -65,6 +67,8 @@ pub struct ClusterSummary {
     pub outliers: usize,
     /// Centroid of the kept points.
     pub centroid: [f64; 3],
+    /// Height of the highest kept point (base frame z, the floor near 0), metres.
+    pub top_m: f64,
     /// Box-method circle: centre of the x-y bounding box, radius to a corner.
     pub box_circle: Circle,
     /// Minimum enclosing circle of the cluster's x-y points (exact).

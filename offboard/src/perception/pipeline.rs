@@ -115,12 +115,14 @@ impl Pipeline {
             // filter keeps them all: the same sum, in the same order).
             self.xy.clear();
             let mut sum = [0.0; 3];
+            let mut top = f64::NEG_INFINITY;
             self.xy.extend(members.iter().map(|&i| {
                 let p = self.nonfloor[i as usize];
                 sum = [sum[0] + p[0], sum[1] + p[1], sum[2] + p[2]];
+                top = top.max(p[2]);
                 [p[0], p[1]]
             }));
-            let (kept_xy, centroid) = match self.outliers.limit(cfg, &self.xy) {
+            let (kept_xy, centroid, top_m) = match self.outliers.limit(cfg, &self.xy) {
                 Some(limit) => {
                     // The kept points, and their sum, in member order.
                     let dists = self.outliers.dists();
@@ -128,6 +130,7 @@ impl Pipeline {
                     let kept = self.xy.iter().zip(dists.iter());
                     extend_where(&mut self.kept_xy, kept.map(|(p, &d)| (*p, !(d > limit))));
                     let mut centroid = [0.0; 3];
+                    let mut top = f64::NEG_INFINITY;
                     for (&i, &d) in members.iter().zip(dists.iter()) {
                         if d > limit {
                             continue;
@@ -136,10 +139,11 @@ impl Pipeline {
                         for a in 0..3 {
                             centroid[a] += p[a];
                         }
+                        top = top.max(p[2]);
                     }
-                    (&self.kept_xy[..], centroid)
+                    (&self.kept_xy[..], centroid, top)
                 }
-                None => (&self.xy[..], sum),
+                None => (&self.xy[..], sum, top),
             };
             let n = kept_xy.len();
             if n < cfg.min_cluster {
@@ -151,6 +155,7 @@ impl Pipeline {
                 n,
                 outliers: members.len() - n,
                 centroid,
+                top_m,
                 box_circle: outline.box_circle,
                 mec: outline.mec,
                 obstacle: outline.obstacle,

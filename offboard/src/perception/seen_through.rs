@@ -1,0 +1,157 @@
+//! Whether this frame's rays passed through a place: the evidence that something believed
+//! there (a mover coasting on its last velocity) is not there.
+
+use super::Circle;
+
+/// Rays that must pass through a place before it counts as seen empty.
+pub const MIN_RAYS_THROUGH: usize = 6;
+
+/// Returns at most this high above the base frame's floor are floor, not something standing
+/// there, metres.
+const FLOOR_Z_M: f64 = 0.1;
+
+/// Only rays this near the circle's centre line count: its rim may be a sliver of what is
+/// there (a wrapping circle is larger than the body it wraps).
+const CORE_SHARE: f64 = 0.7;
+
+/// Whether the lidar at `sensor_base` (base frame, metres) saw through the upright cylinder
+/// over `circle_base` (base frame) from the floor to `top_m`: at least [`MIN_RAYS_THROUGH`]
+/// rays crossed its core below its top and ended beyond it (or on the floor inside it),
+/// and no more than a quarter as many ended on something standing inside it.
+///
+/// A ray crossing the cylinder above `top_m` says nothing of what is lower, so something
+/// low in the blind zone of a high lidar is never seen through.
+pub fn seen_through(
+    points_base: &[[f64; 3]],
+    sensor_base: [f64; 3],
+    circle_base: &Circle,
+    top_m: f64,
+) -> bool {
+    let (cx, cy) = (
+        circle_base.cx - sensor_base[0],
+        circle_base.cy - sensor_base[1],
+    );
+    let r = circle_base.r;
+    let d = cx.hypot(cy);
+    if !(d.is_finite() && r.is_finite() && top_m.is_finite()) || d <= r || r <= 0.0 {
+        return false;
+    }
+    let core = CORE_SHARE * r;
+    let (mut through, mut inside) = (0usize, 0usize);
+    for p in points_base {
+        let (dx, dy, dz) = (
+            p[0] - sensor_base[0],
+            p[1] - sensor_base[1],
+            p[2] - sensor_base[2],
+        );
+        let range = dx.hypot(dy);
+        if !(range.is_finite() && dz.is_finite()) || range < 1e-6 {
+            continue;
+        }
+        let along = (dx * cx + dy * cy) / range;
+        let off = (dx * cy - dy * cx).abs() / range;
+        if along <= 0.0 || off > core {
+            continue;
+        }
+        let half_chord = (r * r - off * off).sqrt();
+        let (enter, leave) = (along - half_chord, along + half_chord);
+        if range < enter {
+            // Stopped in front: what is behind is hidden.
+            continue;
+        }
+        let height_at = |s: f64| sensor_base[2] + dz * (s / range);
+        if range <= leave && p[2] > FLOOR_Z_M {
+            inside += 1;
+        } else if height_at(enter).max(height_at(leave.min(range))) <= top_m {
+            through += 1;
+        }
+    }
+    through >= MIN_RAYS_THROUGH && 4 * inside <= through
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fan of rays from a lidar 1.2 m up to a wall at x = 3 m (1 m tall returns spread
+    /// from 0.1 to 1.0 m), every half degree over +-20 degrees.
+    fn wall_at_3m() -> Vec<[f64; 3]> {
+        let mut points = Vec::new();
+        for i in -40..=40 {
+            let a = (i as f64 * 0.5).to_radians();
+            for z in [0.1, 0.4, 0.7, 1.0] {
+                points.push([3.0, 3.0 * a.tan(), z]);
+            }
+        }
+        points
+    }
+
+    const SENSOR: [f64; 3] = [0.0, 0.0, 1.2];
+
+    #[test]
+    fn rays_ending_on_a_wall_behind_a_place_see_it_empty() {
+        let place = Circle {
+            cx: 1.5,
+            cy: 0.0,
+            r: 0.25,
+        };
+        assert!(seen_through(&wall_at_3m(), SENSOR, &place, 1.7));
+    }
+
+    #[test]
+    fn a_person_standing_there_is_not_seen_through() {
+        let mut points = wall_at_3m();
+        // The person's front, 0.2 m across at x = 1.3 m, shadows the wall behind it.
+        points.retain(|p| (p[1] / p[0]).abs() > 0.1 / 1.3);
+        for i in -10..=10 {
+            for z in [0.3, 0.8, 1.3] {
+                points.push([1.3, i as f64 * 0.01, z]);
+            }
+        }
+        let place = Circle {
+            cx: 1.5,
+            cy: 0.0,
+            r: 0.25,
+        };
+        assert!(!seen_through(&points, SENSOR, &place, 1.7));
+    }
+
+    #[test]
+    fn a_low_thing_under_the_rays_is_not_seen_through() {
+        // Rays to the wall pass 1.5 m out at 0.65 m and higher: a 0.3 m box there is not
+        // in their way.
+        let place = Circle {
+            cx: 1.5,
+            cy: 0.0,
+            r: 0.25,
+        };
+        assert!(!seen_through(&wall_at_3m(), SENSOR, &place, 0.3));
+    }
+
+    #[test]
+    fn a_place_beside_the_rays_or_beyond_the_returns_is_not_judged() {
+        let beside = Circle {
+            cx: 1.5,
+            cy: 2.0,
+            r: 0.25,
+        };
+        assert!(!seen_through(&wall_at_3m(), SENSOR, &beside, 1.7));
+        let beyond = Circle {
+            cx: 4.0,
+            cy: 0.0,
+            r: 0.25,
+        };
+        assert!(!seen_through(&wall_at_3m(), SENSOR, &beyond, 1.7));
+        let around_the_sensor = Circle {
+            cx: 0.1,
+            cy: 0.0,
+            r: 0.25,
+        };
+        assert!(!seen_through(
+            &wall_at_3m(),
+            SENSOR,
+            &around_the_sensor,
+            1.7
+        ));
+    }
+}
