@@ -12,15 +12,23 @@ use std::collections::VecDeque;
 /// The guidance grid's cell, metres.
 pub const PATH_CELL_M: f64 = 0.1;
 
-/// Reusable buffers of the search.
+/// Reusable buffers of the search, and the way last taken.
 #[derive(Clone, Debug, Default)]
 pub struct PathFinder {
     blocked: Vec<bool>,
     distance: Vec<u32>,
     queue: VecDeque<u32>,
+    /// The goal and the length of the way [`PathFinder::steady_carrot`] last took, metres.
+    last_way: Option<(Point2<f64>, f64)>,
 }
 
 const UNREACHED: u32 = u32::MAX;
+
+/// A way this much longer than the last one taken (to the same goal) is checked half a
+/// guidance cell looser before it is taken, metres: a gap about as wide as the footprint
+/// opens and closes on the grid with the lidar's noise, and the way flipped between through
+/// it and round.
+pub const WAY_GROWTH_M: f64 = 1.0;
 
 impl PathFinder {
     /// The point `carrot_m` along the shortest way from `robot` to `goal` (odometry frame)
@@ -38,6 +46,59 @@ impl PathFinder {
         carrot_m: f64,
         now_s: f64,
     ) -> Option<Point2<f64>> {
+        self.way(map, discs, robot, goal, footprint_m, carrot_m, now_s)
+            .map(|(carrot, _)| carrot)
+    }
+
+    /// As [`PathFinder::carrot`], steady from one call to the next: when the way to the
+    /// same goal comes out more than [`WAY_GROWTH_M`] longer than the one taken last (or
+    /// none is found), the search runs again with the footprint half a guidance cell
+    /// smaller, and its way is taken if it is not that much longer. The barriers decide
+    /// where the robot fits; this only keeps the nominal from turning back and forth.
+    #[allow(clippy::too_many_arguments)]
+    pub fn steady_carrot(
+        &mut self,
+        map: &LocalMap,
+        discs: &[(Point2<f64>, f64)],
+        robot: &Point2<f64>,
+        goal: &Point2<f64>,
+        footprint_m: f64,
+        carrot_m: f64,
+        now_s: f64,
+    ) -> Option<Point2<f64>> {
+        let tight = self.way(map, discs, robot, goal, footprint_m, carrot_m, now_s);
+        let last = self.last_way.filter(|(g, _)| g == goal).map(|(_, l)| l);
+        let grew = |way: &Option<(Point2<f64>, f64)>, last: f64| {
+            way.is_none_or(|(_, length)| length > last + WAY_GROWTH_M)
+        };
+        let chosen = match last {
+            Some(last) if grew(&tight, last) => {
+                let loose_m = footprint_m - 0.5 * PATH_CELL_M;
+                let loose = self.way(map, discs, robot, goal, loose_m, carrot_m, now_s);
+                if grew(&loose, last) {
+                    tight
+                } else {
+                    loose
+                }
+            }
+            _ => tight,
+        };
+        self.last_way = chosen.map(|(_, length)| (*goal, length));
+        chosen.map(|(carrot, _)| carrot)
+    }
+
+    /// The carrot and the length of the way from the robot, metres.
+    #[allow(clippy::too_many_arguments)]
+    fn way(
+        &mut self,
+        map: &LocalMap,
+        discs: &[(Point2<f64>, f64)],
+        robot: &Point2<f64>,
+        goal: &Point2<f64>,
+        footprint_m: f64,
+        carrot_m: f64,
+        now_s: f64,
+    ) -> Option<(Point2<f64>, f64)> {
         let extent = map.config().extent_m;
         let n = ((extent / PATH_CELL_M).floor() as usize).max(3);
         let origin = Point2::new(robot.x - 0.5 * extent, robot.y - 0.5 * extent);
@@ -112,6 +173,7 @@ impl PathFinder {
         // the wave for `carrot_m`.
         let margin_cells = (footprint_m / PATH_CELL_M).ceil() as i64 + 1;
         let mut at = self.nearest_reached(start, n, margin_cells)?;
+        let length_m = f64::from(self.distance[index(at)]) * PATH_CELL_M;
         let mut walked = 0.0;
         while walked < carrot_m && self.distance[index(at)] > 0 {
             let here = self.distance[index(at)];
@@ -128,7 +190,7 @@ impl PathFinder {
             walked += PATH_CELL_M * (((step.0 - at.0).abs() + (step.1 - at.1).abs()) as f64).sqrt();
             at = step;
         }
-        Some(centre(at))
+        Some((centre(at), length_m))
     }
 
     /// The nearest unblocked cell to `c`, searching rings outward.
@@ -285,5 +347,59 @@ mod tests {
             0.1,
         );
         assert!(way.is_some());
+    }
+
+    /// A wall across the way at x = 1.5..1.7 with a gap `gap_m` wide about y = 0 (none at
+    /// 0), the goal behind it at (3, 0).
+    fn wall_with_gap(gap_m: f64) -> LocalMap {
+        let half = 0.5 * gap_m;
+        let walls = [
+            BoxObstacle {
+                x: [1.5, 1.7],
+                y: [-2.5, -half],
+                height_m: 2.0,
+            },
+            BoxObstacle {
+                x: [1.5, 1.7],
+                y: [half, 2.5],
+                height_m: 2.0,
+            },
+        ];
+        mapped(&walls, Isometry2::new(Vector2::zeros(), 0.0))
+    }
+
+    /// Contract: the steady carrot keeps a way through a gap the grid closes at the
+    /// footprint but not half a cell looser, once it was taken; a fresh search (or a gap
+    /// that closes for good) goes round.
+    #[test]
+    fn the_steady_carrot_keeps_a_way_through_a_gap_the_grid_flickers_shut() {
+        let goal = Point2::new(3.0, 0.0);
+        let steady = |finder: &mut PathFinder, map: &LocalMap| {
+            finder
+                .steady_carrot(map, &[], &Point2::origin(), &goal, 0.3, 1.0, 0.1)
+                .unwrap()
+        };
+        let through = |c: Point2<f64>| c.x > 0.9 && c.y.abs() < 0.15;
+        let (open, flickered, shut) = (wall_with_gap(0.8), wall_with_gap(0.72), wall_with_gap(0.0));
+        // Fresh, the flickered gap is closed at the footprint: the way goes round.
+        let mut fresh = PathFinder::default();
+        assert!(!through(steady(&mut fresh, &flickered)));
+        // Taken through the open gap, the way stays through it when the gap flickers.
+        let mut finder = PathFinder::default();
+        assert!(through(steady(&mut finder, &open)));
+        assert!(through(steady(&mut finder, &flickered)));
+        assert!(through(steady(&mut finder, &flickered)));
+        // Shut for good, it goes round, and then the flickered gap is a fresh search's.
+        assert!(!through(steady(&mut finder, &shut)));
+        assert!(!through(steady(&mut finder, &flickered)));
+        // The plain carrot has no memory.
+        let plain = finder
+            .carrot(&open, &[], &Point2::origin(), &goal, 0.3, 1.0, 0.1)
+            .unwrap();
+        assert!(through(plain));
+        let plain = finder
+            .carrot(&flickered, &[], &Point2::origin(), &goal, 0.3, 1.0, 0.1)
+            .unwrap();
+        assert!(!through(plain));
     }
 }

@@ -42,6 +42,6 @@ pub(crate) fn carrot(
         }
         _ => robot.radius_m - 0.5 * localmap::path::PATH_CELL_M,
     };
-    path.carrot(map, &tracked, p, goal, footprint, ctl.carrot_m, t_s)
+    path.steady_carrot(map, &tracked, p, goal, footprint, ctl.carrot_m, t_s)
         .unwrap_or(*goal)
 }

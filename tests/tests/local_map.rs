@@ -278,3 +278,32 @@ fn a_restarted_planner_does_not_drive_into_the_u() {
         s.human()
     );
 }
+
+/// Contract: the nominal's way through the map holds steady through a corridor about as wide
+/// as the robot (`localmap::PathFinder::steady_carrot`). On the 0.1 m guidance grid the
+/// lidar's noise opens and closes the 1.0 m corridor, and the humanoid turned back and forth
+/// at its mouth until it was stuck: these campaign trials missed their goals before.
+#[test]
+fn a_corridor_the_grid_flickers_shut_is_not_turned_back_from() {
+    let campaign = sim_bridge::campaign::Campaign::from_file(
+        &tests::repo_root().join("campaigns/default.toml"),
+    )
+    .unwrap();
+    for (file, seed) in [
+        ("indoor/corridor.toml", 2115),
+        ("indoor/corridor.toml", 2243),
+        ("link/corridor_outage.toml", 2234),
+    ] {
+        let scenario = Scenario::from_file(&scenario_path(file)).unwrap();
+        let (trial, faults) =
+            sim_bridge::batch::randomize_with(&scenario, seed, &campaign.randomize).unwrap();
+        let options = RunOptions {
+            faults,
+            ..RunOptions::default()
+        };
+        let robot = run_with(trial, options).robots[0].clone();
+        println!("{file} seed {seed}: {robot:?}");
+        assert!(robot.reached_goal, "{file} seed {seed}: {robot:?}");
+        assert_eq!(robot.collision_ticks, 0, "{file} seed {seed}: {robot:?}");
+    }
+}
