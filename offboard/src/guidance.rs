@@ -2,7 +2,7 @@
 //! puts on the way round what the map and the tracks hold, grown by the robot's footprint.
 
 use crate::config::{ControllerConfig, Dynamics, RobotModel, UnicycleBarrier};
-use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT};
+use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT, PEER_TRACK_BIT};
 use localmap::{path::PathFinder, LocalMap};
 use nalgebra::{Point2, Vector2};
 use safety::CircleBarrier;
@@ -42,6 +42,14 @@ pub(crate) fn carrot(
         }
         _ => robot.radius_m - 0.5 * localmap::path::PATH_CELL_M,
     };
-    path.steady_carrot(map, &tracked, p, goal, footprint, ctl.carrot_m, t_s)
-        .unwrap_or(*goal)
+    // Held steady against the grid's flicker; among peers of the fleet, whose moves open and
+    // close ways for real, the way is taken as found (held steady, robots swapping sides
+    // in `fleet/swap8` stalled one in five runs under load).
+    let among_peers = obstacles.iter().any(|o| o.track_id & PEER_TRACK_BIT != 0);
+    if among_peers {
+        path.carrot(map, &tracked, p, goal, footprint, ctl.carrot_m, t_s)
+    } else {
+        path.steady_carrot(map, &tracked, p, goal, footprint, ctl.carrot_m, t_s)
+    }
+    .unwrap_or(*goal)
 }
