@@ -6,6 +6,9 @@ use crate::tracking::Tracker;
 use protocol::Pose2;
 use std::collections::{HashMap, HashSet};
 
+/// A track's circle this near the footprint is against the body, metres.
+const AGAINST_BODY_M: f64 = 0.1;
+
 /// The highest point each track was seen with, and the check that uses it.
 #[derive(Clone, Debug, Default)]
 pub struct CoastCheck {
@@ -18,19 +21,25 @@ impl CoastCheck {
     /// (`points_base`, from the lidar at `sensor_base`, the robot at `odom_from_base`) sees
     /// empty. A piece of wall whose centroid slid as the view changed coasts on at the robot
     /// until then; someone who stopped or turned is a new track where they are. A track
-    /// never seen with a top is kept. Returns how many were dropped.
+    /// never seen with a top is kept, and so is one against the footprint of radius
+    /// `footprint_m` (nearer than the lidar's minimum range, someone there returns nothing
+    /// and shadows nothing). Returns how many were dropped.
     pub fn drop_seen_empty(
         &self,
         tracker: &mut Tracker,
         points_base: &[[f64; 3]],
         sensor_base: [f64; 3],
         odom_from_base: &Pose2,
+        footprint_m: f64,
     ) -> usize {
         tracker.drop_coasting(|t| {
             let Some(&top) = self.tops.get(&t.id) else {
                 return false;
             };
             let [cx, cy] = point_to_base([t.circle.cx, t.circle.cy], odom_from_base);
+            if cx.hypot(cy) < t.circle.r + footprint_m + AGAINST_BODY_M {
+                return false;
+            }
             let place = Circle {
                 cx,
                 cy,

@@ -3,6 +3,7 @@
 
 use crate::obstacle::{PerceivedObstacle, PEER_TRACK_BIT};
 use crate::perception::Circle;
+use crate::tracking::Track;
 use nalgebra::{Point2, Vector2};
 use safety::{CircleBarrier, InputConstraint, SweptPath};
 use std::collections::{HashMap, HashSet};
@@ -119,6 +120,37 @@ pub(crate) fn car_held_for_movers(
     } else {
         *u
     }
+}
+
+/// A mover lost from view this near the footprint may be anywhere round it, metres.
+const LOST_NEAR_M: f64 = 0.1;
+/// The longest a mover lost against the body holds the robot, seconds.
+const LOST_HOLD_MAX_S: f64 = 3.0;
+
+/// Whether a trusted mover (`trusted`: seen whole on free ground) is lost from view against
+/// the footprint of radius `radius_m` at `p`: unseen now, its circle (coasted on, or where it
+/// was last seen) within [`LOST_NEAR_M`] of the footprint, and unseen for less than it takes
+/// at its last speed to pass through. Inside the lidar's blind range, where it is is a guess
+/// a few tenths of a metre off, and any motion may close on it: the robot stands until it is
+/// seen again or has had the time to pass (run into where it stands, it is not at fault).
+pub(crate) fn lost_against_body(
+    tracks: &[Track],
+    trusted: &HashSet<u64>,
+    min_updates: u32,
+    p: &Point2<f64>,
+    radius_m: f64,
+    t_s: f64,
+) -> bool {
+    tracks.iter().any(|t| {
+        let speed = Vector2::new(t.state[2], t.state[3]).norm();
+        let reach_m = t.circle.r + radius_m;
+        t.remembered
+            && t.updates >= min_updates
+            && trusted.contains(&t.id)
+            && speed >= VELOCITY_DEADBAND_MPS
+            && t_s - t.last_seen_s <= (2.0 * reach_m / speed).min(LOST_HOLD_MAX_S)
+            && (p - Point2::new(t.circle.cx, t.circle.cy)).norm() < reach_m + LOST_NEAR_M
+    })
 }
 
 /// A mover this near the robot's footprint holds it up: waiting for it is no stall, metres.
@@ -328,5 +360,64 @@ mod tests {
             v,
         )];
         assert_eq!(car_held_for_movers(&forward, &far, &p, 0.0, 0.05), forward);
+    }
+
+    /// A walker at 0.5 m/s (too slow to coast) seen reaching a robot at the origin, then lost.
+    fn walker_lost_at_the_body(trusted: bool) -> (crate::tracking::Tracker, HashSet<u64>) {
+        use crate::tracking::{Detection, Tracker, TrackerConfig};
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        for k in 0..30 {
+            let x = -2.0 + 0.5 * k as f64 * 0.05;
+            let d = Detection {
+                centroid: Vector2::new(x, 0.0),
+                circle: Circle {
+                    cx: x,
+                    cy: 0.0,
+                    r: 0.2,
+                },
+            };
+            tracker.update(k as f64 * 0.05, &[d], |_| true);
+        }
+        tracker.update(1.5, &[], |_| false);
+        let ids: HashSet<u64> = tracker
+            .tracks()
+            .iter()
+            .map(|t| t.id)
+            .filter(|_| trusted)
+            .collect();
+        (tracker, ids)
+    }
+
+    #[test]
+    fn a_mover_lost_against_the_body_holds_the_robot_while_it_can_pass() {
+        let (tracker, trusted) = walker_lost_at_the_body(true);
+        let t = &tracker.tracks()[0];
+        assert!(t.remembered && !t.coasting, "{t:?}");
+        let lost = |p: Point2<f64>, t_s: f64| {
+            lost_against_body(tracker.tracks(), &trusted, 3, &p, 0.3, t_s)
+        };
+        // A footprint just beyond the circle it was last seen with, 0.05 m off.
+        let near = Point2::new(t.circle.cx + t.circle.r + 0.3 + 0.05, 0.0);
+        assert!(lost(near, 1.5));
+        // Held while it can pass through the footprint at the speed estimated (about
+        // 2 (0.2 + 0.3) m at 0.5 m/s), not after.
+        let speed = Vector2::new(t.state[2], t.state[3]).norm();
+        let pass_s = 2.0 * (t.circle.r + 0.3) / speed;
+        assert!((1.5..=3.0).contains(&pass_s), "{pass_s} s at {speed} m/s");
+        assert!(lost(near, t.last_seen_s + 0.95 * pass_s));
+        assert!(!lost(near, t.last_seen_s + 1.05 * pass_s));
+        // Not near the footprint.
+        let beyond = Point2::new(t.circle.cx + t.circle.r + 0.3 + 0.2, 0.0);
+        assert!(!lost(beyond, 1.5));
+        // A track not trusted as a mover (a piece of wall sliding as the view changes).
+        let (tracker, trusted) = walker_lost_at_the_body(false);
+        assert!(!lost_against_body(
+            tracker.tracks(),
+            &trusted,
+            3,
+            &near,
+            0.3,
+            1.5
+        ));
     }
 }

@@ -6,9 +6,9 @@ use crate::coasting::CoastCheck;
 use crate::config::{ControllerConfig, Dynamics, Nominal, PlannerConfig, UnicycleBarrier};
 use crate::head_on::HeadOnLatch;
 use crate::movers::{
-    car_held_for_movers, clear_way, holds_up, walked_into_free_space, Sweeps, CUT_MARGIN_M,
-    FREE_RING_CELLS, FREE_RING_M, MOVER_MASK_M, SMALL_OUTSIDE_MAX_R_M, SWEEP_ESCAPE_SHARE,
-    VELOCITY_DEADBAND_MPS,
+    car_held_for_movers, clear_way, holds_up, lost_against_body, walked_into_free_space, Sweeps,
+    CUT_MARGIN_M, FREE_RING_CELLS, FREE_RING_M, MOVER_MASK_M, SMALL_OUTSIDE_MAX_R_M,
+    SWEEP_ESCAPE_SHARE, VELOCITY_DEADBAND_MPS,
 };
 use crate::obstacle::{keep_right_of_peers, mask_peers};
 pub use crate::obstacle::{PerceivedObstacle, MAP_CELL_BIT, PEER_TRACK_BIT};
@@ -252,6 +252,7 @@ impl RobotPlanner {
             &self.points_base,
             mount,
             odom_from_base,
+            self.config.robot.radius_m,
         );
         let track_idx = self.tracker.update(t_s, &detections, |c| view.sees(c));
         self.coast_check
@@ -331,7 +332,7 @@ impl RobotPlanner {
                             && walked_into_free_space(map, &track.circle, t_s));
                 if alone && whole && inside_window(&track.circle) {
                     trusted.insert(track.id);
-                } else if !mover {
+                } else if !mover && !track.remembered {
                     trusted.remove(&track.id);
                 }
                 // A mover lost from view (in the blind zone, against the body) is where it
@@ -613,8 +614,14 @@ impl RobotPlanner {
                 let frontal = FrontalPriority {
                     gain: ctl.frontal_gain,
                 };
-                for (disc, v_o) in &discs {
-                    let b = disc.head_on_tie_break(&p, &u_nom, ctl.head_on_band_m);
+                for ((disc, v_o), o) in discs.iter().zip(obstacles) {
+                    // A map cell is a piece of a surface the way goes round: shifted, it
+                    // would push the robot round the wrong side of a corner, into the wall.
+                    let b = if o.is_map_cell() {
+                        *disc
+                    } else {
+                        disc.head_on_tie_break(&p, &u_nom, ctl.head_on_band_m)
+                    };
                     constraints.push(b.single_integrator_moving_constraint(&p, v_o, ctl.alpha));
                     if ctl.frontal_priority {
                         constraints.push(frontal.constraints(&b, &p, theta, ctl.alpha)[0]);
@@ -765,7 +772,16 @@ impl RobotPlanner {
         } else {
             result.u
         };
+        let lost = lost_against_body(
+            self.tracker.tracks(),
+            &self.trusted_movers,
+            self.tracker.config().min_updates,
+            &p,
+            robot.radius_m,
+            t_s,
+        );
         let u = match robot.dynamics {
+            _ if lost => Vector2::zeros(),
             Dynamics::SingleIntegrator => u,
             _ => car_held_for_movers(&u, &discs, &p, theta, ctl.safety_margin_m),
         };

@@ -6,7 +6,9 @@ use localmap::{LocalMap, MapDisc};
 use nalgebra::{Isometry2, Point2, Rotation3, UnitComplex, Vector2, Vector3};
 use protocol::{Kinematics, LidarFrame, Pose2, Twist2};
 use safety::back_out::BackOut;
-use safety::contact::{steered_no_faster_toward, without_closing, Touching, CONTACT_M};
+use safety::contact::{
+    no_more_than_asked, steered_no_faster_toward, without_closing, Touching, CONTACT_M,
+};
 use safety::{
     CircleBarrier, ClfNominal, FilterOutcome, FilterSettings, InputBox, InputConstraint,
     KinematicBicycle, LookAhead, SafetyFilter, SweptPath,
@@ -471,6 +473,12 @@ impl Guard {
         } else {
             result.u
         };
+        // Vetting, the guard only takes away: the planner's tracks see who is where.
+        let u = if passive {
+            u
+        } else {
+            no_more_than_asked(holonomic, &u, &u_nom)
+        };
         let changed = !matches!(result.outcome, FilterOutcome::Unconstrained) || u != result.u;
         let velocity_base = match self.config.kinematics {
             Kinematics::SingleIntegrator => {
@@ -673,6 +681,26 @@ mod tests {
             vetting < 0.0,
             "standing still it should be run into: {vetting}"
         );
+    }
+
+    #[test]
+    fn vetting_the_guard_adds_no_motion_the_planner_did_not_ask_for() {
+        // Standing with a wall inside the keep-out: in charge it backs off; vetting a
+        // command to stand, it stands (the planner may know someone is behind).
+        let mut g = Guard::new(GuardConfig::default());
+        g.update_scan(&wall_frame(0.2), &Pose2::default());
+        let out = g.filter_in_charge(&Pose2::default(), &Twist2::default());
+        assert!(out.velocity_base.vx_mps < -1e-3, "{out:?}");
+        let out = g.filter(&Pose2::default(), &Twist2::default());
+        assert_eq!(out.velocity_base, Twist2::default(), "{out:?}");
+        // Asked to drive on, it slows, never speeds up.
+        let asked = Twist2 {
+            vx_mps: -0.1,
+            vy_mps: 0.0,
+            omega_radps: 0.0,
+        };
+        let out = g.filter(&Pose2::default(), &asked);
+        assert!(out.velocity_base.vx_mps.hypot(out.velocity_base.vy_mps) <= 0.1 + 1e-9);
     }
 
     #[test]

@@ -111,6 +111,36 @@ pub fn steered_no_faster_toward(
     }
 }
 
+/// The command `u` a vet of `asked` may give: no more motion than it was asked for. A
+/// holonomic robot's odometry-frame velocity is scaled to no faster than `asked`; a steered
+/// robot's (omega, v) to no faster than asked, in the same direction, on the same curve. A
+/// vet that sees less than the planner (the guard, whose view has no tracks of what moves)
+/// must not drive the robot where the planner did not: out of a keep-out it sees the robot
+/// in, into someone the planner knows is there, or forward to make a turn the car cannot
+/// make standing.
+pub fn no_more_than_asked(holonomic: bool, u: &Vector2<f64>, asked: &Vector2<f64>) -> Vector2<f64> {
+    if holonomic {
+        let (speed, limit) = (u.norm(), asked.norm());
+        if speed > limit {
+            u * (limit / speed)
+        } else {
+            *u
+        }
+    } else {
+        let v = if u.y * asked.y > 0.0 {
+            u.y.signum() * u.y.abs().min(asked.y.abs())
+        } else {
+            0.0
+        };
+        let omega = if v != u.y && u.y != 0.0 {
+            u.x * (v / u.y)
+        } else {
+            u.x
+        };
+        Vector2::new(omega, v)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,5 +208,39 @@ mod tests {
             -0.4
         );
         assert_eq!(steered_no_faster_toward(0.4, 0.0, 0.0, &p, &near, 0.1), 0.4);
+    }
+
+    #[test]
+    fn a_vet_gives_no_more_motion_than_it_was_asked_for() {
+        // A car asked to stand (turning where it stands, which it cannot) stands.
+        let u = no_more_than_asked(false, &Vector2::new(0.34, 0.27), &Vector2::new(0.77, 0.0));
+        assert_eq!(u.y, 0.0, "{u:?}");
+        assert_eq!(u.x, 0.0, "{u:?}");
+        // Asked to drive slower than the filter would: slowed on the same curve.
+        let u = no_more_than_asked(false, &Vector2::new(0.6, 0.6), &Vector2::new(0.2, 0.3));
+        assert!(
+            (u.y - 0.3).abs() < 1e-12 && (u.x - 0.3).abs() < 1e-12,
+            "{u:?}"
+        );
+        // The filter's slower answer, or a reversal of direction, is kept or stopped.
+        let slower = Vector2::new(-0.1, 0.2);
+        assert_eq!(
+            no_more_than_asked(false, &slower, &Vector2::new(0.0, 0.5)),
+            slower
+        );
+        let u = no_more_than_asked(false, &Vector2::new(0.1, -0.2), &Vector2::new(0.0, 0.5));
+        assert_eq!(u, Vector2::zeros());
+        // A holonomic robot may be turned, never sped up; asked to stand, it stands.
+        let u = no_more_than_asked(true, &Vector2::new(0.0, 0.8), &Vector2::new(0.4, 0.0));
+        assert!((u.norm() - 0.4).abs() < 1e-12 && u.x == 0.0, "{u:?}");
+        assert_eq!(
+            no_more_than_asked(true, &Vector2::new(0.3, 0.1), &Vector2::zeros()),
+            Vector2::zeros()
+        );
+        let within = Vector2::new(0.1, 0.1);
+        assert_eq!(
+            no_more_than_asked(true, &within, &Vector2::new(0.5, 0.0)),
+            within
+        );
     }
 }

@@ -285,15 +285,36 @@ fn a_restarted_planner_does_not_drive_into_the_u() {
 /// at its mouth until it was stuck: these campaign trials missed their goals before.
 #[test]
 fn a_corridor_the_grid_flickers_shut_is_not_turned_back_from() {
+    reach_without_contact(&[
+        ("indoor/corridor.toml", 2115),
+        ("indoor/corridor.toml", 2243),
+        ("link/corridor_outage.toml", 2234),
+    ]);
+}
+
+/// Contract: the humanoid rounds the inner corner of an L-shaped corridor. The way through
+/// the map hugs the corner, and the line to its carrot runs through the corner's cells; the
+/// head-on tie-break then shifted the cell on that line to the right, which pushed the
+/// robot round the wrong side, into the wall, where it stopped. These campaign trials of
+/// `indoor/l_corridor` stopped there (3.3 to 3.4 m short) until the tie-break was kept to
+/// whole obstacles.
+#[test]
+fn the_inner_corner_of_an_l_is_rounded() {
+    reach_without_contact(&[
+        ("indoor/l_corridor.toml", 2279),
+        ("indoor/l_corridor.toml", 2631),
+        ("indoor/l_corridor.toml", 2247),
+        ("indoor/l_corridor.toml", 2791),
+    ]);
+}
+
+/// Each campaign trial (`campaigns/default.toml`) reaches its goal with no collision tick.
+fn reach_without_contact(trials: &[(&str, u64)]) {
     let campaign = sim_bridge::campaign::Campaign::from_file(
         &tests::repo_root().join("campaigns/default.toml"),
     )
     .unwrap();
-    for (file, seed) in [
-        ("indoor/corridor.toml", 2115),
-        ("indoor/corridor.toml", 2243),
-        ("link/corridor_outage.toml", 2234),
-    ] {
+    for &(file, seed) in trials {
         let scenario = Scenario::from_file(&scenario_path(file)).unwrap();
         let (trial, faults) =
             sim_bridge::batch::randomize_with(&scenario, seed, &campaign.randomize).unwrap();

@@ -314,3 +314,36 @@ fn walkers_beside_walls_and_against_the_body_are_not_driven_into() {
         }
     }
 }
+
+/// Contract (issue: never at fault): a walker lost against the robot's body (nearer than the
+/// lidar's minimum range, it returns nothing) is not driven into. In `link/planner_crash`
+/// 2976 a walker at 0.7 m/s reaches the humanoid; its coasting track was dropped as seen
+/// empty (the rays through its place ended beyond it, the walker returning nothing), and
+/// the planner drove on into the walker (4 ticks at fault). A coasting track against the
+/// body is no longer judged seen through (`coasting::CoastCheck::drop_seen_empty`), and the
+/// robot stands while a trusted mover lost against its body can still be passing
+/// (`movers::lost_against_body`).
+#[test]
+fn a_walker_lost_inside_the_body_is_not_driven_into() {
+    let robot = campaign_trial("link/planner_crash.toml", 2976, 0.0);
+    println!("{robot:?}");
+    assert!(
+        robot.collision_ticks > 0,
+        "the walker still reaches it: {robot:?}"
+    );
+    assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
+    assert!(robot.reached_goal, "{robot:?}");
+}
+
+/// Contract (issue: never at fault): the onboard guard vetting the planner's command only
+/// takes motion away (`safety::contact::no_more_than_asked`). In `car/single_obstacle` 441 a
+/// walker at 1.1 m/s overtook the car and passed through its body; the planner asked the car
+/// to stand (or to turn where it stood, which a car cannot), and the guard, still seeing the
+/// walker's returns behind, drove it forward out of them into the walker (11 ticks at fault).
+#[test]
+fn a_car_overtaken_by_a_walker_is_not_driven_on_into_it_by_its_guard() {
+    let robot = campaign_trial("car/single_obstacle.toml", 441, 0.0);
+    println!("{robot:?}");
+    assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
+    assert!(robot.reached_goal, "{robot:?}");
+}
