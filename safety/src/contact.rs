@@ -102,10 +102,18 @@ pub fn steered_no_faster_toward(
         let away = p - o.centre;
         away.norm() - o.contact_distance_m < reach_m && away.dot(&(heading * v_mps)) < 0.0
     });
-    if !toward {
+    if toward {
+        no_faster_than(v_mps, nominal_v_mps)
+    } else {
         v_mps
-    } else if v_mps * nominal_v_mps > 0.0 {
-        v_mps.signum() * v_mps.abs().min(nominal_v_mps.abs())
+    }
+}
+
+/// A steered robot's speed `v_mps` slowed to no faster than `asked_v_mps`, in the same
+/// direction: zero if they point opposite ways (or either is zero).
+fn no_faster_than(v_mps: f64, asked_v_mps: f64) -> f64 {
+    if v_mps * asked_v_mps > 0.0 {
+        v_mps.signum() * v_mps.abs().min(asked_v_mps.abs())
     } else {
         0.0
     }
@@ -127,11 +135,7 @@ pub fn no_more_than_asked(holonomic: bool, u: &Vector2<f64>, asked: &Vector2<f64
             *u
         }
     } else {
-        let v = if u.y * asked.y > 0.0 {
-            u.y.signum() * u.y.abs().min(asked.y.abs())
-        } else {
-            0.0
-        };
+        let v = no_faster_than(u.y, asked.y);
         let omega = if v != u.y && u.y != 0.0 {
             u.x * (v / u.y)
         } else {
