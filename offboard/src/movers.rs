@@ -157,14 +157,17 @@ pub(crate) fn lost_against_body(
 const HELD_UP_M: f64 = 1.5;
 
 /// Whether something moving (not a peer of the fleet) is within [`HELD_UP_M`] of the
-/// footprint of radius `radius_m` at `p`: the robot waits, dodges or is pushed back.
+/// footprint of radius `radius_m` at `p`: the robot waits, dodges or is pushed back. A
+/// circle round the robot's own centre is the walls round it fitted as one (their estimate
+/// sliding as the view changes), not a mover beside it: it holds nothing up.
 pub(crate) fn holds_up(obstacles: &[PerceivedObstacle], p: &Point2<f64>, radius_m: f64) -> bool {
     obstacles.iter().any(|o| {
+        let from_centre_m = (p - Point2::new(o.circle.cx, o.circle.cy)).norm();
         o.track_id & PEER_TRACK_BIT == 0
             && !o.is_map_cell()
             && o.velocity.norm() >= safety::sweep::SWEEP_MIN_MPS
-            && (p - Point2::new(o.circle.cx, o.circle.cy)).norm()
-                <= o.circle.r + radius_m + HELD_UP_M
+            && from_centre_m >= o.circle.r
+            && from_centre_m <= o.circle.r + radius_m + HELD_UP_M
     })
 }
 
@@ -256,6 +259,27 @@ mod tests {
             },
             o.velocity,
         )
+    }
+
+    #[test]
+    fn a_mover_beside_the_robot_holds_it_up_and_the_walls_round_it_do_not() {
+        let p = Point2::new(0.0, 0.0);
+        let beside = walker([1.0, 0.0], [-0.8, 0.0]);
+        assert!(holds_up(&[beside.clone()], &p, 0.25));
+        let standing = walker([1.0, 0.0], [0.0, 0.0]);
+        assert!(!holds_up(&[standing], &p, 0.25));
+        let far = walker([3.0, 0.0], [-0.8, 0.0]);
+        assert!(!holds_up(&[far], &p, 0.25));
+        // A passage's walls fitted as one circle round the robot, its estimate sliding.
+        let walls = PerceivedObstacle {
+            circle: Circle {
+                cx: 0.4,
+                cy: -0.2,
+                r: 2.5,
+            },
+            ..beside
+        };
+        assert!(!holds_up(&[walls], &p, 0.25));
     }
 
     #[test]

@@ -308,6 +308,33 @@ fn the_inner_corner_of_an_l_is_rounded() {
     ]);
 }
 
+/// Contract: in a dead end the robot stops, stays stopped and says so (`stuck`, reason
+/// `no_progress`). The walls round it, clustered as one, make a circle round the robot's own
+/// centre whose estimate slides as the view changes; taken for a mover holding the robot up,
+/// it restarted the stall clock, and this campaign trial ended `stuck: false` (the robot
+/// creeping along the passage) until such circles were no longer counted.
+#[test]
+fn a_dead_end_is_reported_stuck_though_its_walls_seem_to_move() {
+    let campaign = sim_bridge::campaign::Campaign::from_file(
+        &tests::repo_root().join("campaigns/default.toml"),
+    )
+    .unwrap();
+    let scenario = Scenario::from_file(&scenario_path("indoor/dead_end.toml")).unwrap();
+    let (trial, faults) =
+        sim_bridge::batch::randomize_with(&scenario, 2148, &campaign.randomize).unwrap();
+    let options = RunOptions {
+        faults,
+        ..RunOptions::default()
+    };
+    let summary = run_with(trial, options);
+    let robot = &summary.robots[0];
+    println!("{robot:?}");
+    assert!(summary.passed, "{:?}", summary.failures);
+    assert!(!robot.reached_goal, "{robot:?}");
+    assert_eq!(robot.stuck_reason, Some("no_progress".into()), "{robot:?}");
+    assert_eq!(robot.collision_ticks, 0, "{robot:?}");
+}
+
 /// Each campaign trial (`campaigns/default.toml`) reaches its goal with no collision tick.
 fn reach_without_contact(trials: &[(&str, u64)]) {
     let campaign = sim_bridge::campaign::Campaign::from_file(
