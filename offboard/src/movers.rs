@@ -265,7 +265,7 @@ mod tests {
     fn a_mover_beside_the_robot_holds_it_up_and_the_walls_round_it_do_not() {
         let p = Point2::new(0.0, 0.0);
         let beside = walker([1.0, 0.0], [-0.8, 0.0]);
-        assert!(holds_up(&[beside.clone()], &p, 0.25));
+        assert!(holds_up(std::slice::from_ref(&beside), &p, 0.25));
         let standing = walker([1.0, 0.0], [0.0, 0.0]);
         assert!(!holds_up(&[standing], &p, 0.25));
         let far = walker([3.0, 0.0], [-0.8, 0.0]);
