@@ -6,7 +6,8 @@
 //! An occupied cell is freed when no return in the band lies at or before it on its
 //! bearings and a ray that went on beyond it passed below its top: the space it held was
 //! seen empty. A cell no such ray reaches (the blind zone, a shadow, out of range) keeps
-//! what it holds, however long; instead, its barrier grows with odometry drift.
+//! what it holds, however long; instead, its barrier grows with odometry drift, from when
+//! its surface was last seen in place (a return in it, or its rays ending at its range).
 
 use crate::angle::sector_of;
 use crate::config::MapConfig;
@@ -53,6 +54,9 @@ struct Cell {
     frame: u64,
     /// When a return last fell in it, seconds (robot clock).
     seen_s: f64,
+    /// When its surface was last seen in place: a return in it, or on its rays at its
+    /// range (within the range tolerance), seconds. It grows for odometry drift from then.
+    placed_s: f64,
     /// When it became occupied, seconds.
     first_s: f64,
     /// Whether the frame before it became occupied saw through it (see [`MapDisc`]).
@@ -72,8 +76,12 @@ struct Occupied {
 pub struct MapDisc {
     /// Cell centre, odometry frame.
     pub centre_odom: Point2<f64>,
-    /// Half the cell's diagonal plus its drift growth, metres.
+    /// Half the cell's diagonal plus its drift growth since its surface was last seen in
+    /// place (a return in it, or its rays ending at its range), metres.
     pub radius_m: f64,
+    /// Half the cell's diagonal plus its drift growth since a return last fell in it,
+    /// metres: what it may hold by now had its surface not been seen since.
+    pub unhit_radius_m: f64,
     /// Seconds since a return last fell in the cell.
     pub age_s: f64,
     /// Seconds since the cell became occupied.
@@ -83,6 +91,18 @@ pub struct MapDisc {
     /// coming into view.
     pub into_free: bool,
 }
+
+impl MapDisc {
+    /// Whether it is part of a surface the map has held a while, not somewhere something
+    /// walked into ([`MapDisc::into_free`]): a wall seen edge on is not hit every frame,
+    /// but it is still there.
+    pub fn is_surface(&self) -> bool {
+        !self.into_free && self.held_s >= SURFACE_HELD_S
+    }
+}
+
+/// A cell held this long that nothing walked into is part of a surface, seconds.
+pub const SURFACE_HELD_S: f64 = 1.0;
 
 /// What the map has done, since it was made.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -234,7 +254,7 @@ impl LocalMap {
         }
         self.roll(&robot);
         self.summarise(points_base, odom_from_base, lidar_in_base);
-        self.free_seen_through(odom_from_base, lidar_in_base);
+        self.free_seen_through(odom_from_base, lidar_in_base, stamp_s);
         self.apply_marks(stamp_s);
         // Keep the newest view at least the lag old, and every one since.
         let mut spare = None;
@@ -364,8 +384,14 @@ impl LocalMap {
         }
     }
 
-    /// Frees the occupied cells this frame's rays were seen to pass through.
-    fn free_seen_through(&mut self, odom_from_base: &Isometry2<f64>, lidar_in_base: [f64; 3]) {
+    /// Frees the occupied cells this frame's rays were seen to pass through; a cell whose
+    /// rays end at its range is placed now (its surface is there: it stops growing).
+    fn free_seen_through(
+        &mut self,
+        odom_from_base: &Isometry2<f64>,
+        lidar_in_base: [f64; 3],
+        stamp_s: f64,
+    ) {
         let c = self.config;
         let sectors = self.block.len();
         let sector_rad = std::f64::consts::TAU / sectors as f64;
@@ -401,7 +427,12 @@ impl LocalMap {
             let mut lowest = f32::INFINITY;
             for j in 0..=2 * (k + 1) {
                 let t = (s + sectors + j - (k + 1)) % sectors;
-                if f64::from(block[t]) <= range + tol {
+                let ended = f64::from(block[t]);
+                if ended <= range + tol {
+                    // At its range, not in front of it (what stands in front hides it).
+                    if ended >= range - tol {
+                        cells[o.slot as usize].placed_s = stamp_s;
+                    }
                     return true;
                 }
                 if j >= 1 && j <= 2 * k + 1 {
@@ -494,10 +525,13 @@ impl LocalMap {
     fn disc(&self, o: &Occupied, now_s: f64) -> MapDisc {
         let cell = &self.cells[o.slot as usize];
         let age_s = (now_s - cell.seen_s).max(0.0);
-        let growth = (self.config.drift_mps * age_s).min(self.config.max_growth_m);
+        let unplaced_s = (now_s - cell.placed_s.max(cell.seen_s)).max(0.0);
+        let grown = |s: f64| (self.config.drift_mps * s).min(self.config.max_growth_m);
+        let half_diagonal = self.config.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
         MapDisc {
             centre_odom: self.centre_of(o.gx, o.gy),
-            radius_m: self.config.resolution_m * std::f64::consts::FRAC_1_SQRT_2 + growth,
+            radius_m: half_diagonal + grown(unplaced_s),
+            unhit_radius_m: half_diagonal + grown(age_s),
             age_s,
             held_s: (now_s - cell.first_s).max(0.0),
             into_free: cell.into_free,
@@ -542,9 +576,18 @@ impl LocalMap {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// As [`LocalMap::clearance`], each cell grown for drift since a return last fell in
+    /// it ([`MapDisc::unhit_radius_m`]): the stretch of a surface ahead of a piece sliding
+    /// along it counts as there, though only seen edge on.
+    pub fn unhit_clearance(&self, p: &Point2<f64>, now_s: f64) -> f64 {
+        self.discs(now_s)
+            .map(|d| (d.centre_odom - p).norm() - d.unhit_radius_m)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Occupied cells whose centres lie between `inner_m` and `outer_m` of `centre`; with
     /// `recent`, only those a return fell in lately (the last 0.15 s: what is in view there
-    /// now, not what is remembered).
+    /// now, not what is remembered) and those of a surface ([`MapDisc::is_surface`]).
     pub fn cells_in_ring(
         &self,
         centre: &Point2<f64>,
@@ -554,7 +597,7 @@ impl LocalMap {
         now_s: f64,
     ) -> usize {
         self.discs(now_s)
-            .filter(|d| !recent || d.age_s <= RECENT_S)
+            .filter(|d| !recent || d.age_s <= RECENT_S || d.is_surface())
             .filter(|d| {
                 let r = (d.centre_odom - centre).norm();
                 r > inner_m && r <= outer_m

@@ -212,6 +212,47 @@ fn kept_cells_grow_with_drift_up_to_the_cap() {
 }
 
 #[test]
+fn a_cell_whose_surface_is_seen_where_it_stands_does_not_grow() {
+    // One noisy return 4 cm in front of a box's face marks a cell the face's returns keep
+    // (they end within the range tolerance behind it) and never fall in again.
+    let lidar = SceneLidar::car();
+    let face = BoxObstacle {
+        x: [2.02, 2.6],
+        y: [-0.5, 0.5],
+        height_m: 0.5,
+    };
+    let mut map = LocalMap::new(MapConfig::default());
+    let at = pose(0.0, 0.0, 0.0);
+    let mut points = Vec::new();
+    lidar.scan(&[face], &at, &mut points);
+    let ghost = Point2::new(1.96, 0.02);
+    points.push([ghost.x, ghost.y, 0.2]);
+    map.update(&points, &at, [0.0, 0.0, lidar.height_m], 0.0);
+    let t = drive(&mut map, &lidar, &[face], 200, 0.05, |_| at);
+    let r0 = map.config().resolution_m * std::f64::consts::FRAC_1_SQRT_2;
+    let d = map
+        .discs(t)
+        .find(|d| (d.centre_odom - ghost).norm() < 0.04)
+        .expect("the face's returns keep the cell");
+    assert!(d.age_s > 9.0, "no return fell in it again: {d:?}");
+    assert!((d.radius_m - r0).abs() < 1e-9, "it did not grow: {d:?}");
+    // Grown for drift since a return last fell in it, all the same (what track checks use).
+    assert!(d.unhit_radius_m > r0 + 0.08, "{d:?}");
+    // Hidden (its rays end in front of it, on something nearer), it grows for drift.
+    let screen = BoxObstacle {
+        x: [1.0, 1.1],
+        y: [-0.8, 0.8],
+        height_m: 1.0,
+    };
+    let t = drive(&mut map, &lidar, &[face, screen], 100, t + 0.05, |_| at);
+    let d = map
+        .discs(t)
+        .find(|d| (d.centre_odom - ghost).norm() < 0.04)
+        .expect("what the screen hides is kept");
+    assert!(d.radius_m > r0 + 0.04, "hidden, it grows: {d:?}");
+}
+
+#[test]
 fn non_finite_returns_are_counted_and_skipped() {
     let mut map = LocalMap::new(MapConfig::default());
     let points = [

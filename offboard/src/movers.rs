@@ -24,7 +24,8 @@ const WAY_STEP_M: f64 = 0.1;
 
 /// Whether the way ahead of a mover (odometry frame) is free of the map's cells: what comes
 /// at the robot comes along free ground, and a piece of wall sliding along the wall (the
-/// view of it changing as the robot moves) does not. The way runs from just beyond the
+/// view of it changing as the robot moves) does not. The map's cells count grown for drift
+/// since a return last fell in them: the wall ahead of the piece, seen edge on, is there. The way runs from just beyond the
 /// mover's circle toward the robot, [`WAY_S`] of its motion at most.
 pub(crate) fn clear_way(
     map: &localmap::LocalMap,
@@ -44,7 +45,7 @@ pub(crate) fn clear_way(
     let steps = ((end - start) / WAY_STEP_M).ceil().max(0.0) as usize;
     (0..=steps).all(|k| {
         let d = (start + k as f64 * WAY_STEP_M).min(end.max(start));
-        map.clearance(&(c + along * d), t_s) >= WAY_FREE_M
+        map.unhit_clearance(&(c + along * d), t_s) >= WAY_FREE_M
     })
 }
 

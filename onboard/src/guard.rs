@@ -19,6 +19,9 @@ pub use crate::guard_config::{GuardConfig, GuardNominal};
 /// How far along the way through its map the guard's goal nominal aims, metres.
 const GUIDE_CARROT_M: f64 = 1.0;
 
+/// Slack (m/s) within which a barrier of what stands counts as kept by a fallen-back answer.
+const STANDING_SLACK: f64 = 1e-9;
+
 /// The share of the robot's top speed it is assumed to spend stepping out of the way of
 /// what comes at it (the rest is left for the other barriers).
 const STEP_ASIDE_SHARE: f64 = 0.5;
@@ -408,12 +411,19 @@ impl Guard {
             }
             _ => self.filter.filter(&u_nom, &self.constraints),
         };
+        // Neither backing away nor stepping aside keeps every barrier: stepping aside as well
+        // as it can is taken if it keeps off everything as it stands (the first barriers of
+        // `aside`), since backing away runs along the path of what comes, and what comes
+        // faster catches the robot there; else backing away.
         let result = if result.fell_back() && !self.aside.is_empty() {
             let aside = self.filter.filter(&u_nom, &self.aside);
-            if aside.fell_back() {
-                result
-            } else {
+            let keeps_off = self.aside[..self.discs.len()]
+                .iter()
+                .all(|c| c.slack(&aside.u) >= -STANDING_SLACK);
+            if !aside.fell_back() || keeps_off {
                 aside
+            } else {
+                result
             }
         } else {
             result

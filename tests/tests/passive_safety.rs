@@ -315,6 +315,23 @@ fn walkers_beside_walls_and_against_the_body_are_not_driven_into() {
     }
 }
 
+/// Contract (issue: never at fault): the guard in charge, caught in the path of a walker
+/// coming faster than it can back away, steps aside as well as it can when stepping aside
+/// cannot keep every barrier either, as long as that keeps off everything as it stands. In
+/// `link/runner_during_outage` 2434 (the link out for the whole run) a pedestrian at 1.1 m/s
+/// came at the humanoid along its own line; neither set of barriers was feasible, the guard
+/// took the one that backs away, ran along the pedestrian's path at 0.5 m/s and was caught
+/// there, moving (17 ticks at fault once the map's cells stopped growing where their
+/// surface is seen in place; taking the sidestep whatever it hit put 6 other trials at
+/// fault).
+#[test]
+fn a_guard_that_cannot_outrun_a_walker_steps_out_of_its_path() {
+    let robot = campaign_trial("link/runner_during_outage.toml", 2434, 0.0);
+    println!("{robot:?}");
+    assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
+    assert!(robot.reached_goal, "{robot:?}");
+}
+
 /// Contract (issue: never at fault): a walker lost against the robot's body (nearer than the
 /// lidar's minimum range, it returns nothing) is not driven into. In `link/planner_crash`
 /// 2976 a walker at 0.7 m/s reaches the humanoid; its coasting track was dropped as seen
