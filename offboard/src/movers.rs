@@ -25,8 +25,9 @@ const WAY_STEP_M: f64 = 0.1;
 /// Whether the way ahead of a mover (odometry frame) is free of the map's cells: what comes
 /// at the robot comes along free ground, and a piece of wall sliding along the wall (the
 /// view of it changing as the robot moves) does not. The map's cells count grown for drift
-/// since a return last fell in them: the wall ahead of the piece, seen edge on, is there. The way runs from just beyond the
-/// mover's circle toward the robot, [`WAY_S`] of its motion at most.
+/// since a return last fell in them: the wall ahead of the piece, seen edge on, is there.
+/// The way runs from just beyond the mover's circle toward the robot, [`WAY_S`] of its
+/// motion at most.
 pub(crate) fn clear_way(
     map: &localmap::LocalMap,
     circle: &Circle,
