@@ -20,9 +20,24 @@ pub struct PathFinder {
     queue: VecDeque<u32>,
     /// The goal and the length of the way [`PathFinder::steady_carrot`] last took, metres.
     last_way: Option<(Point2<f64>, f64)>,
+    /// The goal and the way left to it from the robot as last found (see
+    /// [`PathFinder::remaining_m`]).
+    remaining: Option<(Point2<f64>, f64)>,
 }
 
 const UNREACHED: u32 = u32::MAX;
+
+/// A way found through the grid.
+#[derive(Clone, Copy, Debug)]
+struct Way {
+    /// The point `carrot_m` along it, odometry frame.
+    carrot: Point2<f64>,
+    /// Its length in the window, to the goal or to where the line to it leaves the window,
+    /// metres.
+    length_m: f64,
+    /// That, and the rest of the line beyond the window, metres.
+    remaining_m: f64,
+}
 
 /// A way this much longer than the last one taken (to the same goal) is checked half a
 /// guidance cell looser before it is taken, metres: a gap about as wide as the footprint
@@ -46,8 +61,17 @@ impl PathFinder {
         carrot_m: f64,
         now_s: f64,
     ) -> Option<Point2<f64>> {
-        self.way(map, discs, robot, goal, footprint_m, carrot_m, now_s)
-            .map(|(carrot, _)| carrot)
+        let way = self.way(map, discs, robot, goal, footprint_m, carrot_m, now_s);
+        self.remaining = way.map(|w| (*goal, w.remaining_m));
+        way.map(|w| w.carrot)
+    }
+
+    /// The way left from the robot to `goal` as the last search found it, metres: along
+    /// the wave to the goal, or to where the line to it leaves the window and on along the
+    /// line. None when that search was for another goal or found no way. A detour round a
+    /// block shortens it while the straight-line distance stays.
+    pub fn remaining_m(&self, goal: &Point2<f64>) -> Option<f64> {
+        self.remaining.filter(|(g, _)| g == goal).map(|(_, m)| m)
     }
 
     /// As [`PathFinder::carrot`], steady from one call to the next: when the way to the
@@ -68,9 +92,8 @@ impl PathFinder {
     ) -> Option<Point2<f64>> {
         let tight = self.way(map, discs, robot, goal, footprint_m, carrot_m, now_s);
         let last = self.last_way.filter(|(g, _)| g == goal).map(|(_, l)| l);
-        let grew = |way: &Option<(Point2<f64>, f64)>, last: f64| {
-            way.is_none_or(|(_, length)| length > last + WAY_GROWTH_M)
-        };
+        let grew =
+            |way: &Option<Way>, last: f64| way.is_none_or(|w| w.length_m > last + WAY_GROWTH_M);
         let chosen = match last {
             Some(last) if grew(&tight, last) => {
                 let loose_m = footprint_m - 0.5 * PATH_CELL_M;
@@ -83,11 +106,12 @@ impl PathFinder {
             }
             _ => tight,
         };
-        self.last_way = chosen.map(|(_, length)| (*goal, length));
-        chosen.map(|(carrot, _)| carrot)
+        self.last_way = chosen.map(|w| (*goal, w.length_m));
+        self.remaining = chosen.map(|w| (*goal, w.remaining_m));
+        chosen.map(|w| w.carrot)
     }
 
-    /// The carrot and the length of the way from the robot, metres.
+    /// The carrot and the way from the robot.
     #[allow(clippy::too_many_arguments)]
     fn way(
         &mut self,
@@ -98,7 +122,7 @@ impl PathFinder {
         footprint_m: f64,
         carrot_m: f64,
         now_s: f64,
-    ) -> Option<(Point2<f64>, f64)> {
+    ) -> Option<Way> {
         let extent = map.config().extent_m;
         let n = ((extent / PATH_CELL_M).floor() as usize).max(3);
         let origin = Point2::new(robot.x - 0.5 * extent, robot.y - 0.5 * extent);
@@ -190,7 +214,11 @@ impl PathFinder {
             walked += PATH_CELL_M * (((step.0 - at.0).abs() + (step.1 - at.1).abs()) as f64).sqrt();
             at = step;
         }
-        Some((centre(at), length_m))
+        Some(Way {
+            carrot: centre(at),
+            length_m,
+            remaining_m: length_m + (1.0 - scale) * to_goal.norm(),
+        })
     }
 
     /// The nearest unblocked cell to `c`, searching rings outward.
@@ -347,6 +375,41 @@ mod tests {
             0.1,
         );
         assert!(way.is_some());
+    }
+
+    /// Contract: the way left is the wave's length round what stands, plus the line on past
+    /// the window; it belongs to the goal it was found for, and none is given without a way.
+    #[test]
+    fn the_way_left_goes_round_the_wall_and_on_past_the_window() {
+        let map = wall_with_gap(0.0);
+        let mut finder = PathFinder::default();
+        let goal = Point2::new(3.0, 0.0);
+        finder.carrot(&map, &[], &Point2::origin(), &goal, 0.3, 1.0, 0.1);
+        let round = finder.remaining_m(&goal).unwrap();
+        // Round the wall's end (2.5 m off the line) is well over the straight 3 m.
+        assert!(round > 5.0, "{round}");
+        assert_eq!(finder.remaining_m(&Point2::new(3.0, 0.1)), None);
+        // A goal 20 m off along an empty line: to the window's edge and on.
+        let empty = mapped(&[], Isometry2::new(Vector2::zeros(), 0.0));
+        let far = Point2::new(20.0, 0.0);
+        finder.carrot(&empty, &[], &Point2::origin(), &far, 0.3, 1.0, 0.1);
+        let left = finder.remaining_m(&far).unwrap();
+        assert!((left - 20.0).abs() < 0.2, "{left}");
+        // No way (something stands on the goal): none.
+        let near = Point2::new(2.0, 0.0);
+        assert!(finder
+            .carrot(
+                &empty,
+                &[(near, 0.5)],
+                &Point2::origin(),
+                &near,
+                0.3,
+                1.0,
+                0.1
+            )
+            .is_none());
+        assert_eq!(finder.remaining_m(&near), None);
+        assert_eq!(finder.remaining_m(&far), None);
     }
 
     /// A wall across the way at x = 1.5..1.7 with a gap `gap_m` wide about y = 0 (none at

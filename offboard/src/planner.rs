@@ -511,6 +511,7 @@ impl RobotPlanner {
         if self.progress.stalled(
             [goal_point.x, goal_point.y],
             distance,
+            self.path.remaining_m(&goal_point),
             t_s,
             ctl.no_progress_s,
             ctl.progress_m,

@@ -308,6 +308,30 @@ fn the_inner_corner_of_an_l_is_rounded() {
     ]);
 }
 
+/// Contract: the way through the map goes through a gap only where the barriers leave the
+/// robot room with some to spare. A pole's tracked circle (the envelope of its views) is
+/// about twice the pole, and breathes by centimetres from frame to frame; the grid blocked
+/// it short of the barrier's safety margin, and the humanoid was led into gaps it could not
+/// pass, turning between them until it was stuck. These campaign trials of
+/// `indoor/pole_forest` stopped 3.6 to 5.6 m short until the grid blocked a tracked circle
+/// as its barrier does, and half a guidance cell more.
+#[test]
+fn a_gap_the_barriers_barely_leave_open_is_not_led_into() {
+    reach_without_contact(&[
+        ("indoor/pole_forest.toml", 74),
+        ("indoor/pole_forest.toml", 426),
+    ]);
+}
+
+/// Contract: a detour is progress. Round the L's inner block on the outside, the humanoid
+/// goes no nearer its goal in a straight line for more than `no_progress_s` (15 s); this
+/// campaign trial was reported stuck (`no_progress`) 4.7 m short, on its way, until the
+/// stall clock also counted the way left along the path the guidance found.
+#[test]
+fn a_detour_round_a_block_is_not_a_stall() {
+    reach_without_contact(&[("indoor/l_corridor.toml", 264)]);
+}
+
 /// Contract: in a dead end the robot stops, stays stopped and says so (`stuck`, reason
 /// `no_progress`). The walls round it, clustered as one, make a circle round the robot's own
 /// centre whose estimate slides as the view changes; taken for a mover holding the robot up,

@@ -333,16 +333,16 @@ fn a_guard_that_cannot_outrun_a_walker_steps_out_of_its_path() {
 }
 
 /// Contract (issue: never at fault): a walker lost against the robot's body (nearer than the
-/// lidar's minimum range, it returns nothing) is not driven into. In `link/planner_crash`
-/// 2976 a walker at 0.7 m/s reaches the humanoid; its coasting track was dropped as seen
-/// empty (the rays through its place ended beyond it, the walker returning nothing), and
-/// the planner drove on into the walker (4 ticks at fault). A coasting track against the
-/// body is no longer judged seen through (`coasting::CoastCheck::drop_seen_empty`), and the
-/// robot stands while a trusted mover lost against its body can still be passing
-/// (`movers::lost_against_body`).
+/// lidar's minimum range, it returns nothing) is not driven into. A coasting track against
+/// the body is not judged seen through (`coasting::CoastCheck::drop_seen_empty`: the rays
+/// through its place end beyond it, the walker returning nothing), and the robot stands
+/// while a trusted mover lost against its body can still be passing
+/// (`movers::lost_against_body`). In `link/planner_crash` 2336 a walker reaches the
+/// humanoid; without the standing rule the planner drives on into it (9 ticks at fault,
+/// checked with the rule switched off in a local build).
 #[test]
 fn a_walker_lost_inside_the_body_is_not_driven_into() {
-    let robot = campaign_trial("link/planner_crash.toml", 2976, 0.0);
+    let robot = campaign_trial("link/planner_crash.toml", 2336, 0.0);
     println!("{robot:?}");
     assert!(
         robot.collision_ticks > 0,
