@@ -22,11 +22,11 @@ pub(crate) fn carrot(
     t_s: f64,
 ) -> Point2<f64> {
     // Tracked circles block the way as their barriers do (footprint and safety margin),
-    // with half a guidance cell to spare (not peers'): the grid samples a gap at its cell centres, and a
-    // way through a gap the barriers barely leave open is one they stall in (a static
-    // track's circle, the envelope of its views, breathes by centimetres from frame to
-    // frame). The map's cells by the footprint less half a guidance cell, so that the
-    // coarse grid does not close a gap the barriers leave open.
+    // with half a guidance cell to spare (not peers'): the grid samples a gap at its cell
+    // centres, and a way through a gap the barriers barely leave open is one they stall in
+    // (a static track's circle, the envelope of its views, breathes by centimetres from
+    // frame to frame). The map's cells by the footprint less half a guidance cell, so that
+    // the coarse grid does not close a gap the barriers leave open.
     // (Tested on the map bit alone: a peer whose hashed id carries it is left out.
     // Counting every peer here unjams `fleet/swap8` without the keep-right rule,
     // which `tests/tests/fleet.rs` shows is needed; kept as it is for now.)
