@@ -333,13 +333,16 @@ fn a_guard_that_cannot_outrun_a_walker_steps_out_of_its_path() {
 }
 
 /// Contract (issue: never at fault): a walker lost against the robot's body (nearer than the
-/// lidar's minimum range, it returns nothing) is not driven into. A coasting track against
-/// the body is not judged seen through (`coasting::CoastCheck::drop_seen_empty`: the rays
-/// through its place end beyond it, the walker returning nothing), and the robot stands
-/// while a trusted mover lost against its body can still be passing
-/// (`movers::lost_against_body`). In `link/planner_crash` 2336 a walker reaches the
-/// humanoid; without the standing rule the planner drives on into it (9 ticks at fault,
-/// checked with the rule switched off in a local build).
+/// lidar's minimum range, it returns nothing) is not driven into, by the planner or by the
+/// guard in charge. The planner does not judge a coasting track against the body seen
+/// through (`coasting::CoastCheck::drop_seen_empty`) and stands while a trusted mover lost
+/// against its body can still be passing (`movers::lost_against_body`); the guard in charge
+/// stands for 2 s after something that walked in touched the footprint and went from view
+/// (`onboard::guard`). In `link/planner_crash` 2336 a walker at 1.2 m/s crosses the
+/// humanoid's way during a lossy spell after the planner's restart; where the restarted
+/// planner's first frame lands depends on the machine's load, and in about half the runs
+/// the walker caught the robot in FALLBACK, where the guard drove sideways into it (9
+/// ticks at fault) until it stood for what it had lost.
 #[test]
 fn a_walker_lost_inside_the_body_is_not_driven_into() {
     let robot = campaign_trial("link/planner_crash.toml", 2336, 0.0);
