@@ -571,17 +571,20 @@ impl LocalMap {
 
     /// The distance from `p` to the nearest kept obstacle's edge (infinite on an empty map).
     pub fn clearance(&self, p: &Point2<f64>, now_s: f64) -> f64 {
-        self.discs(now_s)
-            .map(|d| (d.centre_odom - p).norm() - d.radius_m)
-            .fold(f64::INFINITY, f64::min)
+        self.nearest_edge(p, now_s, |d| d.radius_m)
     }
 
     /// As [`LocalMap::clearance`], each cell grown for drift since a return last fell in
     /// it ([`MapDisc::unhit_radius_m`]): the stretch of a surface ahead of a piece sliding
     /// along it counts as there, though only seen edge on.
     pub fn unhit_clearance(&self, p: &Point2<f64>, now_s: f64) -> f64 {
+        self.nearest_edge(p, now_s, |d| d.unhit_radius_m)
+    }
+
+    /// The distance from `p` to the nearest disc's edge, each disc `radius` big.
+    fn nearest_edge(&self, p: &Point2<f64>, now_s: f64, radius: impl Fn(&MapDisc) -> f64) -> f64 {
         self.discs(now_s)
-            .map(|d| (d.centre_odom - p).norm() - d.unhit_radius_m)
+            .map(|d| (d.centre_odom - p).norm() - radius(&d))
             .fold(f64::INFINITY, f64::min)
     }
 
