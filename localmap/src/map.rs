@@ -457,13 +457,27 @@ impl LocalMap {
     /// robot stands there, so it is only what ran into it and went on (the lidar cannot see
     /// inside the body to free it). Returns how many cells were freed.
     pub fn forget_under(&mut self, robot: &Point2<f64>, radius_m: f64, now_s: f64) -> usize {
+        self.forget_where(|centre, cell| {
+            (centre - robot).norm() < radius_m && now_s - cell.seen_s > RECENT_S
+        })
+    }
+
+    /// Frees every cell whose centre lies within `radius_m` of `centre`: where another
+    /// robot of the fleet stands by its odometry, which stands for its body (its returns
+    /// there are masked, so cells there are its body as seen before it was heard of, and
+    /// would stay behind as a ghost when it drives on). Returns how many cells were freed.
+    pub fn forget_peer(&mut self, centre: &Point2<f64>, radius_m: f64) -> usize {
+        self.forget_where(|c, _| (c - centre).norm() < radius_m)
+    }
+
+    fn forget_where(&mut self, forget: impl Fn(Point2<f64>, &Cell) -> bool) -> usize {
         let res = self.config.resolution_m;
         let cells = &mut self.cells;
         let before = self.occupied.len();
         self.occupied.retain(|o| {
             let centre = Point2::new((f64::from(o.gx) + 0.5) * res, (f64::from(o.gy) + 0.5) * res);
             let cell = &mut cells[o.slot as usize];
-            let under = (centre - robot).norm() < radius_m && now_s - cell.seen_s > RECENT_S;
+            let under = forget(centre, cell);
             if under {
                 *cell = Cell::default();
             }

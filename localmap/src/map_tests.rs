@@ -454,6 +454,33 @@ fn what_ran_over_the_robot_is_forgotten_under_its_body_only() {
     assert!(held_beside > 0);
 }
 
+#[test]
+fn where_a_peer_stands_is_its_body_even_just_seen() {
+    // Another robot's body seen before its odometry was heard: once it is, every cell within
+    // its footprint and mask goes at once (it marked them this instant), and nothing beyond.
+    let lidar = SceneLidar::humanoid();
+    let mut map = LocalMap::new(MapConfig::default());
+    let body = BoxObstacle {
+        x: [1.8, 2.2],
+        y: [-0.2, 0.2],
+        height_m: 0.8,
+    };
+    let wall = BoxObstacle {
+        x: [2.6, 2.8],
+        y: [0.3, 0.6],
+        height_m: 0.8,
+    };
+    drive(&mut map, &lidar, &[body, wall], 1, 0.0, |_| {
+        pose(0.0, 0.0, 0.0)
+    });
+    let held_wall = occupied_inside(&map, &wall);
+    assert!(occupied_inside(&map, &body) > 0 && held_wall > 0);
+    let freed = map.forget_peer(&Point2::new(2.0, 0.0), 0.2 + 0.1);
+    assert!(freed > 0);
+    assert_eq!(occupied_inside(&map, &body), 0);
+    assert_eq!(occupied_inside(&map, &wall), held_wall);
+}
+
 fn into_free_inside(map: &LocalMap, b: &BoxObstacle, now_s: f64) -> (usize, usize) {
     map.discs(now_s)
         .filter(|d| b.contains(d.centre_odom.x, d.centre_odom.y, 0.05))

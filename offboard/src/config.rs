@@ -304,7 +304,9 @@ pub struct FleetConfig {
     /// This robot's odometry frame in the shared world frame: `[x_m, y_m, yaw_rad]` (the
     /// simulator's odometry starts on the world frame: zeros).
     pub world_from_odom: [f64; 3],
-    /// A robot not heard from for this long is forgotten, seconds (wall clock).
+    /// A robot not heard from for this long is forgotten, seconds (wall clock); a robot whose
+    /// odometry stamps lie further than this from a frame's has a clock of its own, and is
+    /// taken at its newest odometry.
     pub peer_timeout_s: f64,
     /// Traffic rule: with another robot ahead closer than `right_hand_range_m` (gap to its
     /// footprint), turn the nominal right by up to this angle, degrees (0: off).

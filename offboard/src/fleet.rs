@@ -215,6 +215,9 @@ impl Fleet {
                         if let Some(node) = entry.node.take() {
                             tracing::info!(robot = id, "control loop stops");
                             node.stop();
+                            // Its odometry is no longer heard here: the others stop avoiding
+                            // where it was now, not a timeout later (the lidar still sees it).
+                            peers.forget(&id);
                         }
                         if entry.my_claim.is_some() && !entry.others.is_empty() && entry.agent_alive
                         {

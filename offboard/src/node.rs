@@ -367,9 +367,12 @@ impl PlannerNode {
                     let current_goal = lock(&goal).current().cloned();
                     let others = peers
                         .as_ref()
-                        .map(|p| p.obstacles_for(&id, &fleet))
+                        .map(|p| p.obstacles_for(&id, &fleet, frame.stamp_robot_ns))
                         .unwrap_or_default();
                     let out = planner.plan_among(&frame, &pose, current_goal.as_ref(), &others);
+                    if let Some(p) = &peers {
+                        p.planned(&id, frame.stamp_robot_ns);
+                    }
                     if let Err(e) = command_seal.put(&cmd_pub, encode(&out.command)) {
                         tracing::warn!(error = %e, "command publish failed");
                     }

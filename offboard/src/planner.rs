@@ -281,6 +281,11 @@ impl RobotPlanner {
             let under = self.config.robot.radius_m - 2.0 * self.config.map.resolution_m;
             let robot = Point2::new(odom_from_base.x_m, odom_from_base.y_m);
             self.map.forget_under(&robot, under, t_s);
+            for peer in peers {
+                let reach = peer.circle.r + self.config.fleet.peer_mask_m;
+                self.map
+                    .forget_peer(&Point2::new(peer.circle.cx, peer.circle.cy), reach);
+            }
         }
         let moving = |v: &Vector2<f64>| v.norm() >= VELOCITY_DEADBAND_MPS;
         // A cluster is a thing of its own only with free space round it: map cells just

@@ -100,7 +100,7 @@ impl ReplayReport {
             if r.commands_missing > 0 {
                 let _ = writeln!(
                     out,
-                    "    the recording misses {} command(s): the replay cannot follow the planner past them",
+                    "    the recording misses {} command(s): those frames are planned again uncompared",
                     r.commands_missing
                 );
             }
@@ -180,24 +180,45 @@ pub fn replay_robot(
     events: &[(u64, ReplayEvent)],
     config: &PlannerConfig,
 ) -> RobotReplay {
-    replay_robot_among(robot, events, config, &[])
+    replay_robot_among(robot, events, config, &FleetRecord::default())
 }
 
 /// One robot's odometry as its fleet's planner process heard it: the recording's time, the
 /// robot, its footprint radius (metres) and the sample.
 pub type FleetOdometry<'a> = (u64, &'a str, f64, &'a protocol::Odometry);
 
-/// Replays one robot's events with `config`, among the fleet whose odometry `fleet` holds
-/// (sorted by time; the robot's own is skipped): before each frame, the peers are what the
-/// recording had heard of them by the frame's time, as the live planner process had.
+/// A robot's frame that the planner process answered: (its stamp, robot), sorted by stamp.
+pub type FleetPlanned<'a> = (u64, &'a str);
+
+/// What a recording holds of the fleet a robot's planner process served.
+#[derive(Clone, Debug, Default)]
+pub struct FleetRecord<'a> {
+    /// Every robot's odometry, sorted by stamp.
+    pub odometry: Vec<FleetOdometry<'a>>,
+    /// Every robot's answered frames, sorted by stamp.
+    pub planned: Vec<FleetPlanned<'a>>,
+    /// Each robot's last frame or answer in the recording, its stamp.
+    pub last_ns: HashMap<&'a str, u64>,
+}
+
+/// Replays one robot's events with `config`, among the `fleet` (the robot's own entries
+/// are skipped): before each frame, the peers' odometry and their frames stamped before it are known, which is
+/// all the live planner process went by (see [`offboard::Peers`]). A later planner session
+/// of the robot is another process (a takeover, a restart), which hears the others afresh.
 pub fn replay_robot_among(
     robot: &str,
     events: &[(u64, ReplayEvent)],
     config: &PlannerConfig,
-    fleet: &[FleetOdometry<'_>],
+    fleet: &FleetRecord<'_>,
 ) -> RobotReplay {
-    let peers = offboard::Peers::new();
-    let mut heard = 0;
+    let planned = &fleet.planned;
+    let mut peers = offboard::Peers::new();
+    let (mut heard, mut answered, mut fresh_from_ns) = (0, 0, 0);
+    let own_answered: std::collections::HashSet<u64> = planned
+        .iter()
+        .filter(|(_, r)| *r == robot)
+        .map(|(stamp, _)| *stamp)
+        .collect();
     let mut out = RobotReplay {
         robot: robot.to_owned(),
         ..RobotReplay::default()
@@ -223,7 +244,7 @@ pub fn replay_robot_among(
     let mut goal = offboard::node::GoalInbox::default();
     let mut planner: Option<(u128, RobotPlanner)> = None;
     let mut last_seq: Option<u64> = None;
-    for (at_ns, event) in events {
+    for (_, event) in events {
         match event {
             ReplayEvent::Odometry(o) => {
                 odom.push(o.stamp_robot_ns, o.odom_from_base);
@@ -233,16 +254,49 @@ pub fn replay_robot_among(
             }
             ReplayEvent::Lidar(frame) => {
                 out.frames_recorded += 1;
-                while let Some((_, peer, radius_m, o)) =
-                    fleet.get(heard).filter(|(t, ..)| *t <= *at_ns)
+                let expected = recorded.get(&frame.seq).copied();
+                let at_ns = frame.stamp_robot_ns;
+                if let (Some(e), Some((session, _))) = (expected, &planner) {
+                    if e.planner_session != *session {
+                        peers = offboard::Peers::new();
+                        fresh_from_ns = at_ns;
+                    }
+                }
+                while let Some((.., peer, radius_m, o)) = fleet
+                    .odometry
+                    .get(heard)
+                    .filter(|(.., o)| o.stamp_robot_ns < at_ns)
                 {
-                    peers.update(peer, &config.fleet, *radius_m, o);
+                    if o.stamp_robot_ns >= fresh_from_ns {
+                        peers.update(peer, &config.fleet, *radius_m, o);
+                    }
                     heard += 1;
                 }
-                let Some(expected) = recorded.get(&frame.seq) else {
+                while let Some((stamp, peer)) =
+                    planned.get(answered).filter(|(stamp, _)| *stamp < at_ns)
+                {
+                    if *stamp >= fresh_from_ns {
+                        peers.planned(peer, *stamp);
+                    }
+                    answered += 1;
+                }
+                // A peer with no frame from this frame's stamp on has left: the live process
+                // stopped its loop, and forgot it, before then.
+                for (peer, last_ns) in &fleet.last_ns {
+                    if *peer != robot && *last_ns < at_ns {
+                        peers.forget(peer);
+                    }
+                }
+                // A frame whose command the recording missed, though the planner answered it
+                // (its session's sequence skips there), is planned again uncompared, so the
+                // replay follows the planner past it.
+                let uncompared = expected.is_none()
+                    && planner.is_some()
+                    && own_answered.contains(&frame.stamp_robot_ns);
+                if expected.is_none() && !uncompared {
                     out.frames_without_command += 1;
                     continue;
-                };
+                }
                 // As the live planner places a frame: one that only a restarted clock's
                 // odometry places makes that clock's the history, and drops the old goal.
                 let restarts = odom.clock_restarts();
@@ -252,6 +306,15 @@ pub fn replay_robot_among(
                 }
                 let Some(pose) = placed else {
                     out.frames_without_command += 1;
+                    continue;
+                };
+                let Some(expected) = expected else {
+                    out.frames_without_command += 1;
+                    if let Some((_, p)) = planner.as_mut() {
+                        let others =
+                            peers.obstacles_for(robot, &config.fleet, frame.stamp_robot_ns);
+                        p.plan_among(frame, &pose, goal.current(), &others);
+                    }
                     continue;
                 };
                 // A new planner session (a restart) starts with fresh tracks and integrators.
@@ -276,7 +339,7 @@ pub fn replay_robot_among(
                     0 => None,
                     seq => goals.get(&seq).copied().or(goal.current()),
                 };
-                let others = peers.obstacles_for(robot, &config.fleet);
+                let others = peers.obstacles_for(robot, &config.fleet, frame.stamp_robot_ns);
                 let replayed =
                     CommandRecord::from(&p.plan_among(frame, &pose, planned_goal, &others).command);
                 out.frames_replayed += 1;
@@ -298,6 +361,38 @@ pub fn replay_robot_among(
             ReplayEvent::PlannerAlive(_) | ReplayEvent::Config(_) | ReplayEvent::Command(_) => {}
         }
     }
+    out
+}
+
+/// The stamps of the frames a robot's planner answered: those with a recorded command,
+/// and those between two commands of one planner session whose sequence numbers skip (the
+/// recording missed the command, the planner did not).
+fn answered_frames(events: &[(u64, ReplayEvent)]) -> Vec<u64> {
+    let mut commands: Vec<&CommandRecord> = events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            ReplayEvent::Command(c) => Some(c),
+            _ => None,
+        })
+        .collect();
+    commands.sort_by_key(|c| (c.planner_session, c.seq));
+    let frames: Vec<u64> = events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            ReplayEvent::Lidar(f) => Some(f.stamp_robot_ns),
+            _ => None,
+        })
+        .collect();
+    let mut out: Vec<u64> = commands.iter().map(|c| c.answers_stamp_robot_ns).collect();
+    for pair in commands.windows(2) {
+        let (a, b) = (pair[0], pair[1]);
+        if a.planner_session == b.planner_session && b.seq > a.seq + 1 {
+            let (from, to) = (a.answers_stamp_robot_ns, b.answers_stamp_robot_ns);
+            out.extend(frames.iter().filter(|&&f| from < f && f < to));
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
     out
 }
 
@@ -344,7 +439,7 @@ pub fn replay_file(path: &Path, scenario: Option<&Scenario>) -> Result<ReplayRep
     }
     // The planner process served every robot of the recording (the simulator's in-process
     // planner): each knew the others from their odometry.
-    let mut fleet: Vec<FleetOdometry<'_>> = configs
+    let mut odometry: Vec<FleetOdometry<'_>> = configs
         .iter()
         .flat_map(|(robot, list, config)| {
             list.iter().filter_map(|(t, e)| match e {
@@ -353,7 +448,36 @@ pub fn replay_file(path: &Path, scenario: Option<&Scenario>) -> Result<ReplayRep
             })
         })
         .collect();
-    fleet.sort_by_key(|(t, ..)| *t);
+    odometry.sort_by_key(|(t, .., o)| (o.stamp_robot_ns, *t));
+    let mut planned: Vec<FleetPlanned<'_>> = configs
+        .iter()
+        .flat_map(|(robot, list, _)| {
+            answered_frames(list)
+                .into_iter()
+                .map(|stamp| (stamp, robot.as_str()))
+        })
+        .collect();
+    planned.sort();
+    let last_ns = configs
+        .iter()
+        .map(|(robot, list, _)| {
+            let last = list
+                .iter()
+                .filter_map(|(_, e)| match e {
+                    ReplayEvent::Lidar(f) => Some(f.stamp_robot_ns),
+                    ReplayEvent::Command(c) => Some(c.answers_stamp_robot_ns),
+                    _ => None,
+                })
+                .max()
+                .unwrap_or(0);
+            (robot.as_str(), last)
+        })
+        .collect();
+    let fleet = FleetRecord {
+        odometry,
+        planned,
+        last_ns,
+    };
     for (robot, list, config) in &configs {
         report
             .robots

@@ -87,3 +87,78 @@ fn without_a_standby_the_guards_keep_the_orphaned_robots_safe() {
         s.human()
     );
 }
+
+/// Contract: a standby that takes the fleet over while the robots crowd round the pole
+/// does not jam them there. Its first frames come before it has heard the others' odometry,
+/// so the lidar puts their bodies into its map; once it hears them, where they stand is
+/// their body and those cells go, else each would leave a ghost of itself behind for the
+/// others to wait on. Taken over early, mid-crossing and late, every robot gets through.
+#[test]
+fn a_takeover_at_any_moment_of_the_crossing_gets_every_robot_through() {
+    for crash_s in [3.0, 7.0, 9.0] {
+        let mut sc = scenario("fleet/planner_failover.toml");
+        for p in sc.planners.iter_mut().filter(|p| p.id == "a") {
+            p.crash_s = Some(crash_s);
+        }
+        let s = run(&sc, &RunOptions::default()).unwrap();
+        assert!(s.passed, "takeover at {crash_s} s: {}", s.human());
+        for r in &s.robots {
+            assert_eq!(r.planner_sessions, 2, "{}", s.human());
+            assert!(
+                r.min_clearance_m > 0.0 && r.collision_ticks == 0,
+                "{}",
+                s.human()
+            );
+        }
+    }
+}
+
+/// Contract: in simulated time a fleet's run repeats, whatever the machine's load: each
+/// frame is planned among the others as they were by their odometry up to their own frame
+/// answered last, not by whichever message arrived first. Its recording therefore replays
+/// command for command, every robot among the others, joins and leaves included.
+#[test]
+fn a_fleet_run_repeats_and_its_recording_replays_command_for_command() {
+    let mut sc = scenario("fleet/swap8.toml");
+    sc.duration_s = 6.0;
+    let dir = tempfile::Builder::new().prefix("fleet-").tempdir().unwrap();
+    let runs: Vec<_> = (0..2)
+        .map(|k| {
+            let path = dir.path().join(format!("run{k}.mcap"));
+            let options = RunOptions {
+                record: (k == 0).then(|| path.clone()),
+                ..RunOptions::default()
+            };
+            (run(&sc, &options).unwrap(), path)
+        })
+        .collect();
+    let outcome = |s: &sim_bridge::Summary| -> Vec<(String, u64, u64, u64)> {
+        s.robots
+            .iter()
+            .map(|r| {
+                (
+                    r.id.clone(),
+                    r.min_clearance_m.to_bits(),
+                    r.final_distance_to_goal_m.to_bits(),
+                    r.ticks_driven_by_planner,
+                )
+            })
+            .collect()
+    };
+    assert_eq!(outcome(&runs[0].0), outcome(&runs[1].0));
+    assert_eq!(runs[0].0.robots.len(), 8);
+    let report = sim_bridge::replay::replay_file(&runs[0].1, None).unwrap();
+    assert!(report.identical(), "{}", report.human());
+    // Robots met: the replay compared commands planned among peers.
+    assert!(runs[0].0.robots.iter().any(|r| r.min_clearance_m < 1.0));
+    // Robots join and leave in the replay where they did in the run.
+    let path = dir.path().join("join_leave.mcap");
+    let options = RunOptions {
+        record: Some(path.clone()),
+        ..RunOptions::default()
+    };
+    let s = run(&scenario("fleet/join_leave.toml"), &options).unwrap();
+    assert!(s.passed, "{}", s.human());
+    let report = sim_bridge::replay::replay_file(&path, None).unwrap();
+    assert!(report.identical(), "{}", report.human());
+}
