@@ -339,10 +339,10 @@ fn a_guard_that_cannot_outrun_a_walker_steps_out_of_its_path() {
 /// against its body can still be passing (`movers::lost_against_body`); the guard in charge
 /// stands for 2 s after something that walked in touched the footprint and went from view
 /// (`onboard::guard`). In `link/planner_crash` 2336 a walker at 1.2 m/s crosses the
-/// humanoid's way during a lossy spell after the planner's restart; where the restarted
-/// planner's first frame lands depends on the machine's load, and in about half the runs
-/// the walker caught the robot in FALLBACK, where the guard drove sideways into it (9
-/// ticks at fault) until it stood for what it had lost.
+/// humanoid's way during a lossy spell after the planner's restart and catches the robot in
+/// FALLBACK, where the guard drove sideways into it (9 ticks at fault) until it stood for
+/// what it had lost. (Before the clock held for the restart, where the restarted planner's
+/// first frame landed depended on the machine's load, and only some runs met the walker.)
 #[test]
 fn a_walker_lost_inside_the_body_is_not_driven_into() {
     let robot = campaign_trial("link/planner_crash.toml", 2336, 0.0);
@@ -353,6 +353,30 @@ fn a_walker_lost_inside_the_body_is_not_driven_into() {
     );
     assert_eq!(robot.collisions_at_fault, 0, "{robot:?}");
     assert!(robot.reached_goal, "{robot:?}");
+}
+
+/// Contract: in simulated time a run with a planner crash repeats, whatever the machine's
+/// load: the clock holds while the crashed planner's token leaves the agent and until the
+/// agent reaches the restarted planner and it holds the goal. Under load, 2336 met its
+/// walker in one of two ways (22 or 47 contact ticks) from one run to the next.
+#[test]
+fn a_run_with_a_planner_crash_repeats() {
+    let outcome = |r: &sim_bridge::summary::RobotSummary| {
+        (
+            r.time_to_goal_s.map(f64::to_bits),
+            r.min_clearance_m.to_bits(),
+            r.ticks_driven_by_planner,
+            r.collision_ticks,
+            r.fallback_engagements,
+            r.lockstep_timeouts,
+        )
+    };
+    let first = campaign_trial("link/planner_crash.toml", 2336, 0.0);
+    assert_eq!(first.planner_sessions, 2, "{first:?}");
+    for _ in 0..2 {
+        let again = campaign_trial("link/planner_crash.toml", 2336, 0.0);
+        assert_eq!(outcome(&again), outcome(&first), "{again:?}\n{first:?}");
+    }
 }
 
 /// Contract (issue: never at fault): the onboard guard vetting the planner's command only

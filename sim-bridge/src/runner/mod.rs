@@ -274,10 +274,23 @@ fn simulate(
             let crashed = crashes.iter().any(|f| f.active(t_s));
             if crashed && !planner_down {
                 tracing::info!(t_s, "planner crash");
-                roles.crash_planners();
+                if roles.crash_planners() && lockstep {
+                    for robot in roles.wait_agents_see_planners(false, options.peer_wait) {
+                        tracing::warn!(robot, "the agent still sees the crashed planner");
+                    }
+                }
             } else if !crashed && planner_down {
                 tracing::info!(t_s, "planner restart");
-                roles.restart_planners()?;
+                // In simulated time the clock holds until every agent reaches the restarted
+                // planner and it holds the goal, as at the start: the run repeats.
+                if roles.restart_planners()? && lockstep {
+                    for robot in roles.wait_agents_see_planners(true, options.peer_wait) {
+                        tracing::warn!(robot, "no agent reaches the restarted planner");
+                    }
+                    for r in &robots {
+                        sync_goal(session, keys, r, goal_seq)?;
+                    }
+                }
             }
             planner_down = crashed;
             for (i, r) in robots.iter_mut().enumerate() {

@@ -2,6 +2,7 @@
 //! planners), each with its own Zenoh session, started, crashed, restarted and shut down.
 
 use super::*;
+use std::sync::{Condvar, Mutex};
 
 pub(super) fn open(args: &ZenohArgs) -> Result<zenoh::Session, RunError> {
     let config = args
@@ -69,6 +70,9 @@ pub(super) struct LocalAgent {
     pub(super) session: zenoh::Session,
     /// Where the agent listens: what the planner and the simulator dial.
     pub(super) endpoint: String,
+    /// Whether the agent's own session holds its planner's liveliness token.
+    planner_seen: Arc<(Mutex<bool>, Condvar)>,
+    _planner_watch: zenoh::pubsub::Subscriber<()>,
 }
 
 impl LocalAgent {
@@ -95,6 +99,19 @@ impl LocalAgent {
         let mut link = ZenohHwLink::new(&session, &options.keys, &robot.id, hw_seal)
             .map_err(|e| RunError::Setup(e.to_string()))?;
         let mut agent = Agent::new(&session, config).map_err(|e| RunError::Setup(e.to_string()))?;
+        let planner_seen = Arc::new((Mutex::new(false), Condvar::new()));
+        let seen = planner_seen.clone();
+        let planner_watch = session
+            .liveliness()
+            .declare_subscriber(options.keys.key(&robot.id, Topic::AlivePlanner))
+            .history(true)
+            .callback(move |sample| {
+                *seen.0.lock().unwrap_or_else(|e| e.into_inner()) =
+                    sample.kind() == zenoh::sample::SampleKind::Put;
+                seen.1.notify_all();
+            })
+            .wait()
+            .map_err(zerr)?;
         let stop = Arc::new(AtomicBool::new(false));
         let stop_c = stop.clone();
         let thread = std::thread::Builder::new()
@@ -111,7 +128,27 @@ impl LocalAgent {
             thread: Some(thread),
             session,
             endpoint,
+            planner_seen,
+            _planner_watch: planner_watch,
         })
+    }
+
+    /// Waits until the agent's own session holds its planner's token (`alive`) or no longer
+    /// does, until `deadline`; whether it came to that.
+    fn wait_planner_seen(&self, alive: bool, deadline: Instant) -> bool {
+        let (cell, changed) = &*self.planner_seen;
+        let mut seen = cell.lock().unwrap_or_else(|e| e.into_inner());
+        while *seen != alive {
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            seen = match changed.wait_timeout(seen, deadline - now) {
+                Ok((guard, _)) => guard,
+                Err(poisoned) => poisoned.into_inner().0,
+            };
+        }
+        true
     }
 
     /// The robot powers off: the agent stops and its Zenoh entities vanish with its session.
@@ -310,19 +347,23 @@ impl LocalRoles {
     }
 
     /// The planner process dies: every node stops and its Zenoh entities vanish.
-    pub(super) fn crash_planners(&mut self) {
-        if let LocalPlanners::PerRobot { nodes, peers, .. } = &mut self.planners {
-            *peers = offboard::Peers::new();
-            for p in nodes.iter_mut() {
-                if let Some(node) = p.take() {
-                    node.stop();
-                }
+    /// Whether there were any to crash (discovering planners die by their own `crash_s`).
+    pub(super) fn crash_planners(&mut self) -> bool {
+        let LocalPlanners::PerRobot { nodes, peers, .. } = &mut self.planners else {
+            return false;
+        };
+        *peers = offboard::Peers::new();
+        for p in nodes.iter_mut() {
+            if let Some(node) = p.take() {
+                node.stop();
             }
         }
+        true
     }
 
     /// A new planner (new session ids, fresh tracks) for every robot without one.
-    pub(super) fn restart_planners(&mut self) -> Result<(), RunError> {
+    /// Whether there were any to restart.
+    pub(super) fn restart_planners(&mut self) -> Result<bool, RunError> {
         let LocalPlanners::PerRobot {
             session,
             nodes,
@@ -330,7 +371,7 @@ impl LocalRoles {
             peers,
         } = &mut self.planners
         else {
-            return Ok(());
+            return Ok(false);
         };
         for (slot, (id, config)) in nodes.iter_mut().zip(configs.iter()) {
             if slot.is_none() {
@@ -345,7 +386,21 @@ impl LocalRoles {
                 *slot = Some(node);
             }
         }
-        Ok(())
+        Ok(true)
+    }
+
+    /// Waits until every agent sees its planner alive, or gone (`alive` false), at most
+    /// `wait`: in lock-step the clock holds for a planner's crash and restart, so the first
+    /// frame a restarted planner answers, and the last a crashed one did, do not depend on
+    /// the machine's load. A planner's token follows its subscriptions on the same link, so
+    /// an agent that holds it reaches them. Names the agents that did not come to it.
+    pub(super) fn wait_agents_see_planners(&self, alive: bool, wait: Duration) -> Vec<String> {
+        let deadline = Instant::now() + wait;
+        self.agents
+            .iter()
+            .filter(|a| !a.wait_planner_seen(alive, deadline))
+            .map(|a| a.id.to_string())
+            .collect()
     }
 
     /// What an agent joining mid-run dials: the simulator and the live planners.
