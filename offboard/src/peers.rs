@@ -250,6 +250,17 @@ mod tests {
         }
     }
 
+    /// 50 Hz odometry.
+    const TICK: u64 = 20_000_000;
+
+    /// Robot a heard at `ticks`, 0.01 m further along x each, reporting `vx`.
+    fn hear_a(peers: &Peers, ticks: impl IntoIterator<Item = u64>, vx: f64) {
+        for k in ticks {
+            let o = odom("a", k * TICK, 0.01 * k as f64, vx);
+            peers.update("a", &FleetConfig::default(), 0.25, &o);
+        }
+    }
+
     #[test]
     fn a_peer_appears_where_it_is_in_the_other_robots_odometry_frame() {
         let fleet = FleetConfig {
@@ -284,16 +295,9 @@ mod tests {
     #[test]
     fn a_frame_sees_its_peers_as_they_were_before_its_stamp_whatever_arrived_since() {
         let fleet = FleetConfig::default();
-        let tick = 20_000_000; // 50 Hz odometry
+        let tick = TICK;
         let peers = Peers::new();
-        for k in 0..100u64 {
-            peers.update(
-                "a",
-                &fleet,
-                0.25,
-                &odom("a", k * tick, 0.01 * k as f64, 0.5),
-            );
-        }
+        hear_a(&peers, 0..100u64, 0.5);
         let centre_at = |at_ns: u64| peers.obstacles_for("b", &fleet, at_ns)[0].circle.cx;
         // A frame stamped with tick 50 is planned with a's tick 49 carried on by a tick
         // (0.49 + 0.5 * 0.02), not with a's tick 50, which may or may not have arrived first.
@@ -301,14 +305,7 @@ mod tests {
         assert!((before - 0.50).abs() < 1e-12, "{before}");
         // Hence the answer does not change when a's own tick 50 is the newest heard.
         let peers_then = Peers::new();
-        for k in 0..=50u64 {
-            peers_then.update(
-                "a",
-                &fleet,
-                0.25,
-                &odom("a", k * tick, 0.01 * k as f64, 0.5),
-            );
-        }
+        hear_a(&peers_then, 0..=50u64, 0.5);
         assert_eq!(
             peers_then.obstacles_for("b", &fleet, 50 * tick)[0]
                 .circle
@@ -328,17 +325,10 @@ mod tests {
     #[test]
     fn a_peer_is_taken_up_to_its_own_frame_answered_last_whatever_arrived_since() {
         let fleet = FleetConfig::default();
-        let tick = 20_000_000;
+        let tick = TICK;
         let upto = |last_odom_tick: u64| {
             let peers = Peers::new();
-            for k in 0..=last_odom_tick {
-                peers.update(
-                    "a",
-                    &fleet,
-                    0.25,
-                    &odom("a", k * tick, 0.01 * k as f64, 0.5),
-                );
-            }
+            hear_a(&peers, 0..=last_odom_tick, 0.5);
             // a's frames at ticks 0, 3 and 5 were answered; b's frame at tick 8 is planned.
             for k in [0, 3, 5] {
                 peers.planned("a", k * tick);
@@ -354,14 +344,7 @@ mod tests {
         // A peer whose frames stopped being answered long ago is taken up to the frame's
         // stamp.
         let peers = Peers::new();
-        for k in 0..=60u64 {
-            peers.update(
-                "a",
-                &fleet,
-                0.25,
-                &odom("a", k * tick, 0.01 * k as f64, 0.0),
-            );
-        }
+        hear_a(&peers, 0..=60u64, 0.0);
         peers.planned("a", 0);
         assert!((peers.obstacles_for("b", &fleet, 60 * tick)[0].circle.cx - 0.59).abs() < 1e-12);
         // A loop that stopped here is forgotten at once.
@@ -372,16 +355,9 @@ mod tests {
     #[test]
     fn the_history_is_a_timeout_long_and_a_restart_or_another_clock_is_taken_as_newest() {
         let fleet = FleetConfig::default(); // peer_timeout_s = 1
-        let tick = 20_000_000;
+        let tick = TICK;
         let peers = Peers::new();
-        for k in 0..500u64 {
-            peers.update(
-                "a",
-                &fleet,
-                0.25,
-                &odom("a", k * tick, 0.01 * k as f64, 0.0),
-            );
-        }
+        hear_a(&peers, 0..500u64, 0.0);
         let kept = lock(&peers.0)["a"].samples.len();
         assert!((50..=60).contains(&kept), "{kept}");
         // A frame a whole timeout older than a's newest is still placed by what a did then.
