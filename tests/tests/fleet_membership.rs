@@ -116,7 +116,7 @@ fn a_takeover_at_any_moment_of_the_crossing_gets_every_robot_through() {
 /// Contract: in simulated time a fleet's run repeats, whatever the machine's load: each
 /// frame is planned among the others as they were by their odometry up to their own frame
 /// answered last, not by whichever message arrived first. Its recording therefore replays
-/// command for command, every robot among the others, joins and leaves included.
+/// command for command, every robot among the others, joins, leaves and takeovers included.
 #[test]
 fn a_fleet_run_repeats_and_its_recording_replays_command_for_command() {
     let mut sc = scenario("fleet/swap8.toml");
@@ -151,14 +151,20 @@ fn a_fleet_run_repeats_and_its_recording_replays_command_for_command() {
     assert!(report.identical(), "{}", report.human());
     // Robots met: the replay compared commands planned among peers.
     assert!(runs[0].0.robots.iter().any(|r| r.min_clearance_m < 1.0));
-    // Robots join and leave in the replay where they did in the run.
-    let path = dir.path().join("join_leave.mcap");
-    let options = RunOptions {
-        record: Some(path.clone()),
-        ..RunOptions::default()
-    };
-    let s = run(&scenario("fleet/join_leave.toml"), &options).unwrap();
-    assert!(s.passed, "{}", s.human());
-    let report = sim_bridge::replay::replay_file(&path, None).unwrap();
-    assert!(report.identical(), "{}", report.human());
+    // Robots join and leave, and a standby takes over, in the replay where they did in the
+    // run.
+    for (k, file) in ["fleet/join_leave.toml", "fleet/planner_failover.toml"]
+        .into_iter()
+        .enumerate()
+    {
+        let path = dir.path().join(format!("membership{k}.mcap"));
+        let options = RunOptions {
+            record: Some(path.clone()),
+            ..RunOptions::default()
+        };
+        let s = run(&scenario(file), &options).unwrap();
+        assert!(s.passed, "{file}: {}", s.human());
+        let report = sim_bridge::replay::replay_file(&path, None).unwrap();
+        assert!(report.identical(), "{file}: {}", report.human());
+    }
 }
