@@ -462,12 +462,16 @@ impl LocalMap {
         })
     }
 
-    /// Frees every cell whose centre lies within `radius_m` of `centre`: where another
-    /// robot of the fleet stands by its odometry, which stands for its body (its returns
-    /// there are masked, so cells there are its body as seen before it was heard of, and
-    /// would stay behind as a ghost when it drives on). Returns how many cells were freed.
-    pub fn forget_peer(&mut self, centre: &Point2<f64>, radius_m: f64) -> usize {
-        self.forget_where(|c, _| (c - centre).norm() < radius_m)
+    /// Frees every cell whose centre lies within one of `bodies` (centre, radius in metres):
+    /// where other robots of the fleet stand by their odometry, which stands for their
+    /// bodies (their returns there are masked, so cells there are a body as seen before it
+    /// was heard of, and would stay behind as a ghost when it drives on). One pass over the
+    /// map for all of them. Returns how many cells were freed.
+    pub fn forget_peers(&mut self, bodies: &[(Point2<f64>, f64)]) -> usize {
+        if bodies.is_empty() {
+            return 0;
+        }
+        self.forget_where(|c, _| bodies.iter().any(|(centre, r)| (c - centre).norm() < *r))
     }
 
     fn forget_where(&mut self, forget: impl Fn(Point2<f64>, &Cell) -> bool) -> usize {

@@ -475,7 +475,7 @@ fn where_a_peer_stands_is_its_body_even_just_seen() {
     });
     let held_wall = occupied_inside(&map, &wall);
     assert!(occupied_inside(&map, &body) > 0 && held_wall > 0);
-    let freed = map.forget_peer(&Point2::new(2.0, 0.0), 0.2 + 0.1);
+    let freed = map.forget_peers(&[(Point2::new(2.0, 0.0), 0.2 + 0.1)]);
     assert!(freed > 0);
     assert_eq!(occupied_inside(&map, &body), 0);
     assert_eq!(occupied_inside(&map, &wall), held_wall);

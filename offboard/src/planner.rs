@@ -281,11 +281,21 @@ impl RobotPlanner {
             let under = self.config.robot.radius_m - 2.0 * self.config.map.resolution_m;
             let robot = Point2::new(odom_from_base.x_m, odom_from_base.y_m);
             self.map.forget_under(&robot, under, t_s);
-            for peer in peers {
-                let reach = peer.circle.r + self.config.fleet.peer_mask_m;
-                self.map
-                    .forget_peer(&Point2::new(peer.circle.cx, peer.circle.cy), reach);
-            }
+            // Only peers whose body can reach into the map's window (which holds the robot,
+            // so lies within its extent of it) can have cells there.
+            let extent = self.config.map.extent_m;
+            let bodies: Vec<(Point2<f64>, f64)> = peers
+                .iter()
+                .map(|o| {
+                    let reach = o.circle.r + self.config.fleet.peer_mask_m;
+                    (Point2::new(o.circle.cx, o.circle.cy), reach)
+                })
+                .filter(|(c, reach)| {
+                    (c.x - robot.x).abs() - reach <= extent
+                        && (c.y - robot.y).abs() - reach <= extent
+                })
+                .collect();
+            self.map.forget_peers(&bodies);
         }
         let moving = |v: &Vector2<f64>| v.norm() >= VELOCITY_DEADBAND_MPS;
         // A cluster is a thing of its own only with free space round it: map cells just
