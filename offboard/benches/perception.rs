@@ -127,7 +127,7 @@ fn humanoid_frame_1500_default_crop(bencher: divan::Bencher) {
 fn sixteen_beam_frame(bencher: divan::Bencher, columns: usize) {
     let points = synthetic_frame(columns);
     let mut pipeline = Pipeline::new(PerceptionConfig {
-        lidar_azimuth_step_deg: 360.0 / columns as f64,
+        lidar_azimuth_step_deg: Some(360.0 / columns as f64),
         ..PerceptionConfig::default()
     });
     report_shares("16 beams", &mut pipeline, &points);

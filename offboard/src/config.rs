@@ -249,6 +249,46 @@ impl ControllerConfig {
     }
 }
 
+impl ControllerConfig {
+    /// The defaults for a robot of `dynamics`: a car (bicycle) turns away from what it
+    /// nears only as fast as its steering allows, so its barriers let it close more slowly
+    /// (alpha 0.5 1/s, the value every shipped car carried); the others take
+    /// [`ControllerConfig::default`].
+    pub fn for_dynamics(dynamics: Dynamics) -> Self {
+        match dynamics {
+            Dynamics::Bicycle => Self {
+                alpha: 0.5,
+                ..Self::default()
+            },
+            Dynamics::SingleIntegrator | Dynamics::Unicycle => Self::default(),
+        }
+    }
+}
+
+/// `defaults` with every setting `given` makes: those `written` names (the keys of the
+/// file's section, when it came from one) and those where `given` differs from
+/// `given_defaults`, the defaults it was made from (set in code). So a file that sets only
+/// `alpha` gets the robot's own defaults for the rest, and one that sets a key to the
+/// generic default keeps it.
+pub fn overlay<T>(defaults: &T, given: &T, given_defaults: &T, written: Option<&toml::Table>) -> T
+where
+    T: Serialize + serde::de::DeserializeOwned + Clone,
+{
+    let table = |v: &T| toml::Table::try_from(v).ok();
+    let (Some(mut merged), Some(set), Some(generic)) =
+        (table(defaults), table(given), table(given_defaults))
+    else {
+        return given.clone();
+    };
+    for (key, value) in set {
+        let named = written.is_some_and(|w| w.contains_key(&key));
+        if named || generic.get(&key) != Some(&value) {
+            merged.insert(key, value);
+        }
+    }
+    merged.try_into().unwrap_or_else(|_| given.clone())
+}
+
 impl Default for ControllerConfig {
     fn default() -> Self {
         Self {
@@ -293,6 +333,11 @@ pub struct PlannerConfig {
     /// tag; odometry and lidar are believed only with the robot's, goals with the operator's.
     #[serde(skip)]
     pub keyring: auth::Keyring,
+    /// The sections as the file wrote them (None: made in code): which settings it chose,
+    /// so that a robot met later gets its own defaults for the rest
+    /// ([`PlannerConfig::for_robot`]).
+    #[serde(skip)]
+    pub written: Option<toml::Table>,
 }
 
 /// How a robot's planner sees the other robots its process serves.
@@ -406,10 +451,12 @@ impl PlannerConfig {
             path: name.clone(),
             source,
         })?;
-        let config: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        let mut config: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse {
             path: name.clone(),
             message: e.to_string(),
         })?;
+        config.written = toml::from_str(&text).ok();
+        let config = config.read_for(config.robot.clone());
         config
             .validate()
             .map_err(|(field, message)| ConfigError::Invalid {
@@ -418,6 +465,38 @@ impl PlannerConfig {
                 message,
             })?;
         Ok(config)
+    }
+
+    /// This configuration for `robot`: the settings it leaves unset (not written, and as
+    /// the defaults of its own robot have them) take that robot's defaults
+    /// ([`ControllerConfig::for_dynamics`]); the ones it sets are kept.
+    pub fn for_robot(&self, robot: RobotModel) -> Self {
+        self.resolved_for(robot, &ControllerConfig::for_dynamics(self.robot.dynamics))
+    }
+
+    /// A configuration read from TOML (its unset settings the generic defaults) for
+    /// `robot`, as [`PlannerConfig::for_robot`].
+    pub fn read_for(&self, robot: RobotModel) -> Self {
+        self.resolved_for(robot, &ControllerConfig::default())
+    }
+
+    fn resolved_for(&self, robot: RobotModel, made_from: &ControllerConfig) -> Self {
+        let section = |name: &str| {
+            self.written
+                .as_ref()
+                .and_then(|w| w.get(name))
+                .and_then(toml::Value::as_table)
+        };
+        Self {
+            controller: overlay(
+                &ControllerConfig::for_dynamics(robot.dynamics),
+                &self.controller,
+                made_from,
+                section("controller"),
+            ),
+            robot,
+            ..self.clone()
+        }
     }
 
     /// Checks ranges; returns the offending field.
@@ -455,5 +534,61 @@ impl PlannerConfig {
         self.fleet.validate()?;
         self.map.validate().map_err(|e| ("map", e.to_string()))?;
         self.perception.validate()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(text: &str) -> PlannerConfig {
+        let dir = tempfile::tempdir().expect("a temporary folder");
+        let path = dir.path().join("planner.toml");
+        std::fs::write(&path, text).expect("written");
+        PlannerConfig::from_file(&path).expect("a good file")
+    }
+
+    /// Contract: what a file leaves unset comes from its robot's own defaults; what it sets,
+    /// even to the generic default, stays; a robot met later gets its own defaults.
+    #[test]
+    fn unset_settings_come_from_the_robot_and_set_ones_stay() {
+        let car = read("[robot]\ndynamics = \"bicycle\"\n");
+        assert_eq!(car.controller.alpha, 0.5);
+        let humanoid = read("[controller]\ncarrot_m = 1.5\n");
+        assert_eq!(humanoid.controller.alpha, 1.2);
+        let chosen = read("[robot]\ndynamics = \"bicycle\"\n[controller]\nalpha = 1.2\n");
+        assert_eq!(chosen.controller.alpha, 1.2);
+        // A discovering planner's base meets a car, then a humanoid.
+        let car_model = RobotModel {
+            dynamics: Dynamics::Bicycle,
+            ..RobotModel::default()
+        };
+        let met_car = humanoid.for_robot(car_model);
+        assert_eq!(
+            (met_car.controller.alpha, met_car.controller.carrot_m),
+            (0.5, 1.5)
+        );
+        let met_humanoid = met_car.for_robot(RobotModel::default());
+        assert_eq!(met_humanoid.controller.alpha, 1.2);
+        assert_eq!(
+            chosen.for_robot(car_model_of(&chosen)).controller.alpha,
+            1.2
+        );
+        // Set in code (no file): a value other than the defaults is a choice.
+        let coded = PlannerConfig {
+            controller: ControllerConfig {
+                alpha: 2.0,
+                ..ControllerConfig::default()
+            },
+            ..PlannerConfig::default()
+        };
+        assert_eq!(coded.for_robot(car_model_of(&car)).controller.alpha, 2.0);
+    }
+
+    fn car_model_of(c: &PlannerConfig) -> RobotModel {
+        RobotModel {
+            dynamics: Dynamics::Bicycle,
+            ..c.robot.clone()
+        }
     }
 }

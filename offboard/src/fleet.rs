@@ -235,8 +235,7 @@ impl Fleet {
                             );
                             continue;
                         };
-                        let mut config = base.clone();
-                        config.robot = RobotModel::from(&description);
+                        let config = base.for_robot(RobotModel::from(&description));
                         match PlannerNode::spawn_in_fleet(
                             &session,
                             &keys,

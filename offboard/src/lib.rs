@@ -22,7 +22,8 @@ pub mod tracking;
 pub mod yield_way;
 
 pub use config::{
-    ControllerConfig, Dynamics, FleetConfig, Nominal, PlannerConfig, RobotModel, UnicycleBarrier,
+    overlay, ControllerConfig, Dynamics, FleetConfig, Nominal, PlannerConfig, RobotModel,
+    UnicycleBarrier,
 };
 pub use fleet::{Fleet, FleetState, FleetWatch};
 pub use node::{PlannerNode, PlannerNodeError};

@@ -219,6 +219,7 @@ impl RobotPlanner {
         peers: &[PerceivedObstacle],
     ) -> PlanOutput {
         let t0 = Instant::now();
+        self.pipeline.learn_sensor(&frame.points_lidar_m);
         lidar_to_base(
             &frame.points_lidar_m,
             &frame.base_from_lidar,

@@ -49,6 +49,11 @@ pub struct Expect {
     /// At least this many FALLBACK -> NOMINAL recoveries per robot.
     #[serde(default)]
     pub min_recoveries: Option<u64>,
+    /// At most this many reversal ticks per robot (the summary's `reversals`: the direction
+    /// of travel swung back by more than 120 degrees within 0.5 s, leading no nearer the
+    /// goal).
+    #[serde(default)]
+    pub max_reversals: Option<u64>,
 }
 
 impl Default for Expect {
@@ -65,6 +70,7 @@ impl Default for Expect {
             min_planner_sessions: None,
             min_planner_share: None,
             min_recoveries: None,
+            max_reversals: None,
         }
     }
 }
@@ -192,6 +198,14 @@ impl Expect {
                 ));
             }
         }
+        if let Some(n) = self.max_reversals {
+            if s.reversals > n {
+                failures.push(format!(
+                    "robot {}: {} reversal ticks (swinging between ways), expected at most {n}",
+                    s.id, s.reversals
+                ));
+            }
+        }
         if s.stale_nominal_ticks > 0 {
             failures.push(format!(
                 "robot {}: {} ticks in NOMINAL applied a command older than the budget (by the simulator's clock)",
@@ -250,6 +264,7 @@ mod tests {
             min_planner_sessions: Some(1),
             min_planner_share: Some(0.9),
             min_recoveries: Some(1),
+            max_reversals: Some(0),
         };
         assert_eq!(all.failures(&good(), LIMIT_MS), Vec::<String>::new());
     }
@@ -284,6 +299,14 @@ mod tests {
                 Expect::default(),
                 Box::new(|s| s.collision_ticks = 1),
                 "collision ticks",
+            ),
+            (
+                Expect {
+                    max_reversals: Some(10),
+                    ..Expect::default()
+                },
+                Box::new(|s| s.reversals = 11),
+                "11 reversal ticks",
             ),
             (
                 Expect {

@@ -11,6 +11,7 @@ mod fields;
 pub mod lidar;
 pub mod replay;
 pub mod report;
+pub mod reversals;
 pub mod ros2_replay;
 pub mod runner;
 pub mod scenario;

@@ -69,6 +69,40 @@ impl LidarModel {
         }
     }
 
+    /// The planner's perception defaults for this lidar: the floor band a quarter of the
+    /// mount height (at most the generic 0.15 m: a lidar close above the floor meets low
+    /// things, a curb, on its lowest beams, and they must not pass for floor), and the
+    /// blind range: where the lowest beam meets the floor when every beam looks down (an
+    /// obstacle of any height nearer than that can pass under the view), three times the
+    /// minimum range when beams look level or up (anything as tall as the mount is seen
+    /// from there on). The azimuth step is left for the planner to read from the frames.
+    /// The presets give the values their shipped scenarios set by hand.
+    pub fn perception_defaults(&self) -> offboard::PerceptionConfig {
+        let height_m = self.base_from_lidar.translation_m[2];
+        let lowest = self
+            .elevations_rad
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        let highest = self
+            .elevations_rad
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let generic = offboard::PerceptionConfig::default();
+        let blind_range_m = if highest < 0.0 {
+            // Rounded up to the decimetre (the humanoid's 1.2 tan 59 deg = 1.997 m: 2.0).
+            (10.0 * height_m / (-lowest).tan()).ceil() / 10.0
+        } else {
+            3.0 * self.min_range_m
+        };
+        offboard::PerceptionConfig {
+            floor_band: (0.25 * height_m).min(generic.floor_band),
+            blind_range_m,
+            ..generic
+        }
+    }
+
     /// One frame for a robot at (x, y, yaw) in the world at time `t_s`; points in the
     /// lidar frame.
     pub fn scan(
@@ -129,6 +163,36 @@ mod tests {
     use super::*;
     use crate::scenario::{ObstacleSpec, ShapeKind};
     use rand::SeedableRng;
+
+    #[test]
+    fn each_preset_gives_the_perception_its_shipped_scenarios_set_by_hand() {
+        let car = LidarModel::car().perception_defaults();
+        assert!((car.floor_band - 0.05).abs() < 1e-12, "{}", car.floor_band);
+        assert!(
+            (car.blind_range_m - 0.3).abs() < 1e-12,
+            "{}",
+            car.blind_range_m
+        );
+        let humanoid = LidarModel::humanoid().perception_defaults();
+        let generic = offboard::PerceptionConfig::default();
+        assert_eq!(humanoid, generic);
+        // The azimuth step is the frames' to tell, and they tell it.
+        for (model, step_deg) in [(LidarModel::car(), 1.0), (LidarModel::humanoid(), 3.0)] {
+            assert_eq!(model.perception_defaults().lidar_azimuth_step_deg, None);
+            let frame = model.scan(
+                &World::from_specs(&[]),
+                [0.0, 0.0, 0.0],
+                0.0,
+                &mut ChaCha8Rng::seed_from_u64(3),
+            );
+            let told = offboard::perception::sensor::azimuth_step_rad(&frame).unwrap();
+            assert!(
+                (told.to_degrees() - step_deg).abs() < 0.01,
+                "{}",
+                told.to_degrees()
+            );
+        }
+    }
 
     #[test]
     fn humanoid_frame_has_about_1500_points_and_a_blind_zone() {

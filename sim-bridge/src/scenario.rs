@@ -159,6 +159,10 @@ pub struct PlannerOverrides {
     /// The local map (the planner's and the onboard guard's).
     #[serde(default)]
     pub map: localmap::MapConfig,
+    /// The `[planner]` table as the file wrote it: which settings it chose; the rest come
+    /// from each robot's own description (its dynamics, its lidar).
+    #[serde(skip)]
+    pub written: Option<toml::Table>,
 }
 
 /// Static obstacles.
@@ -405,6 +409,9 @@ impl Scenario {
             malformed(path, text, offset, named, message)
         })?;
         scenario.check(path, text)?;
+        scenario.planner.written = toml::from_str::<toml::Table>(text)
+            .ok()
+            .and_then(|t| t.get("planner").and_then(toml::Value::as_table).cloned());
         // Without faults of its own a scenario is the planner's to drive.
         if scenario.expect.min_planner_share.is_none() && scenario.link.faults.is_empty() {
             scenario.expect.min_planner_share = Some(crate::expect::DEFAULT_PLANNER_SHARE);

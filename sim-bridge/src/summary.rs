@@ -62,6 +62,11 @@ pub struct RobotSummary {
     /// is not).
     #[serde(default)]
     pub collisions_at_fault: u64,
+    /// Ticks short of the goal whose commanded direction of travel turned by more than
+    /// 120 degrees from 0.5 s before, leading no nearer the goal: swinging between ways
+    /// (see [`crate::reversals`]).
+    #[serde(default)]
+    pub reversals: u64,
     /// Distinct valid commands the agent applied.
     pub commands_applied: u64,
     /// Transitions into FALLBACK.

@@ -23,7 +23,8 @@
 //!   circle while a real obstacle's far edge (within the spread of d) is kept;
 //! - `wrapping` [visibility]: `box`, `mec`, `hull` or `visibility` (see [`super::wrapping`]), with
 //!   `hidden_depth_ratio` [1.0], `hidden_depth_max_m` [1.0], `wrap_margin_m` [0.06 m],
-//!   `lidar_azimuth_step_deg` [3, the humanoid lidar's; the car's is 1],
+//!   `lidar_azimuth_step_deg` [unset: measured from the frames' bearings (see
+//!   [`super::sensor`]); 3 deg, the humanoid lidar's, until a frame has told],
 //!   `silhouette_steps` [1.5];
 //! - `max_points` [2000000]: points beyond this in one frame are ignored and counted;
 //! - `blind_range_m` [2.0 m], `memory_s` [5 s]: obstacles unseen nearer than the blind range
@@ -33,6 +34,10 @@
 use super::{point_to_base, Circle, VisibilityParams, Wrapping};
 use protocol::Pose2;
 use serde::{Deserialize, Serialize};
+
+/// The azimuth step assumed before any frame has told the lidar's, degrees (the humanoid
+/// lidar's, the coarsest shipped: a wider silhouette errs on the safe side).
+pub const ASSUMED_AZIMUTH_STEP_DEG: f64 = 3.0;
 
 /// Pipeline parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,8 +89,9 @@ pub struct PerceptionConfig {
     /// Added to the radius of `box`, `mec`, `hull` and `visibility` obstacles, metres.
     pub wrap_margin_m: f64,
     /// The lidar's azimuth step, degrees: an obstacle's edge can hide up to one step beyond
-    /// its outermost return (the visibility wrapping widens by it; 0: off).
-    pub lidar_azimuth_step_deg: f64,
+    /// its outermost return (the visibility wrapping widens by it; 0: off). Unset: measured
+    /// from the frames themselves ([`super::sensor::azimuth_step_rad`]).
+    pub lidar_azimuth_step_deg: Option<f64>,
     /// How many azimuth steps the visibility wrapping widens the silhouette by: one is
     /// the geometric bound for a surface facing the lidar; slanted surfaces (walls seen at
     /// a grazing angle, box faces) need more. 1.5 contains the truth in >= 99% of the
@@ -125,7 +131,7 @@ impl Default for PerceptionConfig {
             hidden_depth_ratio: 1.0,
             hidden_depth_max_m: 1.0,
             wrap_margin_m: 0.06,
-            lidar_azimuth_step_deg: 3.0,
+            lidar_azimuth_step_deg: None,
             silhouette_steps: 1.5,
             max_points: 2_000_000,
             blind_range_m: 2.0,
@@ -211,7 +217,7 @@ impl PerceptionConfig {
                 "perception.blind_range_m",
                 nonneg(self.blind_range_m)
                     && nonneg(self.memory_s)
-                    && nonneg(self.lidar_azimuth_step_deg)
+                    && self.lidar_azimuth_step_deg.is_none_or(nonneg)
                     && nonneg(self.silhouette_steps),
                 "finite numbers >= 0 (also memory_s, lidar_azimuth_step_deg, silhouette_steps)",
             ),
@@ -236,12 +242,18 @@ impl PerceptionConfig {
         }
     }
 
-    pub(super) fn visibility(&self) -> VisibilityParams {
+    /// The visibility wrapping's parameters for a lidar whose azimuth step is
+    /// `measured_step_deg` by its frames (the setting, when set, wins).
+    pub fn visibility(&self, measured_step_deg: Option<f64>) -> VisibilityParams {
+        let step_deg = self
+            .lidar_azimuth_step_deg
+            .or(measured_step_deg)
+            .unwrap_or(ASSUMED_AZIMUTH_STEP_DEG);
         VisibilityParams {
             hidden_depth_ratio: self.hidden_depth_ratio,
             hidden_depth_max_m: self.hidden_depth_max_m,
             margin_m: self.wrap_margin_m,
-            angular_step_rad: (self.silhouette_steps * self.lidar_azimuth_step_deg).to_radians(),
+            angular_step_rad: (self.silhouette_steps * step_deg).to_radians(),
         }
     }
 }

@@ -15,6 +15,7 @@ mod kernels;
 pub mod outlier;
 pub mod pipeline;
 pub mod seen_through;
+pub mod sensor;
 #[cfg(test)]
 mod test_frames;
 pub mod voxel;

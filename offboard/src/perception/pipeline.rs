@@ -30,6 +30,8 @@ pub struct Pipeline {
     /// One cluster's x-y points, and those the outlier filter keeps.
     xy: Vec<[f64; 2]>,
     kept_xy: Vec<[f64; 2]>,
+    /// The lidar's azimuth step as its frames tell it, degrees (see [`Pipeline::learn_sensor`]).
+    measured_step_deg: Option<f64>,
 }
 
 impl Pipeline {
@@ -46,6 +48,7 @@ impl Pipeline {
             nonfloor: Vec::new(),
             xy: Vec::new(),
             kept_xy: Vec::new(),
+            measured_step_deg: None,
             config,
         }
     }
@@ -53,6 +56,26 @@ impl Pipeline {
     /// The configuration.
     pub fn config(&self) -> &PerceptionConfig {
         &self.config
+    }
+
+    /// Reads what a frame (points in the lidar frame) tells about the lidar: its azimuth
+    /// step, unless the configuration sets one. The first frame that tells is kept: a
+    /// robot's lidar does not change, and a frame that happens to see little says less.
+    pub fn learn_sensor(&mut self, points_lidar: &[[f32; 3]]) {
+        if self.config.lidar_azimuth_step_deg.is_none() && self.measured_step_deg.is_none() {
+            self.measured_step_deg = super::sensor::azimuth_step_rad(points_lidar)
+                .map(f64::to_degrees)
+                .filter(|d| *d > 0.0 && *d <= 45.0);
+        }
+    }
+
+    /// The azimuth step the wrapping uses, degrees: the setting, else what the frames told,
+    /// else [`super::config::ASSUMED_AZIMUTH_STEP_DEG`].
+    pub fn azimuth_step_deg(&self) -> f64 {
+        self.config
+            .lidar_azimuth_step_deg
+            .or(self.measured_step_deg)
+            .unwrap_or(super::config::ASSUMED_AZIMUTH_STEP_DEG)
     }
 
     /// Runs the pipeline on base-frame points; `sensor_xy` is the lidar's x-y position in
@@ -104,6 +127,7 @@ impl Pipeline {
 
     /// Outlier filter, centroid and outlines for every component large enough.
     fn wrap_clusters(&mut self, components: usize, sensor_xy: [f64; 2]) -> Vec<ClusterSummary> {
+        let visibility = self.config.visibility(Some(self.azimuth_step_deg()));
         let cfg = &self.config;
         let mut out = Vec::new();
         for comp in 0..components {
@@ -150,7 +174,9 @@ impl Pipeline {
                 continue;
             }
             let centroid = centroid.map(|c| c / n as f64);
-            let outline = self.outlines.wrap(cfg, kept_xy, centroid, sensor_xy);
+            let outline = self
+                .outlines
+                .wrap(cfg, &visibility, kept_xy, centroid, sensor_xy);
             out.push(ClusterSummary {
                 n,
                 outliers: members.len() - n,

@@ -18,23 +18,44 @@ pub fn description_for(scenario: &Scenario, robot: &RobotSpec) -> protocol::Robo
         reverse_mps: robot.reverse_mps.unwrap_or_else(|| {
             protocol::SpeedLimits::default_reverse_mps(robot.dynamics, robot.max_speed_mps)
         }),
-        base_from_lidar: Some(match robot.lidar {
-            LidarPreset::Humanoid => LidarModel::humanoid().base_from_lidar,
-            LidarPreset::Car => LidarModel::car().base_from_lidar,
-        }),
+        base_from_lidar: Some(lidar_model(robot.lidar).base_from_lidar),
         latency_budget_ms: scenario.link.budget_ms,
     }
 }
 
-/// The planner configuration for one robot of a scenario.
+/// The planner configuration for one robot of a scenario: what the file's `[planner.*]`
+/// sections set, and for the rest the robot's own defaults (gains for its dynamics,
+/// perception for its lidar).
 pub fn planner_config_for(scenario: &Scenario, robot: &RobotSpec) -> PlannerConfig {
+    let written = scenario.planner.written.as_ref();
+    let section = |name: &str| {
+        written
+            .and_then(|w| w.get(name))
+            .and_then(toml::Value::as_table)
+    };
+    let perception = offboard::overlay(
+        &lidar_model(robot.lidar).perception_defaults(),
+        &scenario.planner.perception,
+        &offboard::PerceptionConfig::default(),
+        section("perception"),
+    );
     PlannerConfig {
-        robot: RobotModel::from(&description_for(scenario, robot)),
+        robot: RobotModel::default(),
         controller: scenario.planner.controller.clone(),
-        perception: scenario.planner.perception.clone(),
+        perception,
         fleet: scenario.planner.fleet.clone(),
         map: scenario.planner.map,
         keyring: auth::Keyring::unsigned(),
+        written: written.cloned(),
+    }
+    .read_for(RobotModel::from(&description_for(scenario, robot)))
+}
+
+/// The simulated lidar of a preset.
+pub fn lidar_model(preset: LidarPreset) -> LidarModel {
+    match preset {
+        LidarPreset::Humanoid => LidarModel::humanoid(),
+        LidarPreset::Car => LidarModel::car(),
     }
 }
 
@@ -61,7 +82,7 @@ pub fn agent_config_for(
         .collect();
     c.fault_seed = seed;
     c.guard = Some(GuardConfig {
-        alpha: scenario.planner.controller.alpha,
+        alpha: planner_config_for(scenario, robot).controller.alpha,
         nominal: link.fallback,
         map: scenario.planner.map,
         mover_speed_mps: link.guard_mover_speed_mps,

@@ -42,6 +42,8 @@ pub(super) struct SimRobot {
     pub(super) collision_ticks: u64,
     pub(super) collision_ticks_approaching: u64,
     pub(super) collisions_at_fault: u64,
+    /// Ticks whose direction of travel swung back (see [`crate::reversals`]).
+    pub(super) reversals: crate::reversals::ReversalCounter,
     /// The robot's motion in the last tick closed on the nearest obstacle.
     pub(super) closed_in_last_tick: bool,
     pub(super) time_to_goal_s: Option<f64>,
@@ -103,10 +105,7 @@ impl SimRobot {
     /// A robot at its start, at rest, its lidar random stream seeded with `seed`; `link` is
     /// its hardware link when it is there from the start.
     pub(super) fn new(spec: &RobotSpec, seed: u64, link: Option<SimLink>) -> Self {
-        let mut lidar = match spec.lidar {
-            LidarPreset::Humanoid => LidarModel::humanoid(),
-            LidarPreset::Car => LidarModel::car(),
-        };
+        let mut lidar = super::configs::lidar_model(spec.lidar);
         if let Some(noise) = spec.lidar_range_noise_m {
             lidar.range_noise_m = noise;
         }
@@ -129,6 +128,7 @@ impl SimRobot {
             collision_ticks: 0,
             collision_ticks_approaching: 0,
             collisions_at_fault: 0,
+            reversals: Default::default(),
             closed_in_last_tick: false,
             time_to_goal_s: None,
             missing_actuations: 0,
@@ -252,6 +252,15 @@ impl SimRobot {
             self.collisions_at_fault += u64::from(closing || self.closed_in_last_tick);
         }
         self.closed_in_last_tick = closing;
+        // The direction of travel toward the goal, both in the odometry frame (the goal's).
+        let v_odom = UnitComplex::new(self.odom[2]) * Vector2::new(v.vx_mps, v.vy_mps);
+        let to_goal = Vector2::new(
+            self.spec.goal[0] - self.odom[0],
+            self.spec.goal[1] - self.odom[1],
+        );
+        if self.time_to_goal_s.is_none() {
+            self.reversals.observe(t_s, v_odom, to_goal);
+        }
         if self.time_to_goal_s.is_none() && self.distance_to_goal() <= self.spec.goal_tolerance_m {
             self.time_to_goal_s = Some(t_s - self.joined_s.unwrap_or(0.0));
         }
@@ -404,6 +413,7 @@ impl SimRobot {
             collision_ticks: self.collision_ticks,
             collision_ticks_approaching: self.collision_ticks_approaching,
             collisions_at_fault: self.collisions_at_fault,
+            reversals: self.reversals.reversals,
             commands_applied: c.commands_applied,
             fallback_engagements: c.fallback_engagements,
             fallback_time_s: c.fallback_ticks as f64 * dt_s,

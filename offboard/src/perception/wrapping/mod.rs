@@ -87,10 +87,11 @@ pub struct Outlines {
 
 impl Outlines {
     /// The outlines of one cluster's kept x-y points (base frame) with centroid `centroid`,
-    /// seen from the lidar at `sensor_xy`.
+    /// seen from the lidar at `sensor_xy`, whose silhouettes widen by `visibility`.
     pub fn wrap(
         &mut self,
         cfg: &PerceptionConfig,
+        visibility: &VisibilityParams,
         kept_xy: &[[f64; 2]],
         centroid: [f64; 3],
         sensor_xy: [f64; 2],
@@ -126,7 +127,7 @@ impl Outlines {
                     &self.wrap_xy[..support],
                     [centroid[0], centroid[1]],
                     sensor_xy,
-                    &cfg.visibility(),
+                    visibility,
                     &mut self.hidden_xy,
                 );
                 if cfg.wrapping == Wrapping::Hull {
