@@ -31,7 +31,8 @@ pub struct MapConfig {
     pub clear_height_margin_m: f64,
     /// See `clear_height_margin_m`, metres per metre.
     pub clear_height_margin_per_m: f64,
-    /// A return within this range of a cell (plus the cell size) keeps the cell, metres [0.03].
+    /// A return within this range of where a cell's returns lie keeps the cell (the range
+    /// noise), metres [0.03].
     pub range_tolerance_m: f64,
     /// Odometry drift: a kept cell grows by this per second since it was last hit, m/s [0.01].
     pub drift_mps: f64,

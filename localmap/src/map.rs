@@ -30,6 +30,9 @@ const NEIGHBOURS: [(i64, i64); 8] = [
     (1, 1),
 ];
 
+/// A cell's place is the mean of about this many of its newest returns.
+const RETURNS_AVERAGED: u16 = 16;
+
 /// How far back a cell's being seen free counts as evidence that something came into it,
 /// seconds: long enough for a person at 0.3 m/s to move beyond the range tolerance.
 const SEEN_FREE_LAG_S: f64 = 0.5;
@@ -46,6 +49,12 @@ struct EarlierView {
 /// A cell: free when `top_m` is 0.
 #[derive(Clone, Copy, Debug, Default)]
 struct Cell {
+    /// Where its returns lie, odometry frame, relative to its centre, metres: their mean,
+    /// the newest [`RETURNS_AVERAGED`] weighing most (the barrier sits there, not at the
+    /// centre: a wall face on a cell's edge is on the edge).
+    at: [f32; 2],
+    /// Returns taken into `at`, at most [`RETURNS_AVERAGED`].
+    hits: u16,
     /// Highest return in the band this cell held, metres above the base.
     top_m: f32,
     /// Highest return in it in the frame `frame`, metres.
@@ -63,6 +72,18 @@ struct Cell {
     into_free: bool,
 }
 
+/// One cell's returns in one frame.
+#[derive(Clone, Copy, Debug)]
+struct Mark {
+    gx: i64,
+    gy: i64,
+    /// Highest return, metres above the base.
+    z: f32,
+    /// Sum of the returns' odometry x-y less the cell's centre, metres.
+    sum: [f64; 2],
+    count: u16,
+}
+
 /// An occupied cell's place: its slot in the ring and its global cell coordinates.
 #[derive(Clone, Copy, Debug)]
 struct Occupied {
@@ -74,13 +95,14 @@ struct Occupied {
 /// A kept obstacle as a barrier sees it: a disc covering one occupied cell, odometry frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MapDisc {
-    /// Cell centre, odometry frame.
+    /// Where the cell's returns lie (their mean), odometry frame: the barrier sits where
+    /// the surface was seen, not at the cell's centre.
     pub centre_odom: Point2<f64>,
-    /// Half the cell's diagonal plus its drift growth since its surface was last seen in
-    /// place (a return in it, or its rays ending at its range), metres.
+    /// Its drift growth since its surface was last seen in place (a return in it, or its
+    /// rays ending at its range), metres (0 for a surface in view).
     pub radius_m: f64,
-    /// Half the cell's diagonal plus its drift growth since a return last fell in it,
-    /// metres: what it may hold by now had its surface not been seen since.
+    /// Its drift growth since a return last fell in it, metres: what it may hold by now had
+    /// its surface not been seen since.
     pub unhit_radius_m: f64,
     /// Seconds since a return last fell in the cell.
     pub age_s: f64,
@@ -129,14 +151,18 @@ pub struct LocalMap {
     window: [i64; 2],
     /// Per ray sector: nearest return in the band, metres.
     block: Vec<f32>,
+    /// Per ray sector: (z - lidar z) / range of that nearest return: where its ray passed
+    /// every range before it.
+    block_slope: Vec<f32>,
     /// Recent frames' `block`s, oldest first, each with its stamp, base-from-odometry pose
     /// and lidar x-y: what was seen free a moment ago (see [`SEEN_FREE_LAG_S`]).
     earlier: std::collections::VecDeque<EarlierView>,
     /// Per ray sector and range bin: lowest (z - lidar z) / range of the returns there, then
     /// the minimum over that bin and every bin beyond.
     slope: Vec<f32>,
-    /// This frame's marks: global cell and height.
-    marks: Vec<(i64, i64, f32)>,
+    /// This frame's marks: global cell, height, and the sum and count of its returns'
+    /// odometry x-y (relative to the cell's centre).
+    marks: Vec<Mark>,
     /// The slots this frame's marks fell in, each once.
     touched: Vec<(u32, i64, i64)>,
     /// Scratch: one chunk of returns' geometry (boxed: 10 KB).
@@ -156,6 +182,7 @@ impl LocalMap {
             occupied: Vec::new(),
             window: [i64::MIN / 4, i64::MIN / 4],
             block: vec![f32::INFINITY; sectors],
+            block_slope: vec![f32::INFINITY; sectors],
             earlier: std::collections::VecDeque::new(),
             slope: vec![f32::INFINITY; sectors * RANGE_BINS],
             marks: Vec::new(),
@@ -202,6 +229,12 @@ impl LocalMap {
         let (ix, iy) = (gx - self.window[0], gy - self.window[1]);
         ((0..n).contains(&ix) && (0..n).contains(&iy))
             .then(|| (gx.rem_euclid(n) + n * gy.rem_euclid(n)) as usize)
+    }
+
+    /// Where the returns of the cell at (gx, gy) lie, odometry frame.
+    fn returns_of(&self, gx: i32, gy: i32, cell: &Cell) -> Point2<f64> {
+        let c = self.centre_of(gx, gy);
+        Point2::new(c.x + f64::from(cell.at[0]), c.y + f64::from(cell.at[1]))
     }
 
     fn centre_of(&self, gx: i32, gy: i32) -> Point2<f64> {
@@ -337,6 +370,7 @@ impl LocalMap {
             z_max: c.z_max_m as f32,
         };
         self.block.fill(f32::INFINITY);
+        self.block_slope.fill(f32::INFINITY);
         self.slope.fill(f32::INFINITY);
         self.marks.clear();
         let mut non_finite = 0;
@@ -362,14 +396,32 @@ impl LocalMap {
                     f32::INFINITY
                 };
                 let held = self.block[s];
-                self.block[s] = if near < held { near } else { held };
+                let nearer = near < held;
+                self.block[s] = if nearer { near } else { held };
+                self.block_slope[s] = if nearer { slope } else { self.block_slope[s] };
                 if out.in_band[i] {
                     let [gx, gy] = out.cell[i];
                     let z = p[2] as f32;
+                    let [cos, sin, tx, ty] = geometry.odom_from_base;
+                    let res = c.resolution_m;
+                    let at = [
+                        tx + cos * p[0] - sin * p[1] - (gx as f64 + 0.5) * res,
+                        ty + sin * p[0] + cos * p[1] - (gy as f64 + 0.5) * res,
+                    ];
                     // Neighbouring returns of a dense lidar fall in the same cell: one mark.
                     match self.marks.last_mut() {
-                        Some(last) if last.0 == gx && last.1 == gy => last.2 = last.2.max(z),
-                        _ => self.marks.push((gx, gy, z)),
+                        Some(last) if last.gx == gx && last.gy == gy => {
+                            last.z = last.z.max(z);
+                            last.sum = [last.sum[0] + at[0], last.sum[1] + at[1]];
+                            last.count = last.count.saturating_add(1);
+                        }
+                        _ => self.marks.push(Mark {
+                            gx,
+                            gy,
+                            z,
+                            sum: at,
+                            count: 1,
+                        }),
                     }
                 }
             }
@@ -395,7 +447,8 @@ impl LocalMap {
         let c = self.config;
         let sectors = self.block.len();
         let sector_rad = std::f64::consts::TAU / sectors as f64;
-        let tol = c.range_tolerance_m + 0.75 * c.resolution_m;
+        // Measured from where the cell's returns lie: the range noise, not a cell.
+        let tol = c.range_tolerance_m;
         let inv_bin = RANGE_BINS as f64 / c.max_range_m;
         let lz = lidar_in_base[2] as f32;
         let (margin, margin_per_m) = (
@@ -405,11 +458,16 @@ impl LocalMap {
         let base_from_odom = odom_from_base.inverse();
         let lidar = Vector2::new(lidar_in_base[0], lidar_in_base[1]);
         let mut cleared = 0;
-        let (block, slope, cells) = (&self.block, &self.slope, &mut self.cells);
+        let (block, block_slope, slope, cells) =
+            (&self.block, &self.block_slope, &self.slope, &mut self.cells);
         let res = c.resolution_m;
         self.occupied.retain(|o| {
-            let centre = Point2::new((f64::from(o.gx) + 0.5) * res, (f64::from(o.gy) + 0.5) * res);
-            let rel = base_from_odom * centre - lidar;
+            let at = cells[o.slot as usize].at;
+            let returns = Point2::new(
+                (f64::from(o.gx) + 0.5) * res + f64::from(at[0]),
+                (f64::from(o.gy) + 0.5) * res + f64::from(at[1]),
+            );
+            let rel = base_from_odom * returns - lidar;
             let range = rel.coords.norm();
             // Nearer than a cell or beyond the last bin: no ray summary reaches it.
             let first_bin = ((range + tol) * inv_bin) as usize + 1;
@@ -436,7 +494,11 @@ impl LocalMap {
                     return true;
                 }
                 if j >= 1 && j <= 2 * k + 1 {
-                    lowest = lowest.min(slope[t * RANGE_BINS + first_bin]);
+                    // Rays ending in the bins beyond, and the nearest return's own ray (it
+                    // ended past the cell, nearer than the bins can tell).
+                    lowest = lowest
+                        .min(slope[t * RANGE_BINS + first_bin])
+                        .min(block_slope[t]);
                 }
             }
             let cell = &mut cells[o.slot as usize];
@@ -496,7 +558,14 @@ impl LocalMap {
         let frame = self.stats.frames;
         let marks = std::mem::take(&mut self.marks);
         self.touched.clear();
-        for &(gx, gy, z) in &marks {
+        for &Mark {
+            gx,
+            gy,
+            z,
+            sum,
+            count,
+        } in &marks
+        {
             let Some(slot) = self.slot_of(gx, gy) else {
                 continue;
             };
@@ -518,10 +587,20 @@ impl LocalMap {
                 cell.top_m = z;
                 cell.first_s = stamp_s;
                 cell.into_free = into_free;
+                cell.hits = 0;
             } else if z > cell.top_m {
                 cell.top_m = z;
             }
             cell.seen_s = stamp_s;
+            // The frame's mean joins the cell's with the weight of its returns.
+            let held = f64::from(cell.hits);
+            let n = f64::from(count.max(1));
+            let half = 0.5 * self.config.resolution_m;
+            for k in 0..2 {
+                let mean = (f64::from(cell.at[k]) * held + sum[k]) / (held + n);
+                cell.at[k] = mean.clamp(-half, half) as f32;
+            }
+            cell.hits = (cell.hits.saturating_add(count)).min(RETURNS_AVERAGED);
         }
         // What a cell held is at least as tall as what its neighbours return in the same
         // frame: a corner seen only low (its upper part hidden behind the face in front of
@@ -545,11 +624,10 @@ impl LocalMap {
         let age_s = (now_s - cell.seen_s).max(0.0);
         let unplaced_s = (now_s - cell.placed_s.max(cell.seen_s)).max(0.0);
         let grown = |s: f64| (self.config.drift_mps * s).min(self.config.max_growth_m);
-        let half_diagonal = self.config.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
         MapDisc {
-            centre_odom: self.centre_of(o.gx, o.gy),
-            radius_m: half_diagonal + grown(unplaced_s),
-            unhit_radius_m: half_diagonal + grown(age_s),
+            centre_odom: self.returns_of(o.gx, o.gy, cell),
+            radius_m: grown(unplaced_s),
+            unhit_radius_m: grown(age_s),
             age_s,
             held_s: (now_s - cell.first_s).max(0.0),
             into_free: cell.into_free,

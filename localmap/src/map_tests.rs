@@ -114,7 +114,9 @@ fn a_tall_box_stays_whole_when_its_top_is_the_nearest_return() {
     });
     let front = Point2::new(1.525, 0.025);
     assert!(map.is_occupied(&front));
-    assert!(map.clearance(&Point2::new(1.2, 0.0), 2.0) < 0.3);
+    // The face is 0.3 m from there: its barrier sits on it, within the range noise.
+    let clearance = map.clearance(&Point2::new(1.2, 0.0), 2.0);
+    assert!((clearance - 0.3).abs() < 0.02, "{clearance}");
 }
 
 #[test]
@@ -202,7 +204,8 @@ fn kept_cells_grow_with_drift_up_to_the_cap() {
     drive(&mut map, &lidar, &[LOW_BOX], 1, 0.0, |_| {
         pose(0.0, 0.0, 0.0)
     });
-    let r0 = config.resolution_m * std::f64::consts::FRAC_1_SQRT_2;
+    // A disc in view sits where its returns lie, no larger.
+    let r0 = 0.0;
     let d = map.discs(0.0).next().unwrap();
     assert!((d.radius_m - r0).abs() < 1e-12);
     let d = map.discs(5.0).next().unwrap();
@@ -213,8 +216,9 @@ fn kept_cells_grow_with_drift_up_to_the_cap() {
 
 #[test]
 fn a_cell_whose_surface_is_seen_where_it_stands_does_not_grow() {
-    // One noisy return 4 cm in front of a box's face marks a cell the face's returns keep
-    // (they end within the range tolerance behind it) and never fall in again.
+    // A stray return within the range noise in front of a box's face marks a cell the
+    // face's returns keep (they end within the range tolerance behind it) and never fall in
+    // again; one farther in front is seen through.
     let lidar = SceneLidar::car();
     let face = BoxObstacle {
         x: [2.02, 2.6],
@@ -225,19 +229,23 @@ fn a_cell_whose_surface_is_seen_where_it_stands_does_not_grow() {
     let at = pose(0.0, 0.0, 0.0);
     let mut points = Vec::new();
     lidar.scan(&[face], &at, &mut points);
-    let ghost = Point2::new(1.96, 0.02);
+    // One stray return 6 cm in front of the face (beyond the range noise), one 2.5 cm in
+    // front of it (within it).
+    let (ghost, near) = (Point2::new(1.96, 0.02), Point2::new(1.995, 0.27));
     points.push([ghost.x, ghost.y, 0.2]);
+    points.push([near.x, near.y, 0.2]);
     map.update(&points, &at, [0.0, 0.0, lidar.height_m], 0.0);
     let t = drive(&mut map, &lidar, &[face], 200, 0.05, |_| at);
-    let r0 = map.config().resolution_m * std::f64::consts::FRAC_1_SQRT_2;
-    let d = map
-        .discs(t)
-        .find(|d| (d.centre_odom - ghost).norm() < 0.04)
-        .expect("the face's returns keep the cell");
+    let at_point = |map: &LocalMap, t: f64, p: Point2<f64>| {
+        map.discs(t).find(|d| (d.centre_odom - p).norm() < 0.01)
+    };
+    // The face's rays pass below the stray return 6 cm in front of it: freed.
+    assert_eq!(at_point(&map, t, ghost), None);
+    let d = at_point(&map, t, near).expect("the face's returns keep the cell");
     assert!(d.age_s > 9.0, "no return fell in it again: {d:?}");
-    assert!((d.radius_m - r0).abs() < 1e-9, "it did not grow: {d:?}");
+    assert!(d.radius_m.abs() < 1e-9, "it did not grow: {d:?}");
     // Grown for drift since a return last fell in it, all the same (what track checks use).
-    assert!(d.unhit_radius_m > r0 + 0.08, "{d:?}");
+    assert!(d.unhit_radius_m > 0.08, "{d:?}");
     // Hidden (its rays end in front of it, on something nearer), it grows for drift.
     let screen = BoxObstacle {
         x: [1.0, 1.1],
@@ -245,11 +253,8 @@ fn a_cell_whose_surface_is_seen_where_it_stands_does_not_grow() {
         height_m: 1.0,
     };
     let t = drive(&mut map, &lidar, &[face, screen], 100, t + 0.05, |_| at);
-    let d = map
-        .discs(t)
-        .find(|d| (d.centre_odom - ghost).norm() < 0.04)
-        .expect("what the screen hides is kept");
-    assert!(d.radius_m > r0 + 0.04, "hidden, it grows: {d:?}");
+    let d = at_point(&map, t, near).expect("what the screen hides is kept");
+    assert!(d.radius_m > 0.04, "hidden, it grows: {d:?}");
 }
 
 #[test]
@@ -412,7 +417,9 @@ fn the_chunked_kernel_agrees_with_the_plain_loop() {
             differ += usize::from(!same);
         }
         marks += reference_marks.len();
-        assert_eq!(map.marks, reference_marks, "frame {i}");
+        let cells_and_tops: Vec<(i64, i64, f32)> =
+            map.marks.iter().map(|m| (m.gx, m.gy, m.z)).collect();
+        assert_eq!(cells_and_tops, reference_marks, "frame {i}");
     }
     assert!(marks > 1000, "{marks}");
     // Bins or sectors that differ: a return on an edge went to the neighbour.

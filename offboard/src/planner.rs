@@ -92,6 +92,8 @@ pub struct RobotPlanner {
     path: localmap::PathFinder,
     /// A car with reverse backs out when its barriers hold it facing an obstacle.
     back_out: Option<(BackOut, SafetyFilter)>,
+    /// A unicycle turning where it stands toward its way (see `turn_in_place`).
+    turning_in_place: bool,
     /// Time the last frame's way through the map took, microseconds (world model, not QP).
     guidance_us: f64,
     /// Tracks seen moving with free space round them, inside the map's window: they stay
@@ -178,6 +180,7 @@ impl RobotPlanner {
             onto_goal: CarWay::default(),
             path: localmap::PathFinder::default(),
             back_out,
+            turning_in_place: false,
             guidance_us: 0.0,
             trusted_movers: std::collections::HashSet::new(),
             coast_check: CoastCheck::default(),

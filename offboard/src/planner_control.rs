@@ -219,9 +219,10 @@ impl RobotPlanner {
                             max_speed_mps: Vector2::from(robot.speed_limits().planar_mps()),
                         };
                         // Steer q to the point l beyond the goal on the way in, so that the
-                        // body, l behind q, ends on the goal.
+                        // body, l behind q, ends on the goal (also once the body is within l
+                        // of it: aimed at the goal itself, q stops there, l short).
                         let to_goal = nominal_goal - p;
-                        let aim = if to_goal.norm() > la.distance_m {
+                        let aim = if to_goal.norm() > 1e-6 {
                             nominal_goal + to_goal.normalize() * la.distance_m
                         } else {
                             nominal_goal
@@ -236,7 +237,29 @@ impl RobotPlanner {
                     b.command(t_s, &p, -lower[1], upper[0])
                 });
                 let u_nom = backing.unwrap_or(u_nom);
+                // A unicycle facing away from its way turns where it stands: turning moves
+                // no part of its round body, so only the body's barriers hold it (they alone
+                // keep h >= 0: standing still always satisfies them); the look-ahead point's
+                // would wedge it between two posts it swings toward.
+                let turn = if robot.dynamics == Dynamics::Unicycle && backing.is_none() {
+                    turn_in_place(
+                        &mut self.turning_in_place,
+                        robot.max_omega_radps,
+                        &p,
+                        theta,
+                        &nominal_goal,
+                    )
+                } else {
+                    None
+                };
+                let u_nom = turn.unwrap_or(u_nom);
                 for (disc, v_o) in &discs {
+                    if let Some(c) = turn
+                        .and_then(|u| la.turning_constraint(&u, disc, &p, theta, v_o, ctl.alpha))
+                    {
+                        constraints.push(c);
+                        continue;
+                    }
                     match ctl.unicycle_barrier {
                         UnicycleBarrier::Lookahead => {
                             let b = disc.head_on_tie_break(&q, &heading, ctl.head_on_band_m);
@@ -341,5 +364,47 @@ impl RobotPlanner {
             infeasible: result.fell_back(),
             min_barrier,
         }
+    }
+}
+
+/// The turn in place toward `aim` (odometry frame) for a unicycle at `p` facing `theta`:
+/// (omega, v = 0) from when the aim lies more than [`TURN_IN_PLACE_RAD`] off its heading
+/// until it lies within [`TURNED_RAD`] (`turning` holds which); None while it drives.
+fn turn_in_place(
+    turning: &mut bool,
+    omega_max: f64,
+    p: &Point2<f64>,
+    theta: f64,
+    aim: &Point2<f64>,
+) -> Option<Vector2<f64>> {
+    let to_aim = aim - p;
+    if to_aim.norm() < 1e-6 {
+        *turning = false;
+        return None;
+    }
+    let off = angle_between(theta, to_aim.y.atan2(to_aim.x));
+    *turning = off.abs()
+        > if *turning {
+            TURNED_RAD
+        } else {
+            TURN_IN_PLACE_RAD
+        };
+    turning.then(|| Vector2::new((TURN_GAIN * off).clamp(-omega_max, omega_max), 0.0))
+}
+
+/// How far off its heading a unicycle's aim must lie before it turns in place, radians.
+const TURN_IN_PLACE_RAD: f64 = std::f64::consts::FRAC_PI_2;
+/// How near its heading the aim must come before it drives again, radians.
+const TURNED_RAD: f64 = 0.3;
+/// Turn rate per radian off, 1/s.
+const TURN_GAIN: f64 = 2.0;
+
+/// `to - from`, wrapped into (-pi, pi].
+fn angle_between(from: f64, to: f64) -> f64 {
+    let d = (to - from).rem_euclid(std::f64::consts::TAU);
+    if d > std::f64::consts::PI {
+        d - std::f64::consts::TAU
+    } else {
+        d
     }
 }

@@ -142,7 +142,7 @@ impl Guard {
         match self.carrot {
             Some((stamp, g, c)) if stamp == self.scan_s && g == goal => c,
             _ => {
-                let footprint = self.config.robot_radius_m - 0.5 * localmap::path::PATH_CELL_M;
+                let keep_out = self.config.robot_radius_m + self.config.margin_m;
                 let c = self
                     .path
                     .carrot(
@@ -150,7 +150,7 @@ impl Guard {
                         &[],
                         p,
                         &target,
-                        footprint,
+                        keep_out,
                         GUIDE_CARROT_M,
                         self.scan_s,
                     )
@@ -400,6 +400,8 @@ impl Guard {
                 let la = LookAhead {
                     distance_m: self.config.lookahead_m,
                 };
+                let u_turn = Vector2::new(nominal.omega_radps, nominal.vx_mps);
+                let turning = self.config.kinematics == Kinematics::Unicycle;
                 for o in &self.discs {
                     let b = CircleBarrier {
                         centre_odom: o.centre_odom,
@@ -414,6 +416,15 @@ impl Guard {
                             ..b
                         };
                         let c = la.constraint(&widened, &p, theta, &v_o, self.config.alpha);
+                        self.constraints.push(c);
+                    } else if let Some(c) = turning
+                        .then(|| {
+                            la.turning_constraint(&u_turn, &b, &p, theta, &v_o, self.config.alpha)
+                        })
+                        .flatten()
+                    {
+                        // Vetting a unicycle's turn in place: the body's barrier alone, as
+                        // the planner's.
                         self.constraints.push(c);
                     } else {
                         // Vetting the planner: no stricter than the planner's own barriers.

@@ -103,6 +103,26 @@ impl LookAhead {
         }
     }
 
+    /// The CBF condition on a round body that turns where it stands (`u_nom` is a turn in
+    /// place, v = 0): the centre's alone, since turning moves no part of the body. It keeps
+    /// h >= 0 by itself (standing still always satisfies it); q's, which only steers, would
+    /// wedge a body between two obstacles q swings toward. None for any other input.
+    pub fn turning_constraint(
+        &self,
+        u_nom: &Vector2<f64>,
+        barrier: &CircleBarrier,
+        p: &Point2<f64>,
+        theta: f64,
+        obstacle_velocity: &Vector2<f64>,
+        alpha: f64,
+    ) -> Option<InputConstraint> {
+        (u_nom.y == 0.0 && u_nom.x != 0.0).then(|| {
+            let mut centre = barrier.unicycle_constraint(p, theta, alpha);
+            centre.offset += conservative_drift(&barrier.grad(p), obstacle_velocity);
+            centre
+        })
+    }
+
     /// The CBF conditions that keep the body out of `barrier` (radius inflated by the body,
     /// not by l) and still let the filter steer: one on the centre p, exact for the body but
     /// braking only, and one on q, which turns the nose off before the body arrives. q's disc
