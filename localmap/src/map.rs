@@ -596,9 +596,9 @@ impl LocalMap {
             let held = f64::from(cell.hits);
             let n = f64::from(count.max(1));
             let half = 0.5 * self.config.resolution_m;
-            for k in 0..2 {
-                let mean = (f64::from(cell.at[k]) * held + sum[k]) / (held + n);
-                cell.at[k] = mean.clamp(-half, half) as f32;
+            for (at, sum) in cell.at.iter_mut().zip(sum) {
+                let mean = (f64::from(*at) * held + sum) / (held + n);
+                *at = mean.clamp(-half, half) as f32;
             }
             cell.hits = (cell.hits.saturating_add(count)).min(RETURNS_AVERAGED);
         }

@@ -29,6 +29,11 @@ const CENTRING_SHARE: f64 = 0.5;
 /// shorter before the robot turns to it.
 pub const KEPT_WAY_DISCOUNT: f64 = 0.25;
 
+/// The way last taken stays open until something reaches this far into the keep-out over
+/// it, metres: the lidar's noise and a track's breathing close a gap about as wide as the
+/// keep-out for a frame and open it the next, and the way flipped with them.
+pub const KEPT_WAY_TOLERANCE_M: f64 = 0.03;
+
 /// A straight and a diagonal step's cost in the open.
 const STRAIGHT: u32 = 100;
 const DIAGONAL: u32 = 141;
@@ -46,7 +51,7 @@ pub struct PathFinder {
     queue: VecDeque<u32>,
     /// The goal and the cells (odometry lattice) of the way last taken by
     /// [`PathFinder::steady_carrot`].
-    kept: Option<(Point2<f64>, Vec<(i64, i64)>)>,
+    kept: Option<(Point2<f64>, Vec<LatticeCell>)>,
     /// The goal and the way left to it from the robot as last found (see
     /// [`PathFinder::remaining_m`]).
     remaining: Option<(Point2<f64>, f64)>,
@@ -65,6 +70,9 @@ struct Way {
     /// Its cells, odometry lattice, from the robot on.
     cells: Vec<(i64, i64)>,
 }
+
+/// A cell of the lattice fixed in the odometry frame (its index along x and y).
+type LatticeCell = (i64, i64);
 
 /// Where a search ends.
 #[derive(Clone, Copy, Debug)]
@@ -119,11 +127,11 @@ impl Window {
         (i as i64 % self.n, i as i64 / self.n)
     }
 
-    fn to_lattice(&self, (x, y): (i64, i64)) -> (i64, i64) {
+    fn lattice_of(&self, (x, y): (i64, i64)) -> (i64, i64) {
         (x + self.origin.0, y + self.origin.1)
     }
 
-    fn from_lattice(&self, (x, y): (i64, i64)) -> (i64, i64) {
+    fn window_of(&self, (x, y): (i64, i64)) -> (i64, i64) {
         (x - self.origin.0, y - self.origin.1)
     }
 
@@ -206,9 +214,9 @@ impl PathFinder {
             .discs(now_s)
             .map(|d| (d.centre_odom, keep_out_m))
             .chain(discs.iter().copied());
+        self.mark_kept_way(&window, goal, committed);
         self.block(&window, grown);
         self.measure_nearness(&window);
-        self.mark_kept_way(&window, goal, committed);
         // The goal when it lies in the window; beyond it, the way leaves the window where
         // the way there and the straight line on to the goal are shortest together.
         let start = window.cell(robot);
@@ -247,7 +255,7 @@ impl PathFinder {
         Some(Way {
             carrot: window.centre(at),
             remaining_m: length_m + beyond_m,
-            cells: cells.into_iter().map(|c| window.to_lattice(c)).collect(),
+            cells: cells.into_iter().map(|c| window.lattice_of(c)).collect(),
         })
     }
 
@@ -259,10 +267,13 @@ impl PathFinder {
             let (cx, cy) = window.cell(&c);
             let k = (r / PATH_CELL_M).ceil() as i64 + 1;
             let r2 = r * r;
+            let kept_r2 = (r - KEPT_WAY_TOLERANCE_M).max(0.0).powi(2);
             for y in (cy - k).max(0)..=(cy + k).min(window.n - 1) {
                 for x in (cx - k).max(0)..=(cx + k).min(window.n - 1) {
-                    if (window.centre((x, y)) - c).norm_squared() < r2 {
-                        self.blocked[window.index((x, y))] = true;
+                    let i = window.index((x, y));
+                    let limit = if self.on_kept_way[i] { kept_r2 } else { r2 };
+                    if (window.centre((x, y)) - c).norm_squared() < limit {
+                        self.blocked[i] = true;
                     }
                 }
             }
@@ -305,7 +316,7 @@ impl PathFinder {
             return;
         };
         for c in cells {
-            let c = window.from_lattice(*c);
+            let c = window.window_of(*c);
             if window.inside(c) {
                 self.on_kept_way[window.index(c)] = true;
             }

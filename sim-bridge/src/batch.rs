@@ -284,6 +284,10 @@ pub struct TrialFigures {
     pub min_clearance_m: Option<f64>,
     /// Latest time to goal of its robots, seconds (None: some robot did not get there).
     pub time_to_goal_s: Option<f64>,
+    /// That over the time the shortest feasible way (for the footprint and margin, among
+    /// the static obstacles) takes at the speed limit, the slowest robot's (None: no goal
+    /// reached, or no way).
+    pub time_ratio: Option<f64>,
     /// Longest time a robot's guard drove, seconds.
     pub fallback_time_s: f64,
     /// Why it failed, in short (None: it passed).
@@ -349,6 +353,11 @@ pub struct BatchReport {
     pub min_clearance_in_fallback_m: f64,
     /// The trials that did not pass, with their seeds.
     pub failed_trials: Vec<FailedTrial>,
+    /// Median of the trials' `time_ratio` (time to goal over the shortest feasible way at
+    /// the speed limit), over the trials that reached their goals (None: none did).
+    pub time_ratio_median: Option<f64>,
+    /// Its 90th percentile.
+    pub time_ratio_p90: Option<f64>,
     /// Every trial's figures (for `--report`; not in the JSON).
     #[serde(skip)]
     pub trial_figures: Vec<TrialFigures>,
@@ -363,6 +372,7 @@ impl BatchReport {
             "{} trials: {} passed, {} failed ({} with collisions, {} of them with the robot closing in, {} at fault; {} could not run); worst clearance {:.3} m\n\
              goal reached in {} of {} trials that ask for it ({:.1}%)\n\
              fallback: {} engagements in {} trials, latest engagement {:.0} ms, clearance in fallback >= {:.3} m\n\
+             time to goal over the shortest way at the speed limit: median {}, p90 {}\n\
              {:.1} s wall\n",
             self.trials,
             self.passed,
@@ -379,6 +389,9 @@ impl BatchReport {
             self.trials_with_fallback,
             self.max_engage_delay_ms,
             self.min_clearance_in_fallback_m,
+            self.time_ratio_median
+                .map_or("-".to_owned(), |v| format!("{v:.2}")),
+            self.time_ratio_p90.map_or("-".to_owned(), |v| format!("{v:.2}")),
             self.wall_time_s
         );
         for f in &self.failed_trials {
@@ -400,6 +413,12 @@ pub struct BatchPlan {
 impl BatchPlan {
     /// The command that replays trial `seed` of `scenario` alone.
     pub fn replay_command(&self, scenario: &str, seed: u64) -> String {
+        if let (Some(c), true) = (&self.campaign, scenario.starts_with(GENERATED)) {
+            return format!(
+                "sim-bridge generate --campaign {c} --seed {seed} --out trial.toml && \
+                 sim-bridge run trial.toml --randomize --seed {seed} --campaign {c}"
+            );
+        }
         match &self.campaign {
             Some(c) => {
                 format!("sim-bridge run {scenario} --randomize --seed {seed} --campaign {c}")
@@ -408,6 +427,9 @@ impl BatchPlan {
         }
     }
 }
+
+/// How a generated trial's scenario is named (then its kind and seed).
+pub const GENERATED: &str = "generated/";
 
 /// Runs `trials` randomized trials over `scenarios` (trial k uses scenario k mod n and seed
 /// `seed + k`), `jobs` at a time; `tick` is called after each trial.
@@ -486,17 +508,36 @@ pub fn run_batch(
                                     r.goal_tolerance_m,
                                 )
                             });
-                        (redrawn, expects_goal, outcome)
+                        // The shortest feasible way at the speed limit, for `time_ratio`:
+                        // the slowest robot's.
+                        let ideal_s = scenario
+                            .robots
+                            .iter()
+                            .map(|r| {
+                                crate::world::shortest_way_m(
+                                    &world,
+                                    r.start,
+                                    r.goal,
+                                    r.radius_m + keep_out,
+                                    r.goal_tolerance_m,
+                                )
+                                .map(|m| m / r.max_speed_mps[0].max(1e-3))
+                            })
+                            .try_fold(0.0f64, |m, t| t.map(|t| m.max(t)));
+                        (redrawn, expects_goal, (outcome, ideal_s))
                     }
                     None => (
                         true,
                         false,
-                        Err(format!(
-                            "every one of {DRAW_ATTEMPTS} draws started a robot in an obstacle"
-                        )),
+                        (
+                            Err(format!(
+                                "every one of {DRAW_ATTEMPTS} draws started a robot in an obstacle"
+                            )),
+                            None,
+                        ),
                     ),
                 };
-                let (redrawn, expects_goal, outcome) = outcome;
+                let (redrawn, expects_goal, (outcome, ideal_s)) = outcome;
                 let mut r = report.lock().unwrap_or_else(|p| p.into_inner());
                 r.trials += 1;
                 r.redrawn += usize::from(redrawn);
@@ -538,6 +579,11 @@ pub fn run_batch(
                         } else {
                             cause_of(&summary.failures)
                         };
+                        let time_to_goal_s = summary
+                            .robots
+                            .iter()
+                            .map(|x| x.time_to_goal_s)
+                            .try_fold(0.0f64, |m, t| t.map(|t| m.max(t)));
                         r.trial_figures.push(TrialFigures {
                             scenario: file.clone(),
                             min_clearance_m: summary
@@ -546,11 +592,11 @@ pub fn run_batch(
                                 .map(|x| x.min_clearance_m)
                                 .fold(None, |m: Option<f64>, c| Some(m.map_or(c, |m| m.min(c))))
                                 .filter(|c| *c < 1e9),
-                            time_to_goal_s: summary
-                                .robots
-                                .iter()
-                                .map(|x| x.time_to_goal_s)
-                                .try_fold(0.0f64, |m, t| t.map(|t| m.max(t))),
+                            time_to_goal_s,
+                            time_ratio: time_to_goal_s
+                                .zip(ideal_s)
+                                .filter(|(_, ideal)| *ideal > 0.0)
+                                .map(|(t, ideal)| t / ideal),
                             fallback_time_s: summary
                                 .robots
                                 .iter()
@@ -580,6 +626,7 @@ pub fn run_batch(
                             scenario: file.clone(),
                             min_clearance_m: None,
                             time_to_goal_s: None,
+                            time_ratio: None,
                             fallback_time_s: 0.0,
                             cause: Some("could not run".into()),
                         });
@@ -606,6 +653,18 @@ pub fn run_batch(
     } else {
         r.goal_reached as f64 / r.goal_expected as f64
     };
+    let mut ratios: Vec<f64> = r
+        .trial_figures
+        .iter()
+        .filter_map(|f| f.time_ratio)
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    let quantile = |q: f64| {
+        (!ratios.is_empty()).then(|| {
+            ratios[((q * (ratios.len() - 1) as f64).round() as usize).min(ratios.len() - 1)]
+        })
+    };
+    (r.time_ratio_median, r.time_ratio_p90) = (quantile(0.5), quantile(0.9));
     r.wall_time_s = start.elapsed().as_secs_f64();
     r
 }

@@ -202,8 +202,12 @@ pub struct Campaign {
     pub description: String,
     /// Scenario files, relative to the campaign file; a `*` in the file name matches any
     /// run of characters (`../scenarios/car/*.toml`). Trial k uses file k mod n, in the
-    /// order listed (each pattern's matches sorted by name).
+    /// order listed (each pattern's matches sorted by name). Empty with `[generate]`.
+    #[serde(default)]
     pub scenarios: Vec<String>,
+    /// Worlds drawn per trial from its seed, instead of scenario files.
+    #[serde(default)]
+    pub generate: Option<crate::generate::Generate>,
     /// Trials (`--trials` overrides).
     #[serde(default = "default_trials")]
     pub trials: u64,
@@ -256,10 +260,14 @@ impl Campaign {
             message,
         };
         let campaign: Campaign = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
-        if campaign.scenarios.is_empty() {
+        if campaign.scenarios.is_empty() && campaign.generate.is_none() {
             return Err(bad(
-                "field `scenarios`: list at least one scenario file".into()
+                "field `scenarios`: list at least one scenario file (or add `[generate]`)".into(),
             ));
+        }
+        if let Some(g) = &campaign.generate {
+            g.validate()
+                .map_err(|(field, m)| bad(format!("field `generate.{field}`: {m}")))?;
         }
         if campaign.trials == 0 {
             return Err(bad("field `trials`: must be at least 1".into()));

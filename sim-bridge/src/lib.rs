@@ -8,6 +8,7 @@ pub mod campaign_report;
 pub mod clock;
 pub mod expect;
 mod fields;
+pub mod generate;
 pub mod lidar;
 pub mod replay;
 pub mod report;

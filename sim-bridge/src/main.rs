@@ -27,6 +27,53 @@ enum Command {
     Batch(BatchArgs),
     /// Feed a recording's sensor data through the planner and compare the commands.
     Replay(ReplayArgs),
+    /// Write the world a campaign's `[generate]` draws for a trial's seed, as a scenario file.
+    Generate(GenerateArgs),
+}
+
+#[derive(clap::Args)]
+struct GenerateArgs {
+    /// The campaign file whose `[generate]` section draws the world.
+    #[arg(long)]
+    campaign: PathBuf,
+    /// The trial's seed.
+    #[arg(long)]
+    seed: u64,
+    /// Write the scenario here instead of to standard output.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `sim-bridge generate`.
+fn generate(args: GenerateArgs) -> ExitCode {
+    let campaign = match Campaign::from_file(&args.campaign) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let Some(g) = campaign.generate else {
+        eprintln!("error: {}: no [generate] section", args.campaign.display());
+        return ExitCode::from(2);
+    };
+    let world = match g.world(args.seed) {
+        Ok(w) => w,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match &args.out {
+        Some(path) => {
+            if let Err(e) = std::fs::write(path, &world.toml) {
+                eprintln!("error: {}: {e}", path.display());
+                return ExitCode::from(3);
+            }
+        }
+        None => print!("{}", world.toml),
+    }
+    ExitCode::SUCCESS
 }
 
 #[derive(clap::Args)]
@@ -168,6 +215,7 @@ fn batch(args: BatchArgs) -> ExitCode {
     use std::io::IsTerminal;
     let (mut files, mut plan, mut trials, mut seed) =
         (args.scenarios.clone(), BatchPlan::default(), 100, 1);
+    let mut generate = None;
     if let Some(path) = &args.campaign {
         let campaign = match Campaign::from_file(path) {
             Ok(c) => c,
@@ -184,6 +232,7 @@ fn batch(args: BatchArgs) -> ExitCode {
             }
         }
         (trials, seed) = (campaign.trials, campaign.seed);
+        generate = campaign.generate.clone();
         plan = BatchPlan {
             randomize: campaign.randomize,
             campaign: Some(path.display().to_string()),
@@ -192,6 +241,23 @@ fn batch(args: BatchArgs) -> ExitCode {
     let trials = args.trials.unwrap_or(trials);
     let seed = args.seed.unwrap_or(seed);
     let mut loaded = Vec::new();
+    // A campaign that draws its worlds: one per trial, from the trial's seed (trial k runs
+    // scenario k when every one is drawn).
+    if let Some(g) = generate {
+        if !files.is_empty() {
+            eprintln!("error: a campaign with [generate] lists no scenario files");
+            return ExitCode::from(2);
+        }
+        for k in 0..trials {
+            match g.world(seed.wrapping_add(k)) {
+                Ok(w) => loaded.push((w.scenario.name.clone(), w.scenario)),
+                Err(e) => {
+                    eprintln!("error: generating trial {k}: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+        }
+    }
     for path in &files {
         match Scenario::from_file(path) {
             Ok(s) => loaded.push((path.display().to_string(), s)),
@@ -253,6 +319,7 @@ fn main() -> ExitCode {
             zconfig::init_logging_at("error");
             batch(args)
         }
+        Command::Generate(args) => generate(args),
         Command::Run(args) => {
             zconfig::init_logging();
             run_one(args)

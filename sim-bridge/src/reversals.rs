@@ -72,7 +72,7 @@ mod tests {
         // North for a second, south for a second, over 10 s: every swing counts for about
         // the window's ticks (those whose direction half a second before was the other).
         let swing = |t: f64| {
-            if (t as u64) % 2 == 0 {
+            if (t as u64).is_multiple_of(2) {
                 Vector2::new(0.0, 0.4)
             } else {
                 Vector2::new(0.0, -0.4)

@@ -286,11 +286,139 @@ impl World {
     }
 }
 
+/// The free space of a disc footprint among a world's static obstacles (moving ones are left
+/// out: they pass), on a 5 cm grid spanning both points and every static obstacle with 2 m to
+/// spare: a cell is free when the footprint at its centre, less half a cell, clears them all.
+struct FootprintGrid {
+    x0: f64,
+    y0: f64,
+    nx: usize,
+    ny: usize,
+    free: Vec<bool>,
+}
+
+impl FootprintGrid {
+    const CELL_M: f64 = 0.05;
+
+    fn new(world: &World, start: [f64; 2], goal: [f64; 2], radius_m: f64) -> Self {
+        let statics: Vec<&Obstacle> = world
+            .obstacles
+            .iter()
+            .filter(|o| o.waypoints.is_empty())
+            .collect();
+        let (mut lo, mut hi) = (
+            [start[0].min(goal[0]), start[1].min(goal[1])],
+            [start[0].max(goal[0]), start[1].max(goal[1])],
+        );
+        for o in &statics {
+            for k in 0..2 {
+                lo[k] = lo[k].min(o.centre[k] - o.bounding_radius_m);
+                hi[k] = hi[k].max(o.centre[k] + o.bounding_radius_m);
+            }
+        }
+        let (x0, y0) = (lo[0] - 2.0, lo[1] - 2.0);
+        let nx = (((hi[0] + 2.0 - x0) / Self::CELL_M).ceil() as usize).clamp(1, 2000);
+        let ny = (((hi[1] + 2.0 - y0) / Self::CELL_M).ceil() as usize).clamp(1, 2000);
+        let mut grid = Self {
+            x0,
+            y0,
+            nx,
+            ny,
+            free: Vec::with_capacity(nx * ny),
+        };
+        for j in 0..ny {
+            for i in 0..nx {
+                let c = grid.centre(i, j);
+                let clear = statics
+                    .iter()
+                    .all(|o| o.signed_distance(c) >= radius_m - 0.5 * Self::CELL_M);
+                grid.free.push(clear);
+            }
+        }
+        grid
+    }
+
+    fn centre(&self, i: usize, j: usize) -> [f64; 2] {
+        [
+            self.x0 + (i as f64 + 0.5) * Self::CELL_M,
+            self.y0 + (j as f64 + 0.5) * Self::CELL_M,
+        ]
+    }
+
+    fn cell_of(&self, p: [f64; 2]) -> (usize, usize) {
+        (
+            (((p[0] - self.x0) / Self::CELL_M).max(0.0) as usize).min(self.nx - 1),
+            (((p[1] - self.y0) / Self::CELL_M).max(0.0) as usize).min(self.ny - 1),
+        )
+    }
+
+    /// The shortest way over free cells from `start` to a free cell within `tolerance_m` of
+    /// `goal` (Dijkstra over the eight neighbours, with `diagonals`; else the four straight
+    /// ones), metres; None when there is none.
+    fn shortest(
+        &self,
+        start: [f64; 2],
+        goal: [f64; 2],
+        tolerance_m: f64,
+        diagonals: bool,
+    ) -> Option<f64> {
+        use std::cmp::Reverse;
+        let at_goal = |i: usize, j: usize| {
+            let c = self.centre(i, j);
+            (c[0] - goal[0]).hypot(c[1] - goal[1]) <= tolerance_m
+        };
+        // Lengths in millimetres keep the heap's keys whole.
+        let straight = (Self::CELL_M * 1000.0) as u64;
+        let diagonal = (Self::CELL_M * 1000.0 * std::f64::consts::SQRT_2) as u64;
+        let steps: &[(isize, isize, u64)] = if diagonals {
+            &[
+                (-1, 0, straight),
+                (1, 0, straight),
+                (0, -1, straight),
+                (0, 1, straight),
+                (-1, -1, diagonal),
+                (1, -1, diagonal),
+                (-1, 1, diagonal),
+                (1, 1, diagonal),
+            ]
+        } else {
+            &[
+                (-1, 0, straight),
+                (1, 0, straight),
+                (0, -1, straight),
+                (0, 1, straight),
+            ]
+        };
+        let s = self.cell_of(start);
+        let mut best = vec![u64::MAX; self.nx * self.ny];
+        let mut heap = std::collections::BinaryHeap::from([Reverse((0u64, s.0, s.1))]);
+        best[s.1 * self.nx + s.0] = 0;
+        while let Some(Reverse((d, i, j))) = heap.pop() {
+            if d > best[j * self.nx + i] {
+                continue;
+            }
+            if at_goal(i, j) && self.free[j * self.nx + i] {
+                return Some(d as f64 / 1000.0);
+            }
+            for &(di, dj, cost) in steps {
+                let (a, b) = (i.wrapping_add_signed(di), j.wrapping_add_signed(dj));
+                if a < self.nx && b < self.ny && self.free[b * self.nx + a] {
+                    let k = b * self.nx + a;
+                    if d + cost < best[k] {
+                        best[k] = d + cost;
+                        heap.push(Reverse((d + cost, a, b)));
+                    }
+                }
+            }
+        }
+        None
+    }
+}
+
 /// Whether a disc footprint of `radius_m` can get from `start` to within `tolerance_m` of
-/// `goal` among the static obstacles of `world` (moving ones are left out: they pass), by a
-/// breadth-first wave over a 5 cm grid spanning both points and every static obstacle with
-/// 2 m to spare. A goal so near a wall that the footprint cannot stand within its tolerance
-/// is not reachable.
+/// `goal` among the static obstacles of `world` (moving ones are left out: they pass), over
+/// the four straight neighbours of a 5 cm grid (see `FootprintGrid`). A goal so near a wall
+/// that the footprint cannot stand within its tolerance is not reachable.
 pub fn reachable(
     world: &World,
     start: [f64; 2],
@@ -298,72 +426,22 @@ pub fn reachable(
     radius_m: f64,
     tolerance_m: f64,
 ) -> bool {
-    const CELL_M: f64 = 0.05;
-    let statics: Vec<&Obstacle> = world
-        .obstacles
-        .iter()
-        .filter(|o| o.waypoints.is_empty())
-        .collect();
-    let (mut lo, mut hi) = (
-        [start[0].min(goal[0]), start[1].min(goal[1])],
-        [start[0].max(goal[0]), start[1].max(goal[1])],
-    );
-    for o in &statics {
-        for k in 0..2 {
-            lo[k] = lo[k].min(o.centre[k] - o.bounding_radius_m);
-            hi[k] = hi[k].max(o.centre[k] + o.bounding_radius_m);
-        }
-    }
-    let (x0, y0) = (lo[0] - 2.0, lo[1] - 2.0);
-    let nx = (((hi[0] + 2.0 - x0) / CELL_M).ceil() as usize).min(2000);
-    let ny = (((hi[1] + 2.0 - y0) / CELL_M).ceil() as usize).min(2000);
-    let centre = |i: usize, j: usize| {
-        [
-            x0 + (i as f64 + 0.5) * CELL_M,
-            y0 + (j as f64 + 0.5) * CELL_M,
-        ]
-    };
-    // Free: the footprint at the cell centre, less half a cell, clears every static obstacle.
-    let free = |i: usize, j: usize| {
-        let c = centre(i, j);
-        statics
-            .iter()
-            .all(|o| o.signed_distance(c) >= radius_m - 0.5 * CELL_M)
-    };
-    let cell_of = |p: [f64; 2]| {
-        (
-            (((p[0] - x0) / CELL_M) as usize).min(nx - 1),
-            (((p[1] - y0) / CELL_M) as usize).min(ny - 1),
-        )
-    };
-    let s = cell_of(start);
-    let at_goal = |i: usize, j: usize| {
-        let c = centre(i, j);
-        (c[0] - goal[0]).hypot(c[1] - goal[1]) <= tolerance_m
-    };
-    let mut seen = vec![false; nx * ny];
-    let mut queue = std::collections::VecDeque::from([s]);
-    seen[s.1 * nx + s.0] = true;
-    while let Some((i, j)) = queue.pop_front() {
-        if at_goal(i, j) && free(i, j) {
-            return true;
-        }
-        let next = [
-            (i.wrapping_sub(1), j),
-            (i + 1, j),
-            (i, j.wrapping_sub(1)),
-            (i, j + 1),
-        ];
-        for (a, b) in next {
-            if a < nx && b < ny && !seen[b * nx + a] {
-                seen[b * nx + a] = true;
-                if free(a, b) {
-                    queue.push_back((a, b));
-                }
-            }
-        }
-    }
-    false
+    FootprintGrid::new(world, start, goal, radius_m)
+        .shortest(start, goal, tolerance_m, false)
+        .is_some()
+}
+
+/// The length of the shortest way a disc footprint of `radius_m` has from `start` to within
+/// `tolerance_m` of `goal` among the static obstacles of `world`, metres (eight neighbours
+/// of the same grid as [`reachable`]); None when there is none.
+pub fn shortest_way_m(
+    world: &World,
+    start: [f64; 2],
+    goal: [f64; 2],
+    radius_m: f64,
+    tolerance_m: f64,
+) -> Option<f64> {
+    FootprintGrid::new(world, start, goal, radius_m).shortest(start, goal, tolerance_m, true)
 }
 
 /// The first robot (of `robots`: id, start, footprint radius, join time) whose footprint,
