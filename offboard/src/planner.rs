@@ -100,6 +100,11 @@ pub struct RobotPlanner {
     /// movers while they move, when they pass beside something else (a person walking by
     /// one standing still is still a person walking).
     trusted_movers: std::collections::HashSet<u64>,
+    /// Where each track was first seen (odometry frame), and the tracks that have gone
+    /// [`MOVED_M`] from there: a person standing still may step off again, so its outline
+    /// is kept whole (see `within_passing_rays`); a post's centre only slides with the view.
+    first_seen: std::collections::HashMap<u64, Point2<f64>>,
+    ever_moved: std::collections::HashSet<u64>,
     /// Coasting movers whose place a frame sees empty are dropped (`crate::coasting`).
     coast_check: CoastCheck,
     /// The movers' swept paths (`crate::movers`).
@@ -183,6 +188,8 @@ impl RobotPlanner {
             turning_in_place: false,
             guidance_us: 0.0,
             trusted_movers: std::collections::HashSet::new(),
+            first_seen: std::collections::HashMap::new(),
+            ever_moved: std::collections::HashSet::new(),
             coast_check: CoastCheck::default(),
             sweeps: Sweeps::default(),
             config,
@@ -274,6 +281,17 @@ impl RobotPlanner {
             }
             h
         };
+        // What each track's cluster in this frame says of its extent: its returns' enclosing
+        // circle and its top (base frame).
+        let seen_now: Vec<Option<(Circle, f64)>> = {
+            let mut v = vec![None; self.tracker.tracks().len()];
+            for (c, &ti) in perception.clusters.iter().zip(&track_idx) {
+                if let Some(slot) = v.get_mut(ti) {
+                    *slot = Some((c.mec, c.top_m));
+                }
+            }
+            v
+        };
         let use_map = self.config.map.enabled;
         if use_map {
             self.map.update(
@@ -329,6 +347,16 @@ impl RobotPlanner {
         let live: std::collections::HashSet<u64> =
             self.tracker.tracks().iter().map(|t| t.id).collect();
         trusted.retain(|id| live.contains(id));
+        self.ever_moved.retain(|id| live.contains(id));
+        self.first_seen.retain(|id, _| live.contains(id));
+        for track in self.tracker.tracks() {
+            let at = Point2::new(track.circle.cx, track.circle.cy);
+            let first = *self.first_seen.entry(track.id).or_insert(at);
+            if (at - first).norm() > MOVED_M {
+                self.ever_moved.insert(track.id);
+            }
+        }
+        let ever_moved = &self.ever_moved;
         let mut obstacles: Vec<PerceivedObstacle> = self
             .tracker
             .tracks()
@@ -364,10 +392,37 @@ impl RobotPlanner {
                     || mover && (whole || track.coasting) && trusted.contains(&track.id)
                     || compact && free_standing(&track.circle, false)
             })
-            .map(|(track, hull)| {
+            .zip(&seen_now)
+            .map(|((track, hull), seen)| {
                 let v = track.velocity(min_updates);
+                let still = v.norm() < VELOCITY_DEADBAND_MPS;
+                let circle = match seen {
+                    Some((mec, top_m))
+                        if still
+                            && !track.remembered
+                            && mec.r <= SMALL_OBJECT_R_M
+                            && !ever_moved.contains(&track.id) =>
+                    {
+                        within_passing_rays(
+                            &track.circle,
+                            mec,
+                            *top_m,
+                            odom_from_base,
+                            |c, r, top| {
+                                crate::perception::passing_rays_allow(
+                                    &self.points_base,
+                                    mount,
+                                    c,
+                                    r,
+                                    top,
+                                )
+                            },
+                        )
+                    }
+                    _ => track.circle,
+                };
                 PerceivedObstacle {
-                    circle: track.circle,
+                    circle,
                     velocity: if self.config.controller.obstacle_velocity
                         && v.norm() >= VELOCITY_DEADBAND_MPS
                     {
@@ -483,3 +538,32 @@ impl RobotPlanner {
 pub fn pose_isometry(pose: &Pose2) -> nalgebra::Isometry2<f64> {
     nalgebra::Isometry2::new(Vector2::new(pose.x_m, pose.y_m), pose.yaw_rad)
 }
+
+/// A still object's circle (odometry frame) no wider than this frame's rays past it allow:
+/// shrunk about its centre to the nearest ray that went past below its top (`allow`: centre
+/// and radius in the base frame, and the top), never inside what its own returns span (`mec`,
+/// base frame) and the range noise. The silhouette widening by an azimuth step and the
+/// envelope of recent views made a 0.06 m pole a 0.21 m circle, closing gaps the lidar saw open.
+fn within_passing_rays(
+    circle: &Circle,
+    mec: &Circle,
+    top_m: f64,
+    odom_from_base: &Pose2,
+    allow: impl Fn([f64; 2], f64, f64) -> f64,
+) -> Circle {
+    let centre = crate::perception::point_to_base([circle.cx, circle.cy], odom_from_base);
+    let own = (centre[0] - mec.cx).hypot(centre[1] - mec.cy) + mec.r + OWN_RETURNS_NOISE_M;
+    let r = allow(centre, circle.r, top_m).max(own).min(circle.r);
+    Circle { r, ..*circle }
+}
+
+/// Objects whose returns span at most this radius are small (poles, posts and clumps of
+/// them, a chair's legs): their outline is bounded by the rays past them, metres.
+const SMALL_OBJECT_R_M: f64 = 0.15;
+
+/// A track whose centre has gone this far from where it was first seen has moved, metres:
+/// more than a small thing's centre slides as the view of it changes.
+const MOVED_M: f64 = 0.3;
+
+/// What a still object's outline keeps beyond its own returns, metres: the lidar's range noise.
+const OWN_RETURNS_NOISE_M: f64 = 0.02;

@@ -27,7 +27,7 @@ pub use config::{FieldOfView, PerceptionConfig};
 pub use frame_io::{read_csv_frame, read_frame, read_pcd_frame, FrameReadError};
 pub use frames::{circle_to_odom, lidar_to_base, point_to_base, point_to_odom};
 pub use pipeline::{perceive, Pipeline};
-pub use seen_through::seen_through;
+pub use seen_through::{passing_rays_allow, seen_through};
 pub use wrapping::{VisibilityParams, Wrapping};
 
 use serde::{Deserialize, Serialize};

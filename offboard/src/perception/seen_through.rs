@@ -69,6 +69,51 @@ pub fn seen_through(
     through >= MIN_RAYS_THROUGH && 4 * inside <= through
 }
 
+/// How far from `centre_base` (base frame) an upright object up to `top_m` tall can reach by
+/// this frame's rays, at most `r_max`: the least distance from it of a ray that went past,
+/// one that crossed its place between the floor and `top_m` and ended beyond the disc of
+/// `r_max` about it. A lidar's silhouette can hide up to one azimuth step beyond its outermost
+/// returns; a ray beside a small object says how much less it is there.
+pub fn passing_rays_allow(
+    points_base: &[[f64; 3]],
+    sensor_base: [f64; 3],
+    centre_base: [f64; 2],
+    r_max: f64,
+    top_m: f64,
+) -> f64 {
+    let (cx, cy) = (
+        centre_base[0] - sensor_base[0],
+        centre_base[1] - sensor_base[1],
+    );
+    if !(cx.hypot(cy) > r_max && r_max > 0.0 && top_m.is_finite()) {
+        return r_max;
+    }
+    let mut allow = r_max;
+    for p in points_base {
+        let (dx, dy, dz) = (
+            p[0] - sensor_base[0],
+            p[1] - sensor_base[1],
+            p[2] - sensor_base[2],
+        );
+        let range = dx.hypot(dy);
+        if !(range.is_finite() && dz.is_finite()) || range < 1e-6 {
+            continue;
+        }
+        let along = (dx * cx + dy * cy) / range;
+        let off = (dx * cy - dy * cx).abs() / range;
+        if along <= 0.0 || !(off < allow) {
+            continue;
+        }
+        // Past the whole disc, at a height the object would have stopped it.
+        let leave = along + (r_max * r_max - off * off).max(0.0).sqrt();
+        let height = sensor_base[2] + dz * (along / range);
+        if range > leave && height > FLOOR_Z_M && height <= top_m {
+            allow = off;
+        }
+    }
+    allow
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,5 +198,37 @@ mod tests {
             &around_the_sensor,
             1.7
         ));
+    }
+
+    /// Contract: rays that pass beside a thin pole and end on the wall behind it bound its
+    /// outline to the nearest of them; a ray over its top or one stopped in front says
+    /// nothing, and with no ray past the bound is what was asked.
+    #[test]
+    fn the_rays_past_a_thin_pole_bound_its_outline() {
+        let sensor = [0.0, 0.0, 1.2];
+        // A 0.06 m pole 1 m tall at (2, 0); rays every 3 degrees at 0.5 m height at 2 m,
+        // to a wall at x = 4 (or the pole's face where they hit it).
+        let mut points = Vec::new();
+        for i in -5..=5 {
+            let a = (f64::from(i) * 3.0 + 0.5).to_radians();
+            let (dx, dy) = (a.cos(), a.sin());
+            let off = (2.0 * dy).abs();
+            let range = if off < 0.03 { 1.97 } else { 4.0 / dx };
+            let z = 1.2 - 0.7 * range / 2.0;
+            points.push([range * dx, range * dy, z]);
+        }
+        let allow = passing_rays_allow(&points, sensor, [2.0, 0.0], 0.2, 1.0);
+        // The ray at 0.5 degrees hits it; the nearest passing one is at -2.5 degrees.
+        assert!(
+            (allow - 2.0 * 2.5f64.to_radians().sin()).abs() < 0.002,
+            "{allow}"
+        );
+        // Below the rays' height there (0.5 m): they pass over it and bound nothing.
+        assert_eq!(
+            passing_rays_allow(&points, sensor, [2.0, 0.0], 0.2, 0.4),
+            0.2
+        );
+        // Nothing passes: the bound stands.
+        assert_eq!(passing_rays_allow(&[], sensor, [2.0, 0.0], 0.2, 1.0), 0.2);
     }
 }
