@@ -101,7 +101,7 @@ pub fn passing_rays_allow(
         }
         let along = (dx * cx + dy * cy) / range;
         let off = (dx * cy - dy * cx).abs() / range;
-        if along <= 0.0 || !(off < allow) {
+        if along <= 0.0 || off.is_nan() || off >= allow {
             continue;
         }
         // Past the whole disc, at a height the object would have stopped it.
