@@ -55,6 +55,8 @@ pub struct PathFinder {
     /// The goal and the way left to it from the robot as last found (see
     /// [`PathFinder::remaining_m`]).
     remaining: Option<(Point2<f64>, f64)>,
+    /// Steps near a keep-out cost no more (see [`PathFinder::uncentred`]).
+    uncentred: bool,
 }
 
 const UNREACHED: u32 = u32::MAX;
@@ -141,6 +143,17 @@ impl Window {
 }
 
 impl PathFinder {
+    /// A finder whose steps cost their length wherever they are: the shortest way, hugging
+    /// what it passes. The onboard guard's: in charge it backs off and steps aside from what
+    /// comes at it, and a way pulled off its line by a mover's trail took it across the
+    /// mover's path (`link/runner_during_outage`).
+    pub fn uncentred() -> Self {
+        Self {
+            uncentred: true,
+            ..Self::default()
+        }
+    }
+
     /// The point `carrot_m` along the cheapest way from `robot` to `goal` (odometry frame)
     /// through cells whose centres lie at least `keep_out_m` from every kept cell's returns and
     /// outside every disc of `discs` (odometry frame centre and radius, already grown by the
@@ -332,6 +345,7 @@ impl PathFinder {
         target: Target,
     ) -> Option<Vec<(i64, i64)>> {
         let band = u32::from((CENTRING_M / PATH_CELL_M).round() as u8).max(1);
+        let centring = if self.uncentred { 0.0 } else { CENTRING_SHARE };
         let discount = 1.0 - KEPT_WAY_DISCOUNT;
         let aim = match target {
             Target::Cell(c) => window.centre(c),
@@ -386,7 +400,7 @@ impl PathFinder {
                 }
                 let base = if k < 4 { STRAIGHT } else { DIAGONAL };
                 let nearness = band.saturating_sub(u32::from(self.near[j]));
-                let mut step = base + (f64::from(base * nearness) * CENTRING_SHARE) as u32 / band;
+                let mut step = base + (f64::from(base * nearness) * centring) as u32 / band;
                 if self.on_kept_way[j] {
                     step = (f64::from(step) * discount) as u32;
                 }

@@ -121,7 +121,7 @@ impl Guard {
             scan_s: 0.0,
             points_base: Vec::new(),
             discs: Vec::new(),
-            path: localmap::PathFinder::default(),
+            path: localmap::PathFinder::uncentred(),
             carrot: None,
             constraints: Vec::new(),
             aside: Vec::new(),
@@ -142,7 +142,10 @@ impl Guard {
         match self.carrot {
             Some((stamp, g, c)) if stamp == self.scan_s && g == goal => c,
             _ => {
-                let keep_out = self.config.robot_radius_m + self.config.margin_m;
+                // Looser than the barriers by half a guidance cell: in charge the guard steps
+                // aside and backs off (its barriers decide how near), and a way held to the
+                // barriers' keep-out led it off its line round what came at it.
+                let keep_out = self.config.robot_radius_m - 0.5 * localmap::path::PATH_CELL_M;
                 let c = self
                     .path
                     .carrot(

@@ -370,8 +370,9 @@ mod tests {
         let mut posts = 0;
         for seed in 0..12 {
             let w = g.world(seed).unwrap();
+            // At least the straight line, less the goal's tolerance.
             assert!(
-                w.detour.is_finite() && w.detour >= 1.0,
+                w.detour.is_finite() && w.detour >= 0.95,
                 "seed {seed}: {}",
                 w.detour
             );

@@ -111,14 +111,16 @@ fn plain_unicycle_barrier_sticks_and_look_ahead_passes() {
     }
 }
 
-/// Contract: without the diag(l^2, 1) weighting the look-ahead filter still prefers braking
-/// to turning and stalls.
+/// Contract: without the diag(l^2, 1) weighting the look-ahead filter prefers braking to
+/// turning, and stalled facing the obstacle; a unicycle now turns in place toward a way round
+/// it once the way lies more than 90 degrees off its heading, and reaches its goal with
+/// h >= 0 (`docs/local-planner.md`).
 #[test]
-fn unweighted_look_ahead_still_stalls() {
+fn an_unweighted_look_ahead_unicycle_turns_to_its_way() {
     let s = car_single_obstacle_with("weighted = false", "unicycle");
     let r = &s.robots[0];
     assert!(
-        !r.reached_goal && r.stuck && r.min_clearance_m >= 0.0,
+        r.reached_goal && r.collision_ticks == 0 && r.min_clearance_m >= 0.0,
         "{}",
         s.human()
     );
@@ -204,22 +206,28 @@ fn car_gap_of(half_width_m: f64, barrier: &str) -> Summary {
 }
 
 /// Invariant and contract: the car's barriers (its centre, exact for the body, and its
-/// look-ahead point, widened only for what lies ahead) take it through a gap 1.1 m wide (its
-/// body 0.6 m, the margin 0.05 m a side) with h >= 0 throughout; the look-ahead barrier
-/// widened by l (0.15 m) all round closes the same gap, and the car stops in front of it.
+/// look-ahead point, widened only for what lies ahead) take it through a gap 0.96 m wide (its
+/// body 0.6 m, the margin 0.05 m a side, 0.13 m to spare each side) with h >= 0 throughout;
+/// the look-ahead barrier widened by l (0.15 m) all round closes the same gap (its keep-out
+/// is 0.5 m each side), and the car stops in front of it or goes round. (At 1.1 m the widened barrier
+/// closed it only while map cells stood half a cell's diagonal outside the surface.)
 #[test]
 fn a_car_passes_a_gap_the_widened_look_ahead_barrier_closes() {
-    let body = car_gap_of(0.55, "lookahead");
+    let body = car_gap_of(0.48, "lookahead");
     let r = &body.robots[0];
     assert!(
         r.reached_goal && r.min_clearance_m >= 0.0 && r.collision_ticks == 0,
         "{}",
         body.human()
     );
-    let widened = car_gap_of(0.55, "widened_lookahead");
+    let widened = car_gap_of(0.48, "widened_lookahead");
     let r = &widened.robots[0];
+    // Not through the gap (there its clearance is at most 0.48 - 0.3 m): it stops in front,
+    // or its way goes round the boxes.
     assert!(
-        !r.reached_goal && r.min_clearance_m >= 0.0 && r.collision_ticks == 0,
+        (!r.reached_goal || r.min_clearance_m > 0.48 - 0.3)
+            && r.min_clearance_m >= 0.0
+            && r.collision_ticks == 0,
         "{}",
         widened.human()
     );

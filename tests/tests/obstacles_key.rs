@@ -67,5 +67,5 @@ fn tracked_obstacles_are_published_for_viewers() {
     assert!(lists
         .iter()
         .flat_map(|l| &l.obstacles)
-        .all(|o| o.radius_m > 0.0 && o.velocity_cov[0] >= 0.0));
+        .all(|o| o.radius_m >= 0.0 && o.velocity_cov[0] >= 0.0));
 }

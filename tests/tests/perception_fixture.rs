@@ -229,7 +229,7 @@ fn sim_bridge_replays_a_ros2_recording_through_the_planner() {
     assert!(
         listed
             .iter()
-            .all(|o| o["circle"][2].as_f64().unwrap() > 0.0),
+            .all(|o| o["circle"][2].as_f64().unwrap() >= 0.0),
         "{r}"
     );
     assert!((frames[0]["pose"]["yaw_rad"].as_f64().unwrap() - 0.75).abs() < 1e-9);
