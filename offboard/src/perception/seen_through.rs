@@ -39,17 +39,15 @@ pub fn seen_through(
     let core = CORE_SHARE * r;
     let (mut through, mut inside) = (0usize, 0usize);
     for p in points_base {
-        let (dx, dy, dz) = (
-            p[0] - sensor_base[0],
-            p[1] - sensor_base[1],
-            p[2] - sensor_base[2],
-        );
-        let range = dx.hypot(dy);
-        if !(range.is_finite() && dz.is_finite()) || range < 1e-6 {
+        let Some(Ray {
+            range,
+            dz,
+            along,
+            off,
+        }) = Ray::to(p, sensor_base, [cx, cy])
+        else {
             continue;
-        }
-        let along = (dx * cx + dy * cy) / range;
-        let off = (dx * cy - dy * cx).abs() / range;
+        };
         if along <= 0.0 || off > core {
             continue;
         }
@@ -90,17 +88,15 @@ pub fn passing_rays_allow(
     }
     let mut allow = r_max;
     for p in points_base {
-        let (dx, dy, dz) = (
-            p[0] - sensor_base[0],
-            p[1] - sensor_base[1],
-            p[2] - sensor_base[2],
-        );
-        let range = dx.hypot(dy);
-        if !(range.is_finite() && dz.is_finite()) || range < 1e-6 {
+        let Some(Ray {
+            range,
+            dz,
+            along,
+            off,
+        }) = Ray::to(p, sensor_base, [cx, cy])
+        else {
             continue;
-        }
-        let along = (dx * cx + dy * cy) / range;
-        let off = (dx * cy - dy * cx).abs() / range;
+        };
         if along <= 0.0 || off.is_nan() || off >= allow {
             continue;
         }
@@ -112,6 +108,34 @@ pub fn passing_rays_allow(
         }
     }
     allow
+}
+
+/// A ray from the sensor to one return, against a place `to_place` from the sensor (x-y).
+struct Ray {
+    /// The return's horizontal range, metres.
+    range: f64,
+    /// Its height over the sensor's, metres.
+    dz: f64,
+    /// How far along the ray the place lies, and how far off it, metres.
+    along: f64,
+    off: f64,
+}
+
+impl Ray {
+    /// None for a return without a finite horizontal direction.
+    fn to(p: &[f64; 3], sensor: [f64; 3], [cx, cy]: [f64; 2]) -> Option<Self> {
+        let (dx, dy, dz) = (p[0] - sensor[0], p[1] - sensor[1], p[2] - sensor[2]);
+        let range = dx.hypot(dy);
+        if !(range.is_finite() && dz.is_finite()) || range < 1e-6 {
+            return None;
+        }
+        Some(Self {
+            range,
+            dz,
+            along: (dx * cx + dy * cy) / range,
+            off: (dx * cy - dy * cx).abs() / range,
+        })
+    }
 }
 
 #[cfg(test)]
