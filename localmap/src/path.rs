@@ -229,7 +229,9 @@ impl PathFinder {
             .chain(discs.iter().copied());
         self.mark_kept_way(&window, goal, committed);
         self.block(&window, grown);
-        self.measure_nearness(&window);
+        if !self.uncentred {
+            self.measure_nearness(&window);
+        }
         // The goal when it lies in the window; beyond it, the way leaves the window where
         // the way there and the straight line on to the goal are shortest together.
         let start = window.cell(robot);
@@ -399,7 +401,11 @@ impl PathFinder {
                     continue;
                 }
                 let base = if k < 4 { STRAIGHT } else { DIAGONAL };
-                let nearness = band.saturating_sub(u32::from(self.near[j]));
+                let nearness = if self.uncentred {
+                    0
+                } else {
+                    band.saturating_sub(u32::from(self.near[j]))
+                };
                 let mut step = base + (f64::from(base * nearness) * centring) as u32 / band;
                 if self.on_kept_way[j] {
                     step = (f64::from(step) * discount) as u32;
